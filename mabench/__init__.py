@@ -1,0 +1,52 @@
+"""mabench: a multi-agent benchmark for automated driving in dense traffic.
+
+>>> import mabench
+>>> env = mabench.make("merge-hard")            # a PettingZoo ParallelEnv
+>>> obs, infos = env.reset(seed=0)
+>>> obs["ego"]["state"]                          # [x, y, heading, speed] on the on-ramp
+"""
+from __future__ import annotations
+
+from typing import Any
+
+__version__ = "0.1.0"
+
+from mabench.errors import MabenchError, UnknownNameError  # noqa: E402
+
+
+def make(scenario_id: str, **options: Any):
+    """Make the PettingZoo ``ParallelEnv`` of a registered scenario id.
+
+    :param scenario_id: e.g. ``"intersection-hard"`` (see :func:`list_scenarios`)
+    :param options: ``controlled_vehicles``, ``render_mode`` and any documented parameter
+        of the scenario's ``Config`` (e.g. ``spawn_probability``, ``episode_steps``).
+    """
+    from mabench import registry
+
+    spec = registry.scenario_spec(scenario_id)
+    return spec.load()(density=spec.density, **options)
+
+
+def list_scenarios() -> dict[str, str]:
+    """``{scenario_id: one-line description}`` of every registered scenario."""
+    from mabench import registry
+
+    return {sid: spec.description for sid, spec in registry.scenario_specs().items()}
+
+
+def list_agents() -> dict[str, str]:
+    """``{agent_name: one-line description}`` of every registered agent."""
+    from mabench import registry
+
+    return {name: spec.description for name, spec in registry.agent_specs().items()}
+
+
+def make_agent(name: str, observation_space, action_space, **options: Any):
+    """Make a registered agent: ``factory(observation_space, action_space, **options)``."""
+    from mabench import registry
+
+    factory = registry.agent_spec(name).load()
+    return factory(observation_space, action_space, **options)
+
+
+__all__ = ["make", "list_scenarios", "list_agents", "make_agent", "MabenchError", "UnknownNameError", "__version__"]

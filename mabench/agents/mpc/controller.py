@@ -1,0 +1,205 @@
+"""Receding-horizon controller around the MPC problem: reference, warm start, fallback.
+
+``MPCController`` owns one built solver (``problem.build_problem``, shared between
+controllers with the same options), turns a route and a reference-speed profile into the
+(N + 1, 4) reference of eq. (6), solves, and returns the first input (receding horizon).
+It never raises on a solver failure: it applies the next input of the previous plan (or
+brakes) and counts the failure.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from mabench.conflicts import arc_length
+
+from .model import A_MAX, DELTA_MAX, N, TS, f_d_numpy
+from .problem import MPCProblem, build_problem, pack_params
+
+__all__ = ["MPCController", "project_on_path", "sample_reference"]
+
+BRAKE = np.array([-A_MAX, 0.0])
+
+
+def project_on_path(path: np.ndarray, point: np.ndarray, s_path: np.ndarray | None = None) -> float:
+    """Arc length [m] of the orthogonal projection of ``point`` (2,) on polyline ``path`` (K, >=2)."""
+    xy = path[:, :2]
+    if s_path is None:
+        s_path = arc_length(xy)
+    if len(xy) < 2:
+        return 0.0
+    a, d = xy[:-1], np.diff(xy, axis=0)  # segment starts and directions, (K-1, 2)
+    len2 = np.einsum("ij,ij->i", d, d)
+    w = point[:2] - a
+    t = np.clip(np.einsum("ij,ij->i", w, d) / np.maximum(len2, 1e-12), 0.0, 1.0)
+    r = w - t[:, None] * d
+    i = int(np.argmin(np.einsum("ij,ij->i", r, r)))
+    return float(s_path[i] + t[i] * np.sqrt(len2[i]))
+
+
+def sample_reference(route: np.ndarray, position: np.ndarray, v_ref: np.ndarray, ts: float = TS) -> np.ndarray:
+    """The (len(v_ref), 4) reference [x, y, theta, v] along ``route`` from the car's projection.
+
+    Point k sits at arc length ``s_0 + ts * sum_{i<k} v_ref[i]`` (so a zero speed profile
+    makes the points collapse at one spot, which is a valid "stop here" reference). Beyond the
+    route's end the route is extended straight along its last heading. Headings come from the
+    route's heading column (unwrapped before interpolation).
+
+    Args:
+        route: (K, 3) waypoints [x, y, heading] [m, m, rad], arc-length ordered.
+        position: (>=2,) car position [m].
+        v_ref: (n,) reference speeds [m/s], >= 0.
+        ts: time between reference points [s].
+    """
+    route = np.asarray(route, dtype=float)
+    s_path = arc_length(route)
+    s0 = project_on_path(route, np.asarray(position, dtype=float), s_path)
+    v_ref = np.maximum(np.asarray(v_ref, dtype=float), 0.0)
+    s = s0 + ts * np.concatenate([[0.0], np.cumsum(v_ref[:-1])])
+    heading = np.unwrap(route[:, 2])
+    if len(route) == 1:
+        ref = np.empty((len(s), 4))
+        ref[:, 0] = route[0, 0] + (s - s0) * np.cos(heading[0])
+        ref[:, 1] = route[0, 1] + (s - s0) * np.sin(heading[0])
+        ref[:, 2], ref[:, 3] = heading[0], v_ref
+        return ref
+    # Drop repeated points (padding at the route's end) so interpolation is well defined.
+    keep = np.concatenate([[True], np.diff(s_path) > 1e-9])
+    s_path, xy, heading = s_path[keep], route[keep, :2], heading[keep]
+    end = s_path[-1]
+    sc = np.minimum(s, end)
+    beyond = np.maximum(s - end, 0.0)
+    ref = np.empty((len(s), 4))
+    ref[:, 0] = np.interp(sc, s_path, xy[:, 0]) + beyond * np.cos(heading[-1])
+    ref[:, 1] = np.interp(sc, s_path, xy[:, 1]) + beyond * np.sin(heading[-1])
+    ref[:, 2] = np.interp(sc, s_path, heading)
+    ref[:, 3] = v_ref
+    return ref
+
+
+class MPCController:
+    """Parametric IPOPT MPC with warm starts (paper Section III-A.2).
+
+    Args:
+        warm_start: start each solve from the previous solution shifted by one step, primal
+            (inputs and states) and dual (``lam_x``, ``lam_g``); off: a cold start from
+            zero inputs every step (same optimum, slower).
+        shooting: ``"multiple"`` or ``"single"`` (``problem.build_problem``).
+        hessian: ``"exact"`` or ``"limited-memory"``.
+        max_iter: IPOPT iteration limit.
+        tol: IPOPT tolerance.
+        jit: compile the NLP to C (``problem.build_problem``).
+
+    Attributes:
+        last_plan: (N + 1, 4) predicted states of the last successful solve (None before).
+        last_reference: (N + 1, 4) reference of the last solve.
+        solver_failures: number of solves whose IPOPT status was not a success.
+        last_status: IPOPT return status string of the last solve.
+        last_solve_time: wall-clock seconds of the last ``solve`` call.
+    """
+
+    def __init__(
+        self,
+        warm_start: bool = True,
+        shooting: str = "multiple",
+        hessian: str = "exact",
+        max_iter: int = 100,
+        tol: float = 1e-6,
+        jit: bool = False,
+    ) -> None:
+        self.warm_start = bool(warm_start)
+        self.problem: MPCProblem = build_problem(shooting, hessian, int(max_iter), float(tol), self.warm_start, bool(jit))
+        self.solver_failures = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm start, the plan and the previous input (new episode)."""
+        self.last_plan: np.ndarray | None = None
+        self.last_reference: np.ndarray | None = None
+        self.last_status: str = ""
+        self.last_solve_time: float = 0.0
+        self._u_prev = np.zeros(2)
+        self._z: np.ndarray | None = None  # previous optimal decision vector
+        self._lam_x: np.ndarray | None = None
+        self._lam_g: np.ndarray | None = None
+        self._plan_u: np.ndarray | None = None  # (m, 2) remaining inputs of the last good plan
+
+    # -- warm start -------------------------------------------------------------------------
+    def _shifted_guess(self, x0: np.ndarray):
+        """Primal/dual initial guess: previous solution shifted one step, or a cold start."""
+        pb = self.problem
+        if not self.warm_start or self._z is None:
+            us = np.zeros((N, 2))
+            return pb.initial_guess(x0, us), None, None
+        z = self._z
+        us = pb.inputs(z)
+        us = np.vstack([us[1:], us[-1:]])
+        lam_x = self._lam_x.copy()
+        lam_x[: 2 * N] = np.concatenate([lam_x[2 : 2 * N], lam_x[2 * N - 2 : 2 * N]])
+        if pb.shooting == "multiple":
+            xs = np.asarray(z[2 * N :]).reshape(N, 4)
+            xs = np.vstack([xs[1:], f_d_numpy(xs[-1], us[-1])])
+            z0 = np.concatenate([us.reshape(-1), xs.reshape(-1)])
+            lx = lam_x[2 * N :].reshape(N, 4)
+            lam_x[2 * N :] = np.vstack([lx[1:], lx[-1:]]).reshape(-1)
+            lg = self._lam_g.reshape(N, 4)
+            lam_g = np.vstack([lg[1:], lg[-1:]]).reshape(-1)
+        else:
+            z0 = us.reshape(-1)
+            lam_g = np.concatenate([self._lam_g[1:], self._lam_g[-1:]])
+        return z0, lam_x, lam_g
+
+    # -- solve ------------------------------------------------------------------------------
+    def solve(self, state: np.ndarray, reference: np.ndarray, w_v: float = 1.0) -> np.ndarray:
+        """First optimal input [a, delta] (2,) for ``state`` (4,) tracking ``reference`` (N+1, 4).
+
+        Never raises on a solver failure: returns the next input of the previous plan if one
+        is left, else full braking with straight wheels, and increments ``solver_failures``.
+        """
+        t0 = time.perf_counter()
+        pb = self.problem
+        x0 = np.asarray(state, dtype=float)
+        p = pack_params(x0, reference, w_v, self._u_prev)
+        z0, lam_x0, lam_g0 = self._shifted_guess(x0)
+        args = dict(x0=z0, p=p, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg)
+        if lam_x0 is not None:
+            args.update(lam_x0=lam_x0, lam_g0=lam_g0)
+        self.last_reference = np.asarray(reference, dtype=float)
+        try:
+            sol = pb.solver(**args)
+            stats = pb.solver.stats()
+            ok = bool(stats.get("success", False))
+            self.last_status = str(stats.get("return_status", ""))
+        except Exception as exc:  # a CasADi/IPOPT error must not end the episode
+            ok, sol = False, None
+            self.last_status = f"exception: {exc}"
+        if ok:
+            z = np.asarray(sol["x"]).ravel()
+            if not np.all(np.isfinite(z)):
+                ok = False
+        if ok:
+            self._z = z
+            self._lam_x = np.asarray(sol["lam_x"]).ravel()
+            self._lam_g = np.asarray(sol["lam_g"]).ravel()
+            us = pb.inputs(z)
+            self.last_plan = pb.states(z, p)
+            self._plan_u = us[1:]
+            u = us[0]
+        else:
+            self.solver_failures += 1
+            self._z = self._lam_x = self._lam_g = None  # cold start next time
+            if self._plan_u is not None and len(self._plan_u):
+                u, self._plan_u = self._plan_u[0], self._plan_u[1:]
+            else:
+                u = BRAKE
+        u = np.clip(np.asarray(u, dtype=float), [-A_MAX, -DELTA_MAX], [A_MAX, DELTA_MAX])
+        self._u_prev = u
+        self.last_solve_time = time.perf_counter() - t0
+        return u.astype(np.float64, copy=True)
+
+    def track(self, state: np.ndarray, route: np.ndarray, v_ref: np.ndarray | float, w_v: float = 1.0) -> np.ndarray:
+        """Sample the reference from ``route`` at speeds ``v_ref`` (scalar or (N + 1,)) and solve."""
+        v = np.broadcast_to(np.asarray(v_ref, dtype=float), (N + 1,))
+        ref = sample_reference(route, state, v, TS)
+        return self.solve(state, ref, w_v)

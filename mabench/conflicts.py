@@ -1,0 +1,221 @@
+"""Predicted path conflicts between one vehicle and its neighbours (paper Section III-A.3).
+
+The MPC's collision avoidance, the MPC-RL features (distance to the nearest predicted
+conflict point) and the renderer all ask the same question: *where does a neighbour's
+predicted path cross my route, and do we both get there at about the same time?*
+
+- The ego is predicted **along its route** (arc-length spaced waypoints) at its current
+  speed: it reaches arc length ``s`` at ``t_ego = s / max(speed, min_speed)``.
+- Each present neighbour within ``radius`` is predicted with **constant velocity** from its
+  ``(x, y, vx, vy)`` at ``t_j = j * dt``, ``j = 0 .. round(horizon / dt)`` (paper:
+  ``x_{i,k+1} = x_{i,k} + v cos(theta) dt``).
+- A neighbour *crosses* the route at the first sample ``j`` at which it is within ``d_min``
+  of a route waypoint (the paper's TTC definition, eq. (7)); the crossing's arc length is that
+  of the nearest waypoint, ``t_other = t_j``.
+- The crossing is a *conflict* when ``|t_ego - t_other| < time_gap``.
+
+Everything is one broadcast over (neighbours x time samples x waypoints); there is no Python
+loop over vehicles and no shapely geometry (9 x 31 x 50 takes a few tens of microseconds).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Conflicts", "predict_conflicts", "speed_ramp", "arc_length"]
+
+
+@dataclass(frozen=True)
+class Conflicts:
+    """Per-neighbour crossing predictions; every array has one entry per row of ``neighbours``.
+
+    Rows without a crossing (absent, out of radius, ignored follower, or no crossing within
+    the horizon) have ``has_crossing = False``, ``s = t_ego = t_other = inf`` and
+    ``is_conflict = False``.
+    """
+
+    has_crossing: np.ndarray  # (n,) bool
+    s: np.ndarray  # (n,) arc length of the crossing along the ego path [m]
+    t_ego: np.ndarray  # (n,) ego arrival time at the crossing [s]
+    t_other: np.ndarray  # (n,) neighbour arrival time at the crossing [s]
+    is_conflict: np.ndarray  # (n,) bool, |t_ego - t_other| < time_gap
+    points: np.ndarray  # (n, 2) crossing point (the route waypoint) [m], nan if none
+
+    @property
+    def any(self) -> bool:
+        """True if at least one neighbour is in conflict."""
+        return bool(self.is_conflict.any())
+
+    @property
+    def nearest_distance(self) -> float:
+        """Arc length [m] to the nearest crossing that is a conflict, inf if none."""
+        return float(self.s[self.is_conflict].min()) if self.is_conflict.any() else float("inf")
+
+    @property
+    def min_ttc(self) -> float:
+        """Smallest ego arrival time [s] among conflicts (time to conflict), inf if none."""
+        return float(self.t_ego[self.is_conflict].min()) if self.is_conflict.any() else float("inf")
+
+    @property
+    def nearest_index(self) -> int:
+        """Row of the neighbour whose conflict is nearest along the path, -1 if none."""
+        if not self.is_conflict.any():
+            return -1
+        return int(np.argmin(np.where(self.is_conflict, self.s, np.inf)))
+
+
+def arc_length(path: np.ndarray) -> np.ndarray:
+    """Cumulative arc length [m] of a (K, >=2) polyline, starting at 0; shape (K,)."""
+    seg = np.hypot(np.diff(path[:, 0]), np.diff(path[:, 1]))
+    out = np.empty(len(path))
+    out[0] = 0.0
+    np.cumsum(seg, out=out[1:])
+    return out
+
+
+def _empty(n: int) -> Conflicts:
+    inf = np.full(n, np.inf)
+    no = np.zeros(n, dtype=bool)
+    return Conflicts(no, inf, inf.copy(), inf.copy(), no.copy(), np.full((n, 2), np.nan))
+
+
+def predict_conflicts(
+    ego_path: np.ndarray,
+    ego_speed: float,
+    neighbours: np.ndarray,
+    horizon: float = 3.0,
+    dt: float = 0.1,
+    time_gap: float = 0.8,
+    radius: float = 100.0,
+    d_min: float = 2.5,
+    *,
+    min_speed: float = 1.0,
+    ignore_followers: bool = True,
+) -> Conflicts:
+    """Predict where each neighbour's constant-velocity path crosses the ego path.
+
+    Args:
+        ego_path: (K, 2) or (K, 3) waypoints [x, y, (heading)] [m], arc-length spaced, starting
+            at the ego's projection on its route (the observation's ``route``).
+        ego_speed: ego speed [m/s]. The ego is predicted along the path at
+            ``max(ego_speed, min_speed)``: a stopped ego (speed 0) would otherwise have
+            ``t_ego = inf`` everywhere and never see a conflict, and would pull out in front
+            of crossing traffic as soon as the conflict memory expired. With the default
+            ``min_speed = 1.0`` m/s (a creep speed), ``t_ego`` reads "if I set off now".
+        neighbours: (n, 6) rows [presence, x, y, vx, vy, heading] [m, m/s, rad]; rows with
+            presence <= 0.5 are ignored.
+        horizon: neighbour prediction horizon [s].
+        dt: neighbour prediction step [s].
+        time_gap: arrival-time difference below which a crossing is a conflict [s].
+        radius: neighbours farther than this from the path start are ignored [m].
+        d_min: proximity threshold between a predicted neighbour position and a waypoint [m].
+        min_speed: floor on the ego speed used for ``t_ego`` [m/s] (see ``ego_speed``).
+        ignore_followers: ignore a neighbour that is currently behind the ego (negative
+            projection on the path's initial tangent) and heading within 60 degrees of the ego
+            path. Without this, a car following in the same lane "crosses" the ego path at
+            s ~ 0 within the time gap and the ego brakes for a car behind it, which only
+            makes a rear-end collision more likely.
+
+    Returns:
+        Conflicts with one entry per row of ``neighbours``.
+    """
+    path = np.asarray(ego_path, dtype=float)[:, :2]
+    nb = np.asarray(neighbours, dtype=float).reshape(-1, 6)
+    n = nb.shape[0]
+    if n == 0 or len(path) == 0:
+        return _empty(n)
+
+    origin = path[0]
+    rel = nb[:, 1:3] - origin  # (n, 2)
+    keep = (nb[:, 0] > 0.5) & (np.einsum("ij,ij->i", rel, rel) <= radius * radius)
+    if ignore_followers and len(path) > 1:
+        tangent = path[min(1, len(path) - 1)] - origin
+        norm = np.hypot(*tangent)
+        if norm > 1e-9:
+            tangent = tangent / norm
+            behind = rel @ tangent < 0.0
+            aligned = np.cos(nb[:, 5] - np.arctan2(tangent[1], tangent[0])) > 0.5  # < 60 deg
+            keep &= ~(behind & aligned)
+    if not keep.any():
+        return _empty(n)
+
+    idx = np.flatnonzero(keep)
+    s_path = arc_length(path)  # (K,)
+    t = np.arange(int(round(horizon / dt)) + 1) * dt  # (M,)
+    # Constant-velocity prediction, (m, M, 2).
+    pred = nb[idx, None, 1:3] + t[None, :, None] * nb[idx, None, 3:5]
+    # Squared distances to every waypoint, (m, M, K); expanded form avoids a 4-D temporary.
+    d2 = (
+        np.einsum("mtc,mtc->mt", pred, pred)[:, :, None]
+        - 2.0 * pred @ path.T
+        + np.einsum("kc,kc->k", path, path)[None, None, :]
+    )
+    k_near = d2.argmin(axis=2)  # (m, M)
+    d2_near = np.take_along_axis(d2, k_near[:, :, None], axis=2)[:, :, 0]
+    inside = d2_near < d_min * d_min  # (m, M)
+    found = inside.any(axis=1)  # (m,)
+    j_first = inside.argmax(axis=1)  # first sample within d_min (0 if none; masked below)
+    k_cross = k_near[np.arange(len(idx)), j_first]
+
+    v = max(float(ego_speed), float(min_speed))
+    s = np.where(found, s_path[k_cross], np.inf)
+    t_other = np.where(found, t[j_first], np.inf)
+    t_ego = s / v
+    with np.errstate(invalid="ignore"):
+        conflict = found & (np.abs(t_ego - t_other) < time_gap)
+
+    out = _empty(n)
+    out.has_crossing[idx] = found
+    out.s[idx] = s
+    out.t_ego[idx] = t_ego
+    out.t_other[idx] = t_other
+    out.is_conflict[idx] = conflict
+    out.points[idx[found]] = path[k_cross[found]]
+    return out
+
+
+def speed_ramp(
+    v_now: float,
+    s_cross: float,
+    n_points: int,
+    ts: float,
+    stop_margin: float = 5.0,
+) -> np.ndarray:
+    """Reference speeds that stop the ego ``stop_margin`` metres before a crossing.
+
+    The SPEC's linear ramp (paper Section III-A.3, ``v_ref,k = v_now (1 - k / k_stop)`` for
+    ``k < k_stop``, 0 after), with ``k_stop`` chosen from the stopping distance
+    ``s_stop = s_cross - stop_margin``:
+
+        k_stop = floor(2 s_stop / (v_now ts) - 1)
+
+    which makes the reference's travelled distance ``sum_k v_ref,k ts = v_now ts (k_stop + 1) / 2``
+    at most ``s_stop``. So a reference sampled at ``v_ref,k * ts`` spacing along the route
+    (what the MPC controller does) never passes the point ``stop_margin`` metres (= route
+    waypoints, at the observation's 1 m spacing) before the crossing. If ``k_stop < 1`` (the
+    stop point is closer than one step at the current speed, or already passed) the profile is
+    all zeros: brake now.
+
+    Args:
+        v_now: current speed [m/s].
+        s_cross: arc length to the crossing [m] (inf gives the constant ``v_now``).
+        n_points: profile length (N + 1 for an MPC with horizon N).
+        ts: step between profile points [s].
+        stop_margin: stop this far before the crossing [m] (ego half length 2.5 m + the
+            crossing vehicle's half width ~1 m + ~1.5 m tracking slack).
+
+    Returns:
+        (n_points,) non-increasing reference speeds [m/s], >= 0.
+    """
+    v_now = max(float(v_now), 0.0)
+    k = np.arange(n_points, dtype=float)
+    if not np.isfinite(s_cross):
+        return np.full(n_points, v_now)
+    s_stop = float(s_cross) - stop_margin
+    if v_now <= 1e-9 or s_stop <= 0.0:
+        return np.zeros(n_points)
+    k_stop = np.floor(2.0 * s_stop / (v_now * ts) - 1.0)
+    if k_stop < 1.0:
+        return np.zeros(n_points)
+    return v_now * np.clip(1.0 - k / k_stop, 0.0, 1.0)

@@ -1,0 +1,353 @@
+"""The scenario base class: a PettingZoo ``ParallelEnv`` on highway-env's road and traffic.
+
+A scenario is highway-env's road network, lanes and IDM traffic (built by a highway-env env
+class used only as a *world*: no spaces, no gym API) plus what a multi-agent benchmark needs
+and highway-env does not give: stable agent ids, per-agent termination, a ``Dict`` observation
+with physical-unit fields and a route, raw physical controls, and per-agent outcomes.
+
+Writing a scenario
+------------------
+Subclass :class:`Scenario` and set:
+
+- ``family`` (the entry-point name), ``description`` (one line), ``densities``
+  (``{"easy": {option: value, ...}, ...}`` or ``{"default": {}}``), ``Config`` (a
+  :class:`~mabench.scenarios.config.ScenarioConfig` subclass with your parameters) and
+  ``world_class`` (a highway-env ``AbstractEnv`` subclass whose ``_make_road`` you reuse);
+- ``_populate()``: build the road and traffic on ``self.world`` and return one
+  ``(vehicle, route)`` pair per agent, the ego first;
+- ``_has_succeeded(agent, vehicle)``: the task-specific success test;
+- optionally ``_after_step()`` (traffic spawning, clean-up).
+
+Then register it in your package's ``pyproject.toml``::
+
+    [project.entry-points."mabench.scenarios"]
+    roundabout = "my_package.roundabout:RoundaboutScenario"
+
+and ``mabench.make("roundabout-easy")`` works. ``mabench.testing.check_scenario`` runs the
+conformance checks mabench runs on its own scenarios.
+
+Per step, for each live agent, in this order: ``collision`` (crashed into a vehicle or
+obstacle), ``success``, ``offroad`` (on no lane at all), ``timeout`` (episode limit). Actions
+are ``[acceleration m/s^2, steering rad]``; finite out-of-bound values are clipped to
+``ACTION_LOW``/``ACTION_HIGH``; NaN, inf or a wrong shape raise :class:`MabenchError`.
+"""
+from __future__ import annotations
+
+import types
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from highway_env.envs.common.abstract import AbstractEnv
+from highway_env.vehicle.kinematics import Vehicle
+from pettingzoo import ParallelEnv
+
+from mabench.conflicts import predict_conflicts
+from mabench.errors import MabenchError, UnknownNameError
+from mabench.scenarios import observation as obs_lib
+from mabench.scenarios.config import ScenarioConfig
+from mabench.scenarios.route import Route
+
+ACTION_LOW = np.array([-5.0, -np.pi / 3])  #: [m/s^2, rad]
+ACTION_HIGH = np.array([5.0, np.pi / 3])
+OUTCOMES = ("success", "collision", "offroad", "timeout")
+
+# Reward (paper Section III-B, Table I): terminal values replace the step reward.
+REWARD_COLLISION = -50.0
+REWARD_OFFROAD = -10.0
+REWARD_SUCCESS = 20.0
+REWARD_ALIVE = 0.2
+REWARD_SPEED = 1.5  # x min(v / v_max, 1.5)
+REWARD_PROXIMITY = -2.0  # x (1 - 2 d)^2 when d = nearest / 30 m < 0.5
+REWARD_SMOOTH = -0.3  # x |delta a| / a_max
+REWARD_CENTER = 0.3  # x (1 - |lateral offset| / (lane width / 2)), floored at -1
+LANE_WIDTH = 4.0  # [m] highway-env's default lane width
+AGENT_COLORS = [(220, 40, 40), (240, 150, 0), (170, 60, 200), (0, 170, 120), (230, 90, 160), (120, 120, 0)]
+
+
+class World:
+    """Mixin that turns a highway-env ``AbstractEnv`` subclass into a bare road-and-traffic holder.
+
+    It skips ``AbstractEnv.__init__`` (spaces, observation types, a first reset): mabench
+    owns the episode loop. The highway-env methods that build roads and spawn traffic
+    (``_make_road``, ``_spawn_vehicle``, ...) then run unchanged on it.
+    """
+
+    # IntersectionEnv._make_vehicles builds the ego through action_type.vehicle_class: every
+    # mabench agent drives the same kinematic Vehicle (SPEC: not BicycleVehicle).
+    action_type = types.SimpleNamespace(vehicle_class=Vehicle)
+
+    def __init__(self, config: dict, np_random: np.random.Generator):  # noqa: D107
+        self.config = self.default_config()
+        self.config.update(config)
+        self._np_random = np_random  # gymnasium.Env.np_random reads this
+        self.road = None
+        self.controlled_vehicles = []
+        self.render_mode = None
+        self.viewer = None
+        self.time = self.steps = 0
+
+
+class Scenario(ParallelEnv):
+    """Base class of every mabench scenario (see the module docstring)."""
+
+    family: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+    densities: ClassVar[dict[str, dict[str, Any]]] = {"default": {}}
+    Config: ClassVar[type[ScenarioConfig]] = ScenarioConfig
+    world_class: ClassVar[type[AbstractEnv]]
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "is_parallelizable": True, "name": "mabench"}
+
+    def __init__(self, density: str = "default", render_mode: str | None = None, **options: Any):
+        if density not in self.densities:
+            raise UnknownNameError(f"density of {self.family!r}", density, self.densities)
+        self.density = density
+        self.scenario_id = self.family if list(self.densities) == ["default"] else f"{self.family}-{density}"
+        if render_mode not in (None, "rgb_array"):
+            raise MabenchError(f"{self.scenario_id}: render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.config = self.Config.build({**self.densities[density], **options}, self.scenario_id)
+        self.metadata = {**self.metadata, "name": self.scenario_id, "render_fps": self.config.policy_frequency}
+        k = self.config.controlled_vehicles
+        self.possible_agents = ["ego"] + [f"agent_{i}" for i in range(1, k)]
+        self.agents: list[str] = []
+        self._obs_spaces = {a: obs_lib.observation_space() for a in self.possible_agents}
+        self._act_spaces = {a: spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float64) for a in self.possible_agents}
+        self._np_random: np.random.Generator | None = None
+        self.world: AbstractEnv | None = None
+        self.t = 0  # control steps taken
+
+    # --- registry -----------------------------------------------------------------------------
+    @classmethod
+    def describe(cls, density: str) -> str:
+        """One line for ``mabench list``."""
+        opts = ", ".join(f"{k}={v}" for k, v in cls.densities[density].items())
+        return f"{cls.description} ({opts})" if opts else cls.description
+
+    # --- spaces (the API requires the same object every call) --------------------------------
+    def observation_space(self, agent: str) -> spaces.Dict:
+        try:
+            return self._obs_spaces[agent]
+        except KeyError:
+            raise UnknownNameError("agent id", agent, self.possible_agents) from None
+
+    def action_space(self, agent: str) -> spaces.Box:
+        try:
+            return self._act_spaces[agent]
+        except KeyError:
+            raise UnknownNameError("agent id", agent, self.possible_agents) from None
+
+    # --- hooks for subclasses -------------------------------------------------------------------
+    def _world_config(self) -> dict:
+        """highway-env config entries for the world (frequencies, traffic class, ...)."""
+        return {
+            "simulation_frequency": self.config.simulation_frequency,
+            "policy_frequency": self.config.policy_frequency,
+        }
+
+    def _populate(self) -> list[tuple[Vehicle, Route]]:
+        raise NotImplementedError
+
+    def _has_succeeded(self, agent: str, vehicle: Vehicle) -> bool:
+        raise NotImplementedError
+
+    def _after_step(self) -> None:
+        """Called once per control step after observations and outcomes (spawning, clean-up)."""
+
+    # --- episode loop ---------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None or self._np_random is None:
+            self._np_random, _ = seeding.np_random(seed)
+        self.world = self.world_class(self._world_config(), self._np_random)
+        pairs = self._populate()
+        if len(pairs) != len(self.possible_agents):
+            raise RuntimeError(f"{type(self).__name__}._populate returned {len(pairs)} agents, expected {len(self.possible_agents)}")
+        self.agents = list(self.possible_agents)
+        self.vehicles: dict[str, Vehicle] = {}
+        self.routes: dict[str, Route] = {}
+        for i, (agent, (vehicle, route)) in enumerate(zip(self.agents, pairs)):
+            vehicle.color = AGENT_COLORS[i % len(AGENT_COLORS)]
+            self.vehicles[agent], self.routes[agent] = vehicle, route
+            route.reset_projection()
+        self.world.controlled_vehicles = [self.vehicles[a] for a in self.agents]
+        self._lane_list = self.world.road.network.lanes_list()
+        self.t = 0
+        self._prev_acc = {a: 0.0 for a in self.agents}
+        self._progress = {}
+        self.returns = {a: 0.0 for a in self.agents}
+        self.outcomes: dict[str, str] = {}
+        observations = self._observe(self.agents)
+        infos = {a: self._info(a, None) for a in self.agents}
+        return observations, infos
+
+    def step(self, actions: dict[str, Any]):
+        if not self.agents:
+            raise MabenchError("step() called on a finished episode: call reset() first")
+        controls = self._check_actions(actions)
+        for agent, (acc, steer) in controls.items():
+            self.vehicles[agent].act({"acceleration": acc, "steering": steer})
+        frames = self.config.simulation_frequency // self.config.policy_frequency
+        dt = 1.0 / self.config.simulation_frequency
+        road = self.world.road
+        for _ in range(frames):
+            road.act()
+            road.step(dt)
+        self.t += 1
+        self.world.time = self.t / self.config.policy_frequency
+        self.world.steps += frames
+
+        live = list(self.agents)
+        outcomes = {a: self._outcome(a) for a in live}
+        observations = self._observe(live)
+        rewards, terminations, truncations, infos = {}, {}, {}, {}
+        for agent in live:
+            outcome = outcomes[agent]
+            rewards[agent] = self._reward(agent, outcome, controls[agent][0])
+            self.returns[agent] += rewards[agent]
+            terminations[agent] = outcome in ("success", "collision", "offroad")
+            truncations[agent] = outcome == "timeout"
+            if outcome is not None:
+                self.outcomes[agent] = outcome
+            infos[agent] = self._info(agent, outcome, rewards[agent])
+        for agent in live:
+            if outcomes[agent] is not None:
+                self._retire(agent, outcomes[agent])
+        self._after_step()
+        return observations, rewards, terminations, truncations, infos
+
+    def _check_actions(self, actions: Any) -> dict[str, tuple[float, float]]:
+        if not isinstance(actions, dict):
+            raise MabenchError(f"actions must be a dict {{agent_id: [acceleration, steering]}}, got {type(actions).__name__}")
+        unknown = [a for a in actions if a not in self.agents]
+        if unknown:
+            raise UnknownNameError("live agent in actions", unknown[0], self.agents)
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise MabenchError(f"actions are missing for live agents {missing}; live agents: {self.agents}")
+        controls = {}
+        for agent, action in actions.items():
+            try:
+                arr = np.asarray(action, dtype=float)
+            except (TypeError, ValueError):
+                raise MabenchError(f"action for {agent!r}: expected 2 numbers [acceleration m/s^2, steering rad], got {action!r}") from None
+            if arr.shape != (2,):
+                raise MabenchError(f"action for {agent!r}: expected shape (2,) [acceleration m/s^2, steering rad], got shape {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise MabenchError(f"action for {agent!r}: expected finite values, got {arr.tolist()}")
+            arr = np.clip(arr, ACTION_LOW, ACTION_HIGH)
+            controls[agent] = (float(arr[0]), float(arr[1]))
+        return controls
+
+    def _outcome(self, agent: str) -> str | None:
+        vehicle = self.vehicles[agent]
+        if vehicle.crashed:
+            return "collision"
+        if self._has_succeeded(agent, vehicle):
+            return "success"
+        if self._is_offroad(vehicle):
+            return "offroad"
+        if self.t >= self.config.episode_steps:
+            return "timeout"
+        return None
+
+    def _is_offroad(self, vehicle: Vehicle) -> bool:
+        """Off every lane (highway-env's ``on_road`` only checks the closest lane)."""
+        if vehicle.on_road:
+            return False
+        return not any(lane.on_lane(vehicle.position) for lane in self._lane_list)
+
+    def _retire(self, agent: str, outcome: str) -> None:
+        """Remove a finished agent; a crashed car stays on the road as a wreck."""
+        self.agents.remove(agent)
+        vehicle = self.vehicles[agent]
+        if outcome != "collision":
+            self.world.road.vehicles.remove(vehicle)
+            self.world.controlled_vehicles.remove(vehicle)
+
+    # --- observation, reward, info --------------------------------------------------------------
+    def _others_table(self) -> tuple[list[Vehicle], np.ndarray]:
+        vehicles = self.world.road.vehicles
+        table = np.array([[v.position[0], v.position[1], *v.velocity, v.heading] for v in vehicles]).reshape(-1, 5)
+        return vehicles, table
+
+    def _observe(self, agents: list[str]) -> dict[str, dict[str, np.ndarray]]:
+        vehicles, table = self._others_table()
+        index = {id(v): i for i, v in enumerate(vehicles)}
+        out = {}
+        for agent in agents:
+            vehicle = self.vehicles[agent]
+            i = index.get(id(vehicle))
+            others = np.delete(table, i, axis=0) if i is not None else table
+            out[agent] = self._observe_one(agent, vehicle, others)
+        return out
+
+    def _observe_one(self, agent: str, vehicle: Vehicle, others: np.ndarray) -> dict[str, np.ndarray]:
+        c = self.config
+        pos = np.asarray(vehicle.position, dtype=float)
+        heading = float(np.arctan2(np.sin(vehicle.heading), np.cos(vehicle.heading)))
+        speed = float(vehicle.speed)
+        neighbours, nearest = obs_lib.nearest_neighbours(pos, others, c.perception_distance)
+        route = self.routes[agent]
+        s, lateral = route.project(pos)
+        waypoints = route.waypoints(s)
+        conflicts = predict_conflicts(waypoints, speed, neighbours)
+        progress = min(s / route.goal_s, 1.0) if route.goal_s > 0 else 1.0
+        self._progress[agent] = (progress, lateral, nearest)
+        own = np.array([pos[0], pos[1], *vehicle.velocity, heading])
+        feats = obs_lib.features(
+            own, neighbours, speed, progress, nearest, conflicts.nearest_distance,
+            1.0 - self.t / c.episode_steps, c.v_max,
+        )
+        return {
+            "features": feats,
+            "state": np.array([pos[0], pos[1], heading, speed]),
+            "neighbours": neighbours,
+            "route": waypoints,
+        }
+
+    def _reward(self, agent: str, outcome: str | None, acceleration: float) -> float:
+        if outcome == "collision":
+            return REWARD_COLLISION
+        if outcome == "offroad":
+            return REWARD_OFFROAD
+        if outcome == "success":
+            return REWARD_SUCCESS
+        _, lateral, nearest = self._progress[agent]
+        v = self.vehicles[agent].speed
+        d = min(nearest / obs_lib.NEAREST_RANGE, 1.0)
+        r = REWARD_ALIVE + REWARD_SPEED * min(v / self.config.v_max, 1.5)
+        if d < 0.5:
+            r += REWARD_PROXIMITY * (1.0 - 2.0 * d) ** 2
+        r += REWARD_SMOOTH * abs(acceleration - self._prev_acc[agent]) / ACTION_HIGH[0]
+        r += REWARD_CENTER * max(1.0 - abs(lateral) / (LANE_WIDTH / 2), -1.0)
+        self._prev_acc[agent] = acceleration
+        return float(r)
+
+    def _info(self, agent: str, outcome: str | None, reward: float | None = None) -> dict[str, Any]:
+        progress = self._progress[agent][0]
+        info = {"step": self.t, "progress": progress, "outcome": outcome}
+        if outcome is not None:
+            info["return"] = self.returns[agent]
+        return info
+
+    # --- rendering ------------------------------------------------------------------------------
+    def render(self):
+        if self.render_mode is None:
+            return None
+        from mabench.render import render_frame
+
+        return render_frame(self)
+
+    def close(self) -> None:
+        self.world = None
+
+    @property
+    def unwrapped(self):
+        return self
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        if self._np_random is None:
+            self._np_random, _ = seeding.np_random(None)
+        return self._np_random

@@ -1,0 +1,76 @@
+"""Scenario parameters: typed, documented, validated dataclass fields.
+
+Each scenario has a ``Config`` dataclass (a subclass of :class:`ScenarioConfig`); its densities
+are sets of overrides, and ``mabench.make(id, **options)`` validates the options against it:
+an unknown name lists the valid ones (with close matches), a wrong type or an out-of-range
+value says what was expected and what was given.
+"""
+from __future__ import annotations
+
+import dataclasses
+import numbers
+from dataclasses import dataclass, field
+from typing import Any
+
+from mabench.errors import MabenchError, UnknownNameError
+
+
+def param(default: Any, doc: str, low: float | None = None, high: float | None = None):
+    """A documented config field with an optional closed range [low, high]."""
+    return field(default=default, metadata={"doc": doc, "low": low, "high": high})
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """Parameters every scenario has."""
+
+    controlled_vehicles: int = param(1, "agents: 1 = ego only; k > 1 = ego plus k-1 traffic vehicles", 1, 8)
+    episode_steps: int = param(130, "episode limit [control steps]", 1, 100_000)
+    policy_frequency: int = param(10, "control frequency [Hz]", 1, 1000)
+    simulation_frequency: int = param(30, "physics frequency [Hz], a multiple of policy_frequency", 1, 1000)
+    v_max: float = param(15.0, "speed normalisation for features and reward [m/s]", 0.1, 100.0)
+    perception_distance: float = param(100.0, "radius within which other vehicles are observed [m]", 1.0, 1000.0)
+    fast: bool = param(True, "use mabench's fast simulation paths (False: unmodified highway-env classes)")
+
+    def __post_init__(self):
+        if self.simulation_frequency % self.policy_frequency:
+            raise MabenchError(
+                "simulation_frequency must be a multiple of policy_frequency, "
+                f"got {self.simulation_frequency} Hz and {self.policy_frequency} Hz"
+            )
+
+    @classmethod
+    def docs(cls) -> dict[str, str]:
+        return {f.name: f.metadata.get("doc", "") for f in dataclasses.fields(cls)}
+
+    @classmethod
+    def build(cls, overrides: dict[str, Any], where: str) -> "ScenarioConfig":
+        """Validate ``overrides`` (user options) and return a config. ``where`` names the scenario."""
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        for name, value in overrides.items():
+            if name not in fields:
+                raise UnknownNameError(f"option for {where}", name, fields)
+            f = fields[name]
+            kind = f.type if isinstance(f.type, type) else {"int": int, "float": float, "bool": bool, "str": str}.get(str(f.type), object)
+            overrides[name] = _check(where, name, value, kind, f.metadata.get("low"), f.metadata.get("high"))
+        return cls(**overrides)
+
+
+def _check(where: str, name: str, value: Any, kind: type, low, high):
+    if kind is bool:
+        if not isinstance(value, (bool,)) and not (hasattr(value, "dtype") and value.dtype == bool):
+            raise MabenchError(f"{where}: option {name!r} expects a bool, got {value!r}")
+        return bool(value)
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise MabenchError(f"{where}: option {name!r} expects an integer, got {value!r} ({type(value).__name__})")
+        value = int(value)
+    elif kind is float:
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise MabenchError(f"{where}: option {name!r} expects a number, got {value!r} ({type(value).__name__})")
+        value = float(value)
+        if value != value:
+            raise MabenchError(f"{where}: option {name!r} expects a number, got NaN")
+    if low is not None and high is not None and not (low <= value <= high):
+        raise MabenchError(f"{where}: option {name!r} expects a value in [{low}, {high}], got {value!r}")
+    return value

@@ -1,0 +1,127 @@
+"""The per-agent observation (SPEC section 2): one ``Dict`` for learned and model-based agents.
+
+Fields (SI units, global frame unless normalised):
+
+============== ============ ==========================================================
+``features``   (86,) f32    the paper's vector (Section III-B.1), normalised to ~[-1, 1]
+``state``      (4,) f64     own [x, y, heading, speed]           [m, m, rad, m/s]
+``neighbours`` (9, 6) f64   9 nearest others' [presence, x, y, vx, vy, heading]
+``route``      (50, 3) f64  waypoints [x, y, heading], 1 m apart, from the own projection
+============== ============ ==========================================================
+
+``features`` layout: 10 vehicle rows (this agent first, then the 9 nearest) x
+``[presence, x/100, y/100, vx/20, vy/20, heading/pi, sin h, cos h]`` (80 values), then six
+context values: ``v/v_max`` (clipped to [-1, 1.5]), route progress in [0, 1],
+nearest-vehicle distance / 30 m (1 if none, clipped to 1), arc length to the nearest predicted
+conflict / 45 m (1 if none; 45 m = 3 s at v_max), visible vehicles / 9, fraction of episode
+time remaining. Positions and speeds saturate at +-1 (global coordinates, as in the paper: on
+the merge road x reaches 460 m, one reason transfer is hard).
+"""
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+
+from mabench.scenarios.route import ROUTE_POINTS, wrap
+
+N_NEIGHBOURS = 9  #: other vehicles observed
+PER_VEHICLE = 8  #: features per vehicle row
+N_CONTEXT = 6
+FEATURES_DIM = (N_NEIGHBOURS + 1) * PER_VEHICLE + N_CONTEXT  #: 86
+POSITION_RANGE = 100.0  #: [m] x, y normalisation (published ranges)
+VELOCITY_RANGE = 20.0  #: [m/s] vx, vy normalisation
+NEAREST_RANGE = 30.0  #: [m] nearest-vehicle distance normalisation (also the reward's d)
+CONFLICT_RANGE = 45.0  #: [m] conflict distance normalisation: 3 s at v_max = 15 m/s
+
+#: names of the six context features, in order
+CONTEXT_NAMES = ("speed", "progress", "nearest_distance", "conflict_distance", "visible", "time_remaining")
+
+
+def observation_space() -> spaces.Dict:
+    """A fresh observation space (scenarios cache one per agent)."""
+    f_low = -np.ones(FEATURES_DIM, dtype=np.float32)
+    f_high = np.ones(FEATURES_DIM, dtype=np.float32)
+    f_high[80] = 1.5  # v / v_max may exceed 1 (merge starts at 20 m/s)
+    f_low[81:] = 0.0  # progress, distances, counts, time are in [0, 1]
+    return spaces.Dict(
+        {
+            "features": spaces.Box(f_low, f_high, dtype=np.float32),
+            "state": spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64),
+            "neighbours": spaces.Box(-np.inf, np.inf, shape=(N_NEIGHBOURS, 6), dtype=np.float64),
+            "route": spaces.Box(-np.inf, np.inf, shape=(ROUTE_POINTS, 3), dtype=np.float64),
+        }
+    )
+
+
+def vehicle_rows(own: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+    """(10, 8) normalised rows from own [x, y, vx, vy, heading] and (9, 6) neighbours."""
+    raw = np.zeros((N_NEIGHBOURS + 1, 6))
+    raw[0, 0] = 1.0
+    raw[0, 1:] = own
+    raw[1:] = neighbours
+    h = wrap(raw[:, 5])
+    rows = np.stack(
+        [
+            raw[:, 0],
+            raw[:, 1] / POSITION_RANGE,
+            raw[:, 2] / POSITION_RANGE,
+            raw[:, 3] / VELOCITY_RANGE,
+            raw[:, 4] / VELOCITY_RANGE,
+            h / np.pi,
+            np.sin(h),
+            np.cos(h),
+        ],
+        axis=1,
+    )
+    rows[raw[:, 0] == 0] = 0.0  # absent vehicles are all zeros, including cos h
+    return np.clip(rows, -1.0, 1.0)
+
+
+def features(
+    own: np.ndarray,
+    neighbours: np.ndarray,
+    speed: float,
+    progress: float,
+    nearest: float,
+    conflict: float,
+    time_remaining: float,
+    v_max: float,
+) -> np.ndarray:
+    """The 86-dim feature vector.
+
+    :param own: own [x, y, vx, vy, heading] [m, m, m/s, m/s, rad]
+    :param neighbours: (9, 6) [presence, x, y, vx, vy, heading]
+    :param speed: own speed [m/s]
+    :param progress: route progress in [0, 1]
+    :param nearest: distance to the nearest other vehicle [m] (inf if none)
+    :param conflict: arc length to the nearest predicted conflict [m] (inf if none)
+    :param time_remaining: fraction of the episode left, in [0, 1]
+    :param v_max: [m/s]
+    """
+    context = np.array(
+        [
+            np.clip(speed / v_max, -1.0, 1.5),
+            np.clip(progress, 0.0, 1.0),
+            min(nearest / NEAREST_RANGE, 1.0),
+            min(conflict / CONFLICT_RANGE, 1.0),
+            neighbours[:, 0].sum() / N_NEIGHBOURS,
+            np.clip(time_remaining, 0.0, 1.0),
+        ]
+    )
+    return np.concatenate([vehicle_rows(own, neighbours).ravel(), context]).astype(np.float32)
+
+
+def nearest_neighbours(position: np.ndarray, others: np.ndarray, radius: float) -> tuple[np.ndarray, float]:
+    """The 9 nearest others within ``radius``, as (9, 6) rows, and the nearest distance [m].
+
+    :param others: (M, 5) [x, y, vx, vy, heading] of every other vehicle.
+    """
+    rows = np.zeros((N_NEIGHBOURS, 6))
+    if len(others) == 0:
+        return rows, np.inf
+    d = np.hypot(others[:, 0] - position[0], others[:, 1] - position[1])
+    order = np.argsort(d, kind="stable")
+    order = order[d[order] < radius][:N_NEIGHBOURS]
+    rows[: len(order), 0] = 1.0
+    rows[: len(order), 1:] = others[order]
+    return rows, float(d[order[0]]) if len(order) else np.inf
