@@ -181,21 +181,28 @@ def speed_ramp(
     n_points: int,
     ts: float,
     stop_margin: float = 5.0,
+    a_max: float | None = 5.0,
 ) -> np.ndarray:
     """Reference speeds that stop the ego ``stop_margin`` metres before a crossing.
 
-    The SPEC's linear ramp (paper Section III-A.3, ``v_ref,k = v_now (1 - k / k_stop)`` for
-    ``k < k_stop``, 0 after), with ``k_stop`` chosen from the stopping distance
+    The SPEC's linear ramp (paper Section III-A.3): ``v_ref,k = v_now (1 - k / k_stop)`` for
+    ``k < k_stop``, 0 after, with ``k_stop`` chosen from the stopping distance
     ``s_stop = s_cross - stop_margin``:
 
         k_stop = floor(2 s_stop / (v_now ts) - 1)
 
-    which makes the reference's travelled distance ``sum_k v_ref,k ts = v_now ts (k_stop + 1) / 2``
-    at most ``s_stop``. So a reference sampled at ``v_ref,k * ts`` spacing along the route
-    (what the MPC controller does) never passes the point ``stop_margin`` metres (= route
-    waypoints, at the observation's 1 m spacing) before the crossing. If ``k_stop < 1`` (the
-    stop point is closer than one step at the current speed, or already passed) the profile is
-    all zeros: brake now.
+    The rounding down makes the reference's travelled distance
+    ``sum_k v_ref,k ts = v_now ts (k_stop + 1) / 2`` at most ``s_stop``. So a reference
+    sampled at ``v_ref,k * ts`` spacing along the route (what the MPC controller does) never
+    passes the point ``stop_margin`` metres before the crossing (= ``stop_margin`` route
+    waypoints at the observation's 1 m spacing); the profile is exactly 0 from ``k_stop`` on.
+
+    The ramp is never steeper than the car can brake, ``k_stop >= ceil(v_now / (a_max ts))``:
+    when the crossing is too close to stop before it (including ``s_stop <= 0``), the profile
+    is the full-braking one and the reference stays dynamically feasible. (An infeasible
+    reference is answered by the tracking cost of eq. (6) with bang-bang steering, weaving to
+    shed along-path error, and costs IPOPT tens of iterations.) With ``a_max=None`` there is
+    no cap and a stop point closer than one step (``k_stop < 1``) gives all zeros.
 
     Args:
         v_now: current speed [m/s].
@@ -204,18 +211,22 @@ def speed_ramp(
         ts: step between profile points [s].
         stop_margin: stop this far before the crossing [m] (ego half length 2.5 m + the
             crossing vehicle's half width ~1 m + ~1.5 m tracking slack).
+        a_max: steepest deceleration of the ramp [m/s^2] (the MPC's bound); None: no cap.
 
     Returns:
-        (n_points,) non-increasing reference speeds [m/s], >= 0.
+        (n_points,) non-increasing reference speeds [m/s], >= 0, starting at ``v_now``
+        (unless all zeros).
     """
     v_now = max(float(v_now), 0.0)
-    k = np.arange(n_points, dtype=float)
     if not np.isfinite(s_cross):
         return np.full(n_points, v_now)
-    s_stop = float(s_cross) - stop_margin
-    if v_now <= 1e-9 or s_stop <= 0.0:
+    if v_now <= 1e-9:
         return np.zeros(n_points)
-    k_stop = np.floor(2.0 * s_stop / (v_now * ts) - 1.0)
+    s_stop = float(s_cross) - stop_margin
+    k_stop = np.floor(2.0 * s_stop / (v_now * ts) - 1.0) if s_stop > 0.0 else 0.0
+    if a_max is not None:
+        k_stop = max(k_stop, np.ceil(v_now / (a_max * ts) - 1e-9))
     if k_stop < 1.0:
         return np.zeros(n_points)
+    k = np.arange(n_points, dtype=float)
     return v_now * np.clip(1.0 - k / k_stop, 0.0, 1.0)

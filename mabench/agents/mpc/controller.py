@@ -14,7 +14,7 @@ import numpy as np
 
 from mabench.conflicts import arc_length
 
-from .model import A_MAX, DELTA_MAX, N, TS, f_d_numpy
+from .model import A_MAX, DELTA_MAX, N, TS, V_MAX, V_MIN, f_d_numpy
 from .problem import MPCProblem, build_problem, pack_params
 
 __all__ = ["MPCController", "project_on_path", "sample_reference"]
@@ -85,6 +85,7 @@ class MPCController:
         warm_start: start each solve from the previous solution shifted by one step, primal
             (inputs and states) and dual (``lam_x``, ``lam_g``); off: a cold start from
             zero inputs every step (same optimum, slower).
+        method: ``"ipopt"`` (paper, default) or ``"sqp"`` (faster; ``problem.build_problem``).
         shooting: ``"multiple"`` or ``"single"`` (``problem.build_problem``).
         hessian: ``"exact"`` or ``"limited-memory"``.
         max_iter: IPOPT iteration limit.
@@ -102,6 +103,7 @@ class MPCController:
     def __init__(
         self,
         warm_start: bool = True,
+        method: str = "ipopt",
         shooting: str = "multiple",
         hessian: str = "exact",
         max_iter: int = 100,
@@ -109,7 +111,7 @@ class MPCController:
         jit: bool = False,
     ) -> None:
         self.warm_start = bool(warm_start)
-        self.problem: MPCProblem = build_problem(shooting, hessian, int(max_iter), float(tol), self.warm_start, bool(jit))
+        self.problem: MPCProblem = build_problem(method, shooting, hessian, int(max_iter), float(tol), self.warm_start, bool(jit))
         self.solver_failures = 0
         self.reset()
 
@@ -159,7 +161,11 @@ class MPCController:
         """
         t0 = time.perf_counter()
         pb = self.problem
-        x0 = np.asarray(state, dtype=float)
+        x0 = np.array(state, dtype=float)
+        # The speed bounds hold from x_1 on, and |a| <= 5 moves v by at most 0.5 per step: a
+        # measured speed outside [0, 30] (highway-env lets a car reverse) would make the NLP
+        # infeasible, so the model starts from the clamped speed.
+        x0[3] = min(max(x0[3], V_MIN), V_MAX)
         p = pack_params(x0, reference, w_v, self._u_prev)
         z0, lam_x0, lam_g0 = self._shifted_guess(x0)
         args = dict(x0=z0, p=p, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg)
@@ -193,6 +199,8 @@ class MPCController:
                 u, self._plan_u = self._plan_u[0], self._plan_u[1:]
             else:
                 u = BRAKE
+            # Never command a speed below 0 (the simulator would reverse).
+            u = np.array([max(u[0], -x0[3] / TS), u[1]])
         u = np.clip(np.asarray(u, dtype=float), [-A_MAX, -DELTA_MAX], [A_MAX, DELTA_MAX])
         self._u_prev = u
         self.last_solve_time = time.perf_counter() - t0

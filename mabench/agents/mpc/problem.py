@@ -24,7 +24,15 @@ Two transcriptions (``shooting``):
   from a shifted state trajectory.
 - ``"single"``: decision ``z = [u_0..u_{N-1}]``, states by recursion; speed bounds become
   the linear constraints ``0 <= v_0 + Ts sum a <= 30``. Fewer variables, dense Hessian.
-Benchmarks (``benchmarks/bench_mpc.py``) decide the default, not taste.
+Benchmarks (``benchmarks/bench_mpc.py``) decide the default, not taste: with IPOPT both take
+about 3 warm-started iterations, multiple shooting is ~20-40 % faster per solve.
+
+Two NLP methods (``method``):
+- ``"ipopt"`` (default; the paper's solver): interior point, exact Hessian, MUMPS. About
+  0.7 ms of fixed cost per call plus ~0.3 ms per iteration on the reference 2-core machine.
+- ``"sqp"`` (faster, opt-in): CasADi's ``sqpmethod`` with the active-set QP solver ``qrqp``,
+  exact Hessian. Same optimum (tests check it), ~3x faster per step because a warm-started
+  SQP needs 2-4 cheap QP iterations and has almost no per-call set-up.
 """
 from __future__ import annotations
 
@@ -36,10 +44,11 @@ import numpy as np
 
 from .model import A_MAX, DELTA_MAX, N, TS, V_MAX, V_MIN, f_d
 
-__all__ = ["MPCProblem", "build_problem", "N_P", "pack_params", "SHOOTINGS"]
+__all__ = ["MPCProblem", "build_problem", "N_P", "pack_params", "SHOOTINGS", "METHODS"]
 
 N_P = 4 + 4 * (N + 1) + 1 + 2
 SHOOTINGS = ("multiple", "single")
+METHODS = ("ipopt", "sqp")
 
 # Cost weights (SPEC section 3 / published code), eq. (6).
 Q_STAGE = 10.0
@@ -73,6 +82,7 @@ class MPCProblem:
     """
 
     solver: ca.Function
+    method: str
     shooting: str
     n_z: int
     n_g: int
@@ -127,32 +137,52 @@ def _cost_terms(X, U, p):
 
 
 def ipopt_options(max_iter: int, tol: float, hessian: str, warm_start: bool) -> dict:
+    """IPOPT options; the warm-start and barrier settings were chosen by measured iteration
+    counts on a track-brake-release closed loop (see ``benchmarks/bench_mpc.py``)."""
     opts = {
         "ipopt.print_level": 0,
         "ipopt.sb": "yes",
         "print_time": False,
+        "error_on_fail": False,  # a failure is reported in stats() and handled by the controller
         "ipopt.max_iter": max_iter,
         "ipopt.tol": tol,
-        "ipopt.acceptable_tol": max(tol * 100, 1e-4),
-        "ipopt.acceptable_iter": 5,
         "ipopt.hessian_approximation": hessian,
         # The NLP is small and well scaled (weights ~1-100): gradient-based scaling only adds work.
         "ipopt.nlp_scaling_method": "none",
+        # Adaptive barrier: far fewer iterations when the reference jumps (brake -> release).
+        "ipopt.mu_strategy": "adaptive",
     }
     if warm_start:
-        # Start from the given primal and dual values instead of pushing them into the interior.
+        # Start near the given primal and dual values instead of pushing them into the interior.
         opts.update({
             "ipopt.warm_start_init_point": "yes",
-            "ipopt.warm_start_bound_push": 1e-6,
-            "ipopt.warm_start_slack_bound_push": 1e-6,
-            "ipopt.warm_start_mult_bound_push": 1e-6,
+            "ipopt.warm_start_bound_push": 1e-3,
+            "ipopt.warm_start_slack_bound_push": 1e-3,
+            "ipopt.warm_start_mult_bound_push": 1e-3,
             "ipopt.mu_init": 1e-3,
         })
     return opts
 
 
+def sqp_options(max_iter: int, tol: float) -> dict:
+    """``sqpmethod`` + ``qrqp`` options (exact Hessian, silent, never raises)."""
+    return {
+        "qpsol": "qrqp",
+        "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
+        "print_header": False,
+        "print_iteration": False,
+        "print_status": False,
+        "print_time": False,
+        "max_iter": max_iter,
+        "tol_pr": tol,
+        "tol_du": tol,
+        "error_on_fail": False,
+    }
+
+
 @functools.lru_cache(maxsize=None)
 def build_problem(
+    method: str = "ipopt",
     shooting: str = "multiple",
     hessian: str = "exact",
     max_iter: int = 100,
@@ -163,16 +193,22 @@ def build_problem(
     """Build (once per option set, cached per process) the parametric MPC solver.
 
     Args:
+        method: ``"ipopt"`` or ``"sqp"`` (see module docstring).
         shooting: ``"multiple"`` or ``"single"`` (see module docstring).
-        hessian: IPOPT ``hessian_approximation``: ``"exact"`` or ``"limited-memory"``.
+        hessian: IPOPT ``hessian_approximation``: ``"exact"`` or ``"limited-memory"``
+            (limited-memory needs >100 iterations on this NLP: measured, not recommended).
         max_iter: IPOPT iteration limit.
         tol: IPOPT convergence tolerance.
         warm_start: set IPOPT's warm-start options (use the given multipliers).
         jit: compile the NLP functions to C with the system compiler (faster evaluation,
             ~1-2 s build); off by default.
     """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if shooting not in SHOOTINGS:
         raise ValueError(f"shooting must be one of {SHOOTINGS}, got {shooting!r}")
+    if hessian not in ("exact", "limited-memory"):
+        raise ValueError(f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
     p = ca.SX.sym("p", N_P)
     x0 = p[:4]
     U = ca.SX.sym("U", 2, N)
@@ -197,10 +233,13 @@ def build_problem(
         lbx, ubx = lb_u, ub_u
         lbg, ubg = np.full(N, V_MIN), np.full(N, V_MAX)
     J = _cost_terms(X, U, p)
-    opts = ipopt_options(max_iter, tol, hessian, warm_start)
+    if method == "ipopt":
+        opts = ipopt_options(max_iter, tol, hessian, warm_start)
+    else:
+        opts = sqp_options(max_iter, tol)
     if jit:
         opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}})
-    solver = ca.nlpsol("mpc", "ipopt", {"x": z, "p": p, "f": J, "g": g}, opts)
+    solver = ca.nlpsol("mpc", method if method == "ipopt" else "sqpmethod", {"x": z, "p": p, "f": J, "g": g}, opts)
     states_fn = ca.Function("mpc_states", [z, p], [X])
-    return MPCProblem(solver, shooting, int(z.numel()), int(g.numel()), lbx, ubx,
+    return MPCProblem(solver, method, shooting, int(z.numel()), int(g.numel()), lbx, ubx,
                       np.asarray(lbg, float), np.asarray(ubg, float), states_fn)

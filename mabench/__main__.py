@@ -1,0 +1,5 @@
+import sys
+
+from mabench.cli import main
+
+sys.exit(main())

@@ -1,0 +1,18 @@
+"""Pure MPC agent (paper Section III-A): model, problem, controller, collision logic, agent.
+
+- ``model``: kinematic bicycle ``f_d`` (CasADi and NumPy), SPEC constants.
+- ``problem``: the NLP of eq. (6), built once as a parametric solver.
+- ``controller``: ``MPCController`` (reference sampling, warm start, fallback).
+- ``collision``: ``CollisionAvoidance`` (TTC-triggered speed ramp with memory).
+- ``agent``: ``MPCAgent`` and the entry-point factory ``make_mpc``.
+"""
+from .agent import MPCAgent, make_mpc
+from .collision import CollisionAvoidance
+from .controller import MPCController, project_on_path, sample_reference
+from .model import f_d, f_d_numpy, rollout
+from .problem import MPCProblem, build_problem
+
+__all__ = [
+    "MPCAgent", "make_mpc", "CollisionAvoidance", "MPCController", "MPCProblem",
+    "build_problem", "f_d", "f_d_numpy", "rollout", "project_on_path", "sample_reference",
+]

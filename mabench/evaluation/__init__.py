@@ -1,0 +1,1 @@
+"""Evaluation: the episode runner, statistics and leaderboards."""

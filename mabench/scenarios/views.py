@@ -1,0 +1,129 @@
+"""Views of a scenario for training code.
+
+- :class:`EgoEnv`: a single-agent ``gymnasium.Env`` of the ego (passes
+  ``gymnasium.utils.env_checker.check_env``); other agents, if any, are driven by a
+  ``traffic_agent`` (an agent object, default: brake and hold the lane's heading).
+- :func:`vector_env`: the ParallelEnv as SuperSuit's ``pettingzoo_env_to_vec_env_v1`` vector
+  env (one slot per agent, parameter sharing). With several agents, finished agents get zero
+  observations until the episode ends (:class:`PadFinished`).
+- :func:`features_only`: a ParallelEnv whose observation is only the 86-dim ``features``
+  (what the PPO policies read).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+
+class EgoEnv(gym.Env):
+    """Single-agent gymnasium view of the ego of a mabench scenario.
+
+    :param scenario: a scenario id or a ParallelEnv made by ``mabench.make``
+    :param traffic_agent: drives the other agents (``controlled_vehicles > 1``)
+    :param options: passed to ``mabench.make``
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, scenario: Any = "intersection-hard", traffic_agent: Any = None, render_mode: str | None = None, **options: Any):
+        import mabench
+
+        self.par_env = mabench.make(scenario, render_mode=render_mode, **options) if isinstance(scenario, str) else scenario
+        self.render_mode = self.par_env.render_mode
+        self.observation_space = self.par_env.observation_space("ego")
+        self.action_space = self.par_env.action_space("ego")
+        self.traffic_agent = traffic_agent
+        self._obs: dict = {}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._obs, infos = self.par_env.reset(seed=seed, options=options)
+        if self.traffic_agent is not None:
+            for agent in self.par_env.agents[1:]:
+                self.traffic_agent.reset(agent, seed)
+        return self._obs["ego"], infos["ego"]
+
+    def _traffic_action(self, agent: str) -> np.ndarray:
+        if self.traffic_agent is None:
+            return np.array([-2.0 * self._obs[agent]["state"][3], 0.0]).clip(-5, 5)
+        return self.traffic_agent.act(self._obs[agent])
+
+    def step(self, action):
+        actions = {a: self._traffic_action(a) for a in self.par_env.agents if a != "ego"}
+        actions["ego"] = action
+        obs, rewards, terms, truncs, infos = self.par_env.step(actions)
+        self._obs = obs
+        terminated, truncated = terms["ego"], truncs["ego"]
+        # The episode of a single-agent view ends with the ego; the others keep the world busy.
+        return obs["ego"], float(rewards["ego"]), bool(terminated), bool(truncated), infos["ego"]
+
+    def render(self):
+        return self.par_env.render()
+
+    def close(self):
+        self.par_env.close()
+
+
+class FeaturesOnly(BaseParallelWrapper):
+    """ParallelEnv wrapper exposing only ``features`` (86,) as each agent's observation."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self._spaces = {a: env.observation_space(a)["features"] for a in env.possible_agents}
+
+    def observation_space(self, agent):
+        return self._spaces[agent]
+
+    def reset(self, seed=None, options=None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        return {a: o["features"] for a, o in obs.items()}, infos
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = self.env.step(actions)
+        return {a: o["features"] for a, o in obs.items()}, rewards, terms, truncs, infos
+
+
+def features_only(env) -> FeaturesOnly:
+    return FeaturesOnly(env)
+
+
+class PadFinished(BaseParallelWrapper):
+    """Keep every agent in the step dicts until the episode ends (for vector envs).
+
+    A finished agent gets a zero observation, reward 0 and ``terminated=True`` on each later
+    step (one-step terminal transitions that carry no signal); the episode ends for all when
+    the scenario has no live agent left. SuperSuit's ``black_death_v3`` does the same for Box
+    observations only, and in 3.11 never ends an episode whose agents terminate without also
+    truncating.
+    """
+
+    def reset(self, seed=None, options=None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        self.agents = list(self.env.possible_agents)
+        return obs, infos
+
+    def _zeros(self, agent):
+        space = self.observation_space(agent)
+        if isinstance(space, gym.spaces.Dict):
+            return {k: np.zeros(s.shape, s.dtype) for k, s in space.spaces.items()}
+        return np.zeros(space.shape, space.dtype)
+
+    def step(self, actions):
+        live = {a: actions[a] for a in self.env.agents}
+        obs, rewards, terms, truncs, infos = self.env.step(live)
+        for agent in self.agents:
+            if agent not in obs:
+                obs[agent], rewards[agent], terms[agent], truncs[agent], infos[agent] = self._zeros(agent), 0.0, True, False, {}
+        if not self.env.agents:
+            self.agents = []
+        return obs, rewards, terms, truncs, infos
+
+
+def vector_env(env):
+    """SuperSuit ``pettingzoo_env_to_vec_env_v1`` of a ParallelEnv: one slot per agent."""
+    import supersuit as ss
+
+    return ss.pettingzoo_env_to_vec_env_v1(PadFinished(env) if len(env.possible_agents) > 1 else env)

@@ -1,0 +1,69 @@
+"""Conformance checks for scenario and agent authors (mabench runs the same on its own).
+
+>>> from mabench.testing import check_scenario, check_agent
+>>> check_scenario("my-scenario-easy")            # PettingZoo API, seeding, observation contract
+>>> check_agent("my_agent", "intersection-easy")  # protocol, action shape/bounds, determinism
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def check_observation(env, agent: str, observation: dict[str, np.ndarray]) -> None:
+    """The observation of ``agent`` has the documented fields, shapes and ranges."""
+    space = env.observation_space(agent)
+    assert set(observation) == set(space.spaces), f"observation keys {sorted(observation)} != {sorted(space.spaces)}"
+    for key, sub in space.spaces.items():
+        value = observation[key]
+        assert value.shape == sub.shape, f"{key}: shape {value.shape}, expected {sub.shape}"
+        assert value.dtype == sub.dtype, f"{key}: dtype {value.dtype}, expected {sub.dtype}"
+        assert np.all(np.isfinite(value)), f"{key}: non-finite values"
+        assert sub.contains(value), f"{key}: values outside the declared bounds"
+    assert observation["neighbours"][:, 0].tolist() == sorted(observation["neighbours"][:, 0].tolist(), reverse=True), "present neighbours come first"
+    spacing = np.linalg.norm(np.diff(observation["route"][:, :2], axis=0), axis=1)
+    assert np.all(spacing <= 1.0 + 1e-6), "route waypoints are at most 1 m apart"
+
+
+def check_scenario(scenario_id: str, controlled_vehicles: int = 1, cycles: int = 40, **options: Any) -> None:
+    """PettingZoo ``parallel_api_test`` and ``parallel_seed_test``, plus the observation contract."""
+    from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+    import mabench
+
+    def make():
+        return mabench.make(scenario_id, controlled_vehicles=controlled_vehicles, **options)
+
+    parallel_api_test(make(), num_cycles=cycles)
+    parallel_seed_test(make, num_cycles=cycles)
+    env = make()
+    obs, _ = env.reset(seed=1)
+    for t in range(cycles):
+        for agent, o in obs.items():
+            check_observation(env, agent, o)
+        if not env.agents:
+            break
+        obs, *_ = env.step({a: np.zeros(2) for a in env.agents})
+
+
+def check_agent(name: str, scenario_id: str = "intersection-easy", episodes: int = 2, seed: int = 0, **options: Any) -> None:
+    """An agent follows the protocol, returns finite in-bound actions and is deterministic per seed."""
+    import mabench
+
+    env = mabench.make(scenario_id)
+    agent = mabench.make_agent(name, env.observation_space("ego"), env.action_space("ego"), **options)
+    runs = []
+    for _ in range(2):
+        actions = []
+        for ep in range(episodes):
+            obs, _ = env.reset(seed=seed + ep)
+            agent.reset("ego", seed + ep)
+            while env.agents:
+                action = np.asarray(agent.act(obs["ego"]), dtype=float)
+                assert action.shape == (2,), f"action shape {action.shape}, expected (2,)"
+                assert np.all(np.isfinite(action)), "non-finite action"
+                actions.append(action)
+                obs, *_ = env.step({"ego": action})
+        runs.append(np.array(actions))
+    assert runs[0].shape == runs[1].shape and np.allclose(runs[0], runs[1]), "same seeds must give the same actions"

@@ -1,0 +1,285 @@
+"""The MPC agent on synthetic observations, closed loop with the NumPy bicycle (no env)."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mabench.agents.mpc import MPCAgent, MPCController, build_problem, f_d, f_d_numpy, make_mpc
+from mabench.agents.mpc.controller import project_on_path, sample_reference
+from mabench.agents.mpc.model import A_MAX, DELTA_MAX, N
+
+K = 50  # route waypoints, 1 m apart (observation contract)
+
+
+def route_from(x: float, y: float, h: float, radius: float | None = None, k: int = K) -> np.ndarray:
+    """(k, 3) route from pose (x, y, h): straight, or a circular arc turning left if radius > 0."""
+    s = np.arange(k, dtype=float)
+    if radius is None:
+        return np.stack([x + s * np.cos(h), y + s * np.sin(h), np.full(k, h)], axis=1)
+    hh = h + s / radius
+    cx, cy = x - radius * np.sin(h), y + radius * np.cos(h)
+    return np.stack([cx + radius * np.sin(hh), cy - radius * np.cos(hh), hh], axis=1)
+
+
+def observation(state, route, neighbours=None) -> dict:
+    return {
+        "state": np.asarray(state, dtype=float),
+        "neighbours": np.zeros((9, 6)) if neighbours is None else neighbours,
+        "route": route,
+        "features": np.zeros(86),
+    }
+
+
+def simulate(state, action):
+    """highway-env's kinematic Vehicle: the action held for 3 substeps at 30 Hz."""
+    for _ in range(3):
+        state = f_d_numpy(state, action, 1.0 / 30.0)
+    return state
+
+
+def closed_loop(agent, state, track, steps=60, neighbours=None):
+    """Run ``steps`` steps on a track ("straight" along y = 0, or a circle of radius 30 m
+    centred (0, 30)); the route is re-generated from the car's projection, as the env does.
+    Returns lateral errors, actions, states."""
+    agent.reset("ego")
+    state = np.asarray(state, dtype=float)
+    errs, actions, states = [], [], [state]
+    for _ in range(steps):
+        if track == "straight":
+            route, err = route_from(state[0], 0.0, 0.0), state[1]
+        else:
+            r = 30.0
+            ang = np.arctan2(state[0], r - state[1])
+            route = route_from(r * np.sin(ang), r - r * np.cos(ang), ang, radius=r)
+            err = np.hypot(state[0], state[1] - r) - r
+        nb = neighbours(state) if callable(neighbours) else neighbours
+        a = agent.act(observation(state, route, nb))
+        errs.append(abs(err))
+        actions.append(a)
+        state = simulate(state, a)
+        states.append(state)
+    return np.array(errs), np.array(actions), np.array(states)
+
+
+@pytest.fixture(scope="module")
+def agent():
+    return MPCAgent()
+
+
+def test_model_numpy_matches_casadi():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        x = rng.uniform([-50, -50, -4, 0], [50, 50, 4, 30])
+        u = rng.uniform([-5, -1], [5, 1])
+        assert np.allclose(np.asarray(f_d(x, u)).ravel(), f_d_numpy(x, u), atol=1e-12)
+    # highway-env's kinematic step: beta = atan(0.5 tan delta), h' = v sin(beta) / 2.5
+    x, u = np.array([0.0, 0.0, 0.3, 10.0]), np.array([1.0, 0.2])
+    beta = np.arctan(0.5 * np.tan(0.2))
+    expect = [10 * np.cos(0.3 + beta) * 0.1, 10 * np.sin(0.3 + beta) * 0.1, 0.3 + 10 * np.sin(beta) / 2.5 * 0.1, 10.1]
+    assert np.allclose(f_d_numpy(x, u), expect)
+
+
+def test_reference_sampling():
+    route = route_from(0.0, 0.0, 0.0)
+    assert project_on_path(route, np.array([10.3, 1.0])) == pytest.approx(10.3)
+    ref = sample_reference(route, np.array([2.0, 0.5]), np.full(N + 1, 10.0))
+    assert ref.shape == (N + 1, 4)
+    assert np.allclose(ref[:, 0], 2.0 + np.arange(N + 1))  # 1 m apart at 10 m/s
+    assert np.allclose(ref[:, 1:3], 0.0)
+    stop = sample_reference(route, np.array([2.0, 0.5]), np.zeros(N + 1))
+    assert np.allclose(stop[:, 0], 2.0)  # zero speed: the points collapse at the car
+    # beyond the route's end the route is extended straight
+    far = sample_reference(route[:5], np.array([0.0, 0.0]), np.full(N + 1, 10.0))
+    assert np.allclose(far[:, 0], np.arange(N + 1)) and np.allclose(far[:, 1], 0.0)
+
+
+@pytest.mark.parametrize("track", ["straight", "curved"])
+def test_tracks_route_closed_loop(agent, track):
+    start = [0.0, 0.4, 0.05, 8.0] if track == "straight" else [0.0, 0.3, 0.0, 8.0]
+    errs, actions, states = closed_loop(agent, start, track)
+    assert errs[20:].max() < 0.3, errs
+    assert errs.max() < 0.6
+    assert abs(states[-1, 3] - 10.0) < 0.3  # reaches the nominal speed
+    assert agent.solver_failures == 0
+
+
+def test_respects_input_bounds(agent):
+    # far off the route, misaligned, slow: the unconstrained optimum would be large inputs
+    errs, actions, states = closed_loop(agent, [0.0, 4.0, -1.2, 1.0], "straight", steps=40)
+    assert np.all(np.abs(actions[:, 0]) <= A_MAX + 1e-9)
+    assert np.all(np.abs(actions[:, 1]) <= DELTA_MAX + 1e-9)
+    assert actions.dtype == np.float64 and actions.shape[1] == 2
+    assert np.all(states[:, 3] >= -1e-6)  # the speed bound holds through the plant
+    assert errs[-1] < 0.5
+
+
+def test_heading_error_wraps_across_pi(agent):
+    # route pointing -x (heading +pi - 0.01), car heading -pi + 0.01: the same direction.
+    # Unwrapped, the heading error is ~2 pi and the plan twists away from the route.
+    agent.reset("ego")
+    state = np.array([0.0, 0.0, -np.pi + 0.01, 8.0])
+    h_route = np.pi - 0.01
+    headings = []
+    for _ in range(30):
+        route = route_from(state[0], state[1], h_route)
+        a = agent.act(observation(state, route))
+        assert abs(a[1]) < 0.1  # no full-lock spin
+        plan = agent.last_plan
+        assert np.abs(np.angle(np.exp(1j * (plan[:, 2] - h_route)))).max() < 0.05
+        d = plan[:, :2] - route[0, :2]
+        lateral = -d[:, 0] * np.sin(h_route) + d[:, 1] * np.cos(h_route)
+        assert np.abs(lateral).max() < 0.1  # the plan stays on the route
+        state = simulate(state, a)
+        headings.append(state[2])
+    assert np.ptp(np.unwrap(headings)) < 0.1
+    assert abs(np.angle(np.exp(1j * (state[2] - h_route)))) < 0.05
+
+
+def test_route_heading_crossing_pi_is_followed(agent):
+    # a left turn whose heading column goes through +pi (and is given wrapped to (-pi, pi])
+    agent.reset("ego")
+    r = 30.0
+    state = np.array([0.0, 0.0, np.pi - 0.5, 8.0])
+    errs = []
+    for _ in range(40):
+        cx, cy = -r * np.sin(np.pi - 0.5), r * np.cos(np.pi - 0.5)  # circle centre (fixed)
+        ang = np.arctan2(state[1] - cy, state[0] - cx)  # polar angle of the car
+        h = ang + np.pi / 2
+        route = route_from(cx + r * np.cos(ang), cy + r * np.sin(ang), h, radius=r)
+        route[:, 2] = np.angle(np.exp(1j * route[:, 2]))  # wrapped, as an env would give it
+        a = agent.act(observation(state, route))
+        state = simulate(state, a)
+        errs.append(abs(np.hypot(state[0] - cx, state[1] - cy) - r))
+    assert max(errs) < 0.3
+    assert agent.solver_failures == 0
+
+
+def test_warm_start_changes_only_the_time():
+    warm, cold = MPCAgent(warm_start=True), MPCAgent(warm_start=False)
+    errs, actions, states = closed_loop(warm, [0.0, 0.3, 0.0, 8.0], "curved", steps=40)
+    cold.reset("ego")
+    r = 30.0
+    for state, a in zip(states[:-1], actions):
+        ang = np.arctan2(state[0], r - state[1])
+        route = route_from(r * np.sin(ang), r - r * np.cos(ang), ang, radius=r)
+        assert np.allclose(cold.act(observation(state, route)), a, atol=1e-4)
+
+
+def test_sqp_method_finds_the_same_optimum():
+    ipopt, sqp = MPCAgent(), MPCAgent(method="sqp")
+    _, actions, states = closed_loop(ipopt, [0.0, 0.3, 0.0, 8.0], "curved", steps=30)
+    _, actions_sqp, _ = closed_loop(sqp, [0.0, 0.3, 0.0, 8.0], "curved", steps=30)
+    assert np.allclose(actions, actions_sqp, atol=1e-4)
+
+
+class _FailingSolver:
+    """Stands in for the CasADi solver: returns garbage and a failed status."""
+
+    def __init__(self, real, raise_error=False):
+        self.real, self.raise_error = real, raise_error
+
+    def __call__(self, **kwargs):
+        if self.raise_error:
+            raise RuntimeError("simulated solver crash")
+        out = self.real(**kwargs)
+        return out
+
+    def stats(self):
+        return {"success": False, "return_status": "Maximum_Iterations_Exceeded"}
+
+
+@pytest.mark.parametrize("raise_error", [False, True])
+def test_solver_failure_falls_back_without_raising(raise_error):
+    agent = MPCAgent()
+    agent.reset("ego")
+    state = np.array([0.0, 0.2, 0.0, 8.0])
+    obs = observation(state, route_from(0.0, 0.0, 0.0))
+    real = agent.controller.problem
+    failing = dataclasses.replace(real, solver=_FailingSolver(real.solver, raise_error))
+
+    # no previous plan: brake, wheels straight
+    agent.controller.problem = failing
+    a = agent.act(obs)
+    assert np.allclose(a, [-A_MAX, 0.0]) and agent.solver_failures == 1
+
+    # with a plan: the plan's next input
+    agent.reset("ego")
+    agent.controller.problem = real
+    agent.act(obs)
+    planned_next = agent.controller._plan_u[0].copy()
+    agent.controller.problem = failing
+    a = agent.act(observation(simulate(state, np.zeros(2)), obs["route"]))
+    assert np.allclose(a, planned_next)
+    assert agent.solver_failures == 2
+    # and the next success recovers with a cold start
+    agent.controller.problem = real
+    agent.act(obs)
+    assert agent.solver_failures == 2 and agent.controller.last_status == "Solve_Succeeded"
+
+
+def test_max_iter_zero_counts_as_failure():
+    agent = MPCAgent(max_iter=0)
+    agent.reset("ego")
+    a = agent.act(observation([0.0, 0.0, 0.0, 0.0], route_from(0.0, 0.0, 0.0)))
+    assert agent.solver_failures == 1
+    assert np.allclose(a, [0.0, 0.0])  # braking at standstill never commands reversing
+
+
+def test_conflict_slows_the_ego_and_lowers_only():
+    # A car from the right reaches x = 20 when the ego does (10 m/s, both).
+    def crossing(state):
+        nb = np.zeros((9, 6))
+        t = crossing.t
+        nb[0] = [1.0, 20.0, -20.0 + 10.0 * t, 0.0, 10.0, np.pi / 2]
+        crossing.t += 0.1
+        return nb
+
+    crossing.t = 0.0
+    agent = MPCAgent()
+    _, actions, states = closed_loop(agent, [0.0, 0.0, 0.0, 10.0], "straight", steps=15, neighbours=crossing)
+    assert agent.collision.active
+    assert actions[0, 0] < -1.0  # brakes at the first detection
+    assert states[:, 0].max() < 20.0 - 2.5  # stops before the crossing
+
+    crossing.t = 0.0
+    plain = MPCAgent(collision_avoidance=False)
+    _, _, states_plain = closed_loop(plain, [0.0, 0.0, 0.0, 10.0], "straight", steps=25, neighbours=crossing)
+    assert states_plain[-1, 0] > 20.0  # would have driven through
+
+    # act_with_speed: the caller's lower speed is tracked, the logic never raises it
+    agent.reset("ego")
+    obs = observation([0.0, 0.0, 0.0, 5.0], route_from(0.0, 0.0, 0.0))
+    agent.act_with_speed(obs, 4.0)
+    assert np.allclose(agent.last_v_ref, 4.0)
+
+
+def test_conflict_memory_lasts_ten_steps_and_reset_clears_it():
+    agent = MPCAgent()
+    agent.reset("ego")
+    nb = np.zeros((9, 6))
+    nb[0] = [1.0, 20.0, -20.0, 0.0, 10.0, np.pi / 2]
+    route = route_from(0.0, 0.0, 0.0)
+    agent.act(observation([0.0, 0.0, 0.0, 10.0], route, nb))
+    assert agent.collision.active and agent.collision.s_cross == pytest.approx(20.0, abs=1.0)
+    for _ in range(10):
+        agent.act(observation([0.0, 0.0, 0.0, 10.0], route))
+        assert agent.collision.active  # remembered
+    agent.act(observation([0.0, 0.0, 0.0, 10.0], route))
+    assert not agent.collision.active
+    agent.act(observation([0.0, 0.0, 0.0, 10.0], route, nb))
+    agent.reset("ego")
+    assert not agent.collision.active and agent.last_plan is None
+
+
+def test_factory_validates_options():
+    a = make_mpc(None, None, v_ref=8.0, collision_avoidance=False)
+    assert isinstance(a, MPCAgent) and a.v_ref == 8.0
+    with pytest.raises(TypeError, match="v_ref"):
+        make_mpc(None, None, vref=8.0)
+    with pytest.raises(ValueError):
+        make_mpc(None, None, method="newton")
+
+
+def test_problem_is_built_once():
+    assert build_problem() is build_problem()
+    assert MPCController().problem is MPCController().problem

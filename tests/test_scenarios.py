@@ -1,0 +1,252 @@
+"""Scenario suite: PettingZoo contract, outcomes, geometry, observation, bad input."""
+import numpy as np
+import pytest
+from highway_env.vehicle.objects import Obstacle
+
+import mabench
+from mabench import registry
+from mabench.agents.baselines import Idle, LaneFollow
+from mabench.errors import MabenchError, UnknownNameError
+from mabench.scenarios import observation as O
+from mabench.testing import check_scenario
+
+IDS = list(registry.scenario_specs())
+
+
+def test_builtin_scenarios_are_registered():
+    for sid in ["intersection-easy", "intersection-moderate", "intersection-hard", "merge-easy", "merge-moderate", "merge-hard"]:
+        assert sid in mabench.list_scenarios()
+        assert mabench.list_scenarios()[sid]
+
+
+@pytest.mark.parametrize("k", [1, 3])
+@pytest.mark.parametrize("sid", IDS)
+def test_pettingzoo_conformance(sid, k):
+    check_scenario(sid, controlled_vehicles=k, cycles=25)
+
+
+@pytest.mark.parametrize("sid", IDS)
+def test_densities_and_timing(sid):
+    env = mabench.make(sid)
+    c = env.config
+    assert (c.policy_frequency, c.simulation_frequency) == (10, 30)
+    expected = {
+        "intersection-easy": (130, 2, 0.1), "intersection-moderate": (130, 5, 0.3),
+        "intersection-hard": (130, 10, 0.6), "intersection-extreme": (130, 15, 0.9),
+        "merge-easy": (200, 1), "merge-moderate": (200, 2), "merge-hard": (200, 4),
+    }[sid]
+    if sid.startswith("intersection"):
+        assert (c.episode_steps, c.initial_vehicle_count, c.spawn_probability) == expected
+    else:
+        assert (c.episode_steps, c.highway_vehicles) == expected
+        env.reset(seed=3)
+        assert len(env.world.road.vehicles) == 1 + c.highway_vehicles
+
+
+def clear_traffic(env):
+    ego = env.vehicles["ego"]
+    env.world.road.vehicles = [v for v in env.world.road.vehicles if v in env.vehicles.values()]
+    env.config = type(env.config)(**{**env.config.__dict__, "spawn_probability": 0.0}) if hasattr(env.config, "spawn_probability") else env.config
+    return ego
+
+
+def run(env, agent, obs):
+    last = None
+    while env.agents:
+        obs, rewards, terms, truncs, infos = env.step({a: agent.act(obs[a]) for a in env.agents})
+        last = (rewards, terms, truncs, infos)
+    return last
+
+
+@pytest.mark.parametrize("sid", ["intersection-easy", "merge-easy"])
+def test_success_with_a_simple_controller(sid):
+    env = mabench.make(sid)
+    obs, _ = env.reset(seed=0)
+    clear_traffic(env)
+    rewards, terms, truncs, infos = run(env, LaneFollow(speed=14.0), obs)
+    assert infos["ego"]["outcome"] == "success"
+    assert terms["ego"] and not truncs["ego"]
+    assert rewards["ego"] == 20.0
+
+
+def test_forced_collision():
+    env = mabench.make("intersection-easy")
+    obs, _ = env.reset(seed=0)
+    ego = clear_traffic(env)
+    lane = ego.lane
+    s = lane.local_coordinates(ego.position)[0] + 15.0
+    env.world.road.objects.append(Obstacle(env.world.road, lane.position(s, 0), lane.heading_at(s)))
+    rewards, terms, truncs, infos = run(env, LaneFollow(speed=10.0), obs)
+    assert infos["ego"]["outcome"] == "collision" and terms["ego"]
+    assert rewards["ego"] == -50.0
+
+
+def test_forced_offroad():
+    env = mabench.make("merge-easy")
+    env.reset(seed=0)
+    clear_traffic(env)
+    infos = None
+    while env.agents:
+        _, rewards, terms, truncs, infos = env.step({"ego": np.array([0.0, -0.5])})  # hard left, off the ramp
+    assert infos["ego"]["outcome"] == "offroad" and terms["ego"]
+    assert rewards["ego"] == -10.0
+
+
+def test_timeout():
+    env = mabench.make("intersection-easy", episode_steps=20)
+    obs, _ = env.reset(seed=0)
+    clear_traffic(env)
+    rewards, terms, truncs, infos = run(env, Idle(), obs)
+    assert infos["ego"]["outcome"] == "timeout"
+    assert truncs["ego"] and not terms["ego"] and infos["ego"]["step"] == 20
+    assert -5 < rewards["ego"] < 5  # a timeout is not a terminal event: the step reward applies
+
+
+def test_one_agents_crash_leaves_the_others_running():
+    env = mabench.make("intersection-easy", controlled_vehicles=3)
+    obs, _ = env.reset(seed=0)
+    ego = clear_traffic(env)
+    lane = ego.lane
+    s = lane.local_coordinates(ego.position)[0] + 12.0
+    env.world.road.objects.append(Obstacle(env.world.road, lane.position(s, 0), lane.heading_at(s)))
+    driver, idle = LaneFollow(speed=10.0), Idle()
+    while "ego" in env.agents:
+        actions = {a: (driver if a == "ego" else idle).act(obs[a]) for a in env.agents}
+        obs, rewards, terms, truncs, infos = env.step(actions)
+    assert infos["ego"]["outcome"] == "collision"
+    assert env.agents == ["agent_1", "agent_2"]
+    assert "ego" not in env.agents and env.vehicles["ego"] in env.world.road.vehicles  # the wreck stays
+    obs, rewards, terms, truncs, infos = env.step({a: np.zeros(2) for a in env.agents})
+    assert set(obs) == {"agent_1", "agent_2"}
+
+
+def test_merge_ego_starts_on_the_ramp():
+    env = mabench.make("merge-hard")
+    obs, _ = env.reset(seed=0)
+    ego = env.vehicles["ego"]
+    assert ego.lane_index == ("j", "k", 0)
+    x, y, heading, speed = obs["ego"]["state"]
+    assert (x, y, speed) == pytest.approx((110.0, 14.5, 20.0))
+
+
+def test_intersection_route_turns_left_to_exit_o1():
+    env = mabench.make("intersection-hard")
+    env.reset(seed=0)
+    route = env.routes["ego"]
+    network = env.world.road.network
+    exit_lane = network.get_lane(("il1", "o1", 0))
+    goal = route.xy[np.searchsorted(route.s, route.goal_s)]
+    s, lat = exit_lane.local_coordinates(goal)
+    assert abs(lat) < 1e-6 and s == pytest.approx(25.0, abs=0.3)
+    end = exit_lane.position(exit_lane.length, 0)
+    assert np.min(np.linalg.norm(route.xy - end, axis=1)) < 0.3  # the route reaches the exit's end
+    assert np.linalg.norm(route.xy[0] - network.get_lane(("o0", "ir0", 0)).position(0, 0)) < 1e-6
+
+
+@pytest.mark.parametrize("sid", ["intersection-hard", "merge-hard"])
+def test_route_waypoints_on_centrelines_and_evenly_spaced(sid):
+    env = mabench.make(sid)
+    obs, _ = env.reset(seed=0)
+    network = env.world.road.network
+    for _ in range(30):
+        route = obs["ego"]["route"]
+        spacing = np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1)
+        assert np.allclose(spacing, 1.0, atol=0.01)
+        for x, y, h in route:
+            if sid.startswith("merge") and 230 <= x <= 310:
+                continue  # the documented ramp-to-lane blend along b->c
+            lat = min(abs(l.local_coordinates(np.array([x, y]))[1]) for l in network.lanes_list() if l.on_lane(np.array([x, y]), margin=0.5))
+            assert lat < 0.02
+        obs, *_ = env.step({"ego": LaneFollow(10).act(obs["ego"])})
+        if not env.agents:
+            break
+
+
+def test_observation_fields_and_ranges():
+    env = mabench.make("intersection-hard", controlled_vehicles=2)
+    obs, _ = env.reset(seed=4)
+    for _ in range(40):
+        for agent, o in obs.items():
+            assert o["features"].shape == (86,) and o["features"].dtype == np.float32
+            assert o["state"].shape == (4,) and o["neighbours"].shape == (9, 6) and o["route"].shape == (50, 3)
+            assert env.observation_space(agent).contains(o)
+            assert -np.pi <= o["state"][2] <= np.pi
+            assert set(np.unique(o["neighbours"][:, 0])) <= {0.0, 1.0}
+            present = o["neighbours"][:, 0] == 1
+            d = np.hypot(*(o["neighbours"][present, 1:3] - o["state"][:2]).T)
+            assert np.all(np.diff(d) >= 0) and np.all(d < 100)
+        obs, *_ = env.step({a: np.zeros(2) for a in env.agents})
+        if not env.agents:
+            break
+    assert env.observation_space("ego") is env.observation_space("ego")
+
+
+def test_features_layout_on_a_hand_built_state():
+    own = np.array([50.0, -20.0, 3.0, -4.0, np.pi / 2])
+    nb = np.zeros((9, 6))
+    nb[0] = [1, 10.0, 200.0, -20.0, 40.0, -np.pi / 4]
+    nb[1] = [1, -30.0, 5.0, 0.0, 2.0, 3 * np.pi]  # heading wraps to pi
+    f = O.features(own, nb, speed=5.0, progress=0.25, nearest=12.0, conflict=np.inf, time_remaining=0.5, v_max=15.0)
+    assert f.shape == (86,)
+    rows = f[:80].reshape(10, 8)
+    assert rows[0] == pytest.approx([1, 0.5, -0.2, 0.15, -0.2, 0.5, 1.0, 0.0], abs=1e-6)
+    assert rows[1] == pytest.approx([1, 0.1, 1.0, -1.0, 1.0, -0.25, -np.sqrt(0.5), np.sqrt(0.5)], abs=1e-6)
+    assert rows[2][[0, 1, 2, 3, 4]] == pytest.approx([1, -0.3, 0.05, 0.0, 0.1])
+    assert abs(rows[2][5]) == pytest.approx(1.0) and rows[2][7] == pytest.approx(-1.0, abs=1e-6)
+    assert np.all(rows[3:] == 0)
+    assert f[80:] == pytest.approx([5 / 15, 0.25, 12 / 30, 1.0, 2 / 9, 0.5])
+
+
+# --- bad input -----------------------------------------------------------------------------------
+def test_unknown_scenario_suggests_close_matches():
+    with pytest.raises(UnknownNameError, match="intersection-hard"):
+        mabench.make("intersection-hrad")
+
+
+@pytest.mark.parametrize("options, match", [
+    ({"controled_vehicles": 2}, "controlled_vehicles"),
+    ({"controlled_vehicles": -1}, r"in \[1, 8\], got -1"),
+    ({"controlled_vehicles": 2.5}, "expects an integer"),
+    ({"spawn_probability": 1.5}, r"in \[0.0, 1.0\], got 1.5"),
+    ({"initial_vehicle_count": -3}, "got -3"),
+    ({"simulation_frequency": 25}, "multiple of policy_frequency"),
+    ({"render_mode": "human"}, "render_mode"),
+])
+def test_bad_options(options, match):
+    with pytest.raises(MabenchError, match=match):
+        mabench.make("intersection-easy", **options)
+
+
+@pytest.mark.parametrize("action, match", [
+    (np.zeros(3), r"expected shape \(2,\).*got shape \(3,\)"),
+    (np.array([np.nan, 0.0]), "finite"),
+    (np.array([np.inf, 0.0]), "finite"),
+    ("fast", "expected 2 numbers"),
+])
+def test_bad_actions(action, match):
+    env = mabench.make("merge-easy")
+    env.reset(seed=0)
+    with pytest.raises(MabenchError, match=match):
+        env.step({"ego": action})
+    with pytest.raises(UnknownNameError, match="ego"):
+        env.step({"eg0": np.zeros(2)})
+
+
+def test_out_of_bound_actions_are_clipped():
+    a, b = mabench.make("merge-easy"), mabench.make("merge-easy")
+    a.reset(seed=0), b.reset(seed=0)
+    oa, *_ = a.step({"ego": np.array([50.0, -9.0])})
+    ob, *_ = b.step({"ego": np.array([5.0, -np.pi / 3])})
+    assert np.array_equal(oa["ego"]["state"], ob["ego"]["state"])
+
+
+def test_render_rgb_array():
+    env = mabench.make("intersection-hard", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    # the ego (red) and its route (gold) are drawn
+    red = (frame[..., 0] > 200) & (frame[..., 1] < 60) & (frame[..., 2] < 60)
+    gold = (frame[..., 0] > 240) & (frame[..., 1] > 200) & (frame[..., 2] < 30)
+    assert red.sum() > 20 and gold.sum() > 50
+    assert mabench.make("merge-easy").render() is None

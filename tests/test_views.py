@@ -1,0 +1,35 @@
+"""Training views: single-agent gymnasium env and SuperSuit vector env."""
+import warnings
+
+import numpy as np
+from gymnasium.utils.env_checker import check_env
+
+import mabench
+from mabench.scenarios.views import EgoEnv, features_only, vector_env
+
+
+def test_ego_view_passes_gymnasium_check_env():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(EgoEnv("intersection-moderate"), skip_render_check=True)
+        check_env(EgoEnv("merge-easy", controlled_vehicles=2), skip_render_check=True)
+
+
+def test_supersuit_vector_env_single_agent_dict():
+    v = vector_env(mabench.make("intersection-easy"))
+    obs, _ = v.reset(seed=0)
+    assert obs["features"].shape == (1, 86) and obs["route"].shape == (1, 50, 3)
+    obs, rewards, terms, truncs, infos = v.step(np.zeros((1, 2)))
+    assert rewards.shape == (1,)
+
+
+def test_supersuit_vector_env_parameter_sharing_resets_after_all_agents_finish():
+    v = vector_env(features_only(mabench.make("intersection-easy", controlled_vehicles=3, episode_steps=15)))
+    obs, _ = v.reset(seed=0)
+    assert obs.shape == (3, 86)
+    ends = 0
+    for _ in range(40):
+        obs, rewards, terms, truncs, infos = v.step(np.zeros((3, 2)))
+        assert obs.shape == (3, 86)
+        ends += bool((terms | truncs).all())
+    assert ends >= 2  # episodes of <= 15 steps end and the vector env resets itself
