@@ -76,10 +76,12 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--out", default="episode.gif")
     v.add_argument("--fps", type=_positive_int, default=10)
 
+    import importlib
+
     for name, help_text in (("train", "train a PPO or MPC-RL policy"), ("leaderboard", "run a leaderboard suite"), ("plot", "plot training curves")):
         try:
-            module = __import__(f"mabench.{name}_cli", fromlist=["add_parser"])
-        except ImportError:
+            module = importlib.import_module(f"mabench.{name}_cli")
+        except ModuleNotFoundError:
             continue
         module.add_parser(sub, help_text)
     return p

@@ -12,7 +12,9 @@ Subclass :class:`Scenario` and set:
 - ``family`` (the entry-point name), ``description`` (one line), ``densities``
   (``{"easy": {option: value, ...}, ...}`` or ``{"default": {}}``), ``Config`` (a
   :class:`~mabench.scenarios.config.ScenarioConfig` subclass with your parameters) and
-  ``world_class`` (a highway-env ``AbstractEnv`` subclass whose ``_make_road`` you reuse);
+  ``world_class`` (a highway-env ``AbstractEnv`` subclass whose ``_make_road`` you reuse),
+  optionally ``fast_world_class`` (the same with :class:`~mabench.scenarios.fast.FastWorld`
+  mixed in, used when ``config.fast``);
 - ``_populate()``: build the road and traffic on ``self.world`` and return one
   ``(vehicle, route)`` pair per agent, the ego first;
 - ``_has_succeeded(agent, vehicle)``: the task-specific success test;
@@ -97,6 +99,7 @@ class Scenario(ParallelEnv):
     densities: ClassVar[dict[str, dict[str, Any]]] = {"default": {}}
     Config: ClassVar[type[ScenarioConfig]] = ScenarioConfig
     world_class: ClassVar[type[AbstractEnv]]
+    fast_world_class: ClassVar[type[AbstractEnv] | None] = None  # used when config.fast
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "is_parallelizable": True, "name": "mabench"}
 
     def __init__(self, density: str = "default", render_mode: str | None = None, **options: Any):
@@ -159,7 +162,8 @@ class Scenario(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None or self._np_random is None:
             self._np_random, _ = seeding.np_random(seed)
-        self.world = self.world_class(self._world_config(), self._np_random)
+        world_class = self.fast_world_class if self.config.fast and self.fast_world_class else self.world_class
+        self.world = world_class(self._world_config(), self._np_random)
         pairs = self._populate()
         if len(pairs) != len(self.possible_agents):
             raise RuntimeError(f"{type(self).__name__}._populate returned {len(pairs)} agents, expected {len(self.possible_agents)}")

@@ -29,6 +29,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from mabench.scenarios.base import Scenario, World
 from mabench.scenarios.config import ScenarioConfig, param
+from mabench.scenarios.fast import FastIDMMixin, FastWorld
 from mabench.scenarios.route import Route, lane_points
 
 EXIT_DISTANCE = 25.0  #: [m] along the exit lane that counts as arrived (highway-env's value)
@@ -47,8 +48,16 @@ class IntersectionIDM(IDMVehicle):
     COMFORT_ACC_MIN = -3.0  # [m/s^2]
 
 
+class FastIntersectionIDM(FastIDMMixin, IntersectionIDM):
+    """:class:`IntersectionIDM` with mabench's fast IDM (``fast=True``)."""
+
+
 class IntersectionWorld(World, IntersectionEnv):
     """highway-env's intersection, used for its road and traffic only."""
+
+
+class FastIntersectionWorld(FastWorld, IntersectionWorld):
+    """:class:`IntersectionWorld` on mabench's fast road classes (``fast=True``)."""
 
 
 @dataclass(frozen=True)
@@ -85,12 +94,13 @@ class IntersectionScenario(Scenario):
     }
     Config = IntersectionConfig
     world_class = IntersectionWorld
+    fast_world_class = FastIntersectionWorld
     EGO_DESTINATION = 1  # exit o1: a left turn from o0
 
     def _world_config(self) -> dict:
         return {
             **super()._world_config(),
-            "other_vehicles_type": f"{__name__}.IntersectionIDM",
+            "other_vehicles_type": f"{__name__}.{'FastIntersectionIDM' if self.config.fast else 'IntersectionIDM'}",
             "initial_vehicle_count": self.config.initial_vehicle_count,
             "spawn_probability": self.config.spawn_probability,
             "controlled_vehicles": 1,

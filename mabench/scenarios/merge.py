@@ -29,6 +29,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from mabench.scenarios.base import Scenario, World
 from mabench.scenarios.config import ScenarioConfig, param
+from mabench.scenarios.fast import FastIDMVehicle, FastWorld
 from mabench.scenarios.route import Route, lane_points
 
 EGO_START = 110.0  #: [m] along the ramp lane j->k
@@ -44,6 +45,10 @@ ROUTE_EXTENSION = 60.0  #: [m]
 
 class MergeWorld(World, MergeEnv):
     """highway-env's merge road, used for its road only."""
+
+
+class FastMergeWorld(FastWorld, MergeWorld):
+    """:class:`MergeWorld` on mabench's fast road classes (``fast=True``)."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +94,7 @@ class MergeScenario(Scenario):
     densities = {"easy": {"highway_vehicles": 1}, "moderate": {"highway_vehicles": 2}, "hard": {"highway_vehicles": 4}}
     Config = MergeConfig
     world_class = MergeWorld
+    fast_world_class = FastMergeWorld
 
     def _populate(self):
         w = self.world
@@ -106,13 +112,14 @@ class MergeScenario(Scenario):
             road.vehicles.append(vehicle)
             pairs.append((vehicle, highway_route(network, lane_id)))
         lane = network.get_lane(("a", "b", 1))
+        traffic_class = FastIDMVehicle if self.config.fast else IDMVehicle
         for _ in range(self.config.highway_vehicles):
             for _attempt in range(20):
                 speed = float(rng.uniform(*TRAFFIC_SPEED))
                 x0 = MERGE_AREA_X - speed * float(rng.uniform(*ARRIVAL_WINDOW))
                 position = lane.position(x0, 0.0)
                 if all(np.linalg.norm(v.position - position) >= MIN_GAP for v in road.vehicles):
-                    road.vehicles.append(IDMVehicle(road, position, heading=lane.heading_at(x0), speed=speed))
+                    road.vehicles.append(traffic_class(road, position, heading=lane.heading_at(x0), speed=speed))
                     break
         return pairs
 

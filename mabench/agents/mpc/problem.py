@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .model import A_MAX, DELTA_MAX, N, TS, V_MAX, V_MIN, f_d
+from .model import A_MAX, DELTA_MAX, N, V_MAX, V_MIN, f_d, rollout
 
 __all__ = ["MPCProblem", "build_problem", "N_P", "pack_params", "SHOOTINGS", "METHODS"]
 
@@ -108,8 +108,6 @@ class MPCProblem:
         if self.shooting == "single":
             return np.asarray(us, dtype=float).reshape(-1).copy()
         if xs is None:
-            from .model import rollout
-
             xs = rollout(x0, us)
         return np.concatenate([np.asarray(us, dtype=float).reshape(-1), np.asarray(xs)[1:].reshape(-1)])
 

@@ -1,0 +1,171 @@
+"""Per-step time of the MPC agent against the paper-style anchor, in one run.
+
+Collects ~200 real ego observations by driving ``MPCAgent`` in ``intersection-hard`` (or, if
+``mabench.make`` is not available, a synthetic closed loop; the output says which), timing
+every ``act`` (collision check + reference + solve) as it drives. It then replays the same
+observation sequences through solver variants, and times the anchor -- the published
+technique of rebuilding the CasADi graph and IPOPT solver every step
+(``/work/shared/bench/paper_style_mpc.py:solve_rebuilt``) -- on the same states and
+references. Prints median / mean / p95 [ms] and the ratio anchor median / our median.
+
+    python benchmarks/bench_mpc.py [--anchor PATH] [--steps 200] [--anchor-steps 100]
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from mabench.agents.mpc import MPCAgent  # noqa: E402
+from mabench.agents.mpc.controller import sample_reference  # noqa: E402
+from mabench.agents.mpc.model import N, TS, f_d_numpy  # noqa: E402
+
+
+def load_anchor(path: pathlib.Path):
+    spec = importlib.util.spec_from_file_location("paper_style_mpc", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.solve_rebuilt
+
+
+def env_episodes(steps: int, seed: int):
+    """Drive MPCAgent in intersection-hard; returns (episodes of observations, act times, outcomes)."""
+    import mabench
+
+    if not hasattr(mabench, "make"):
+        raise ImportError("mabench.make is not available")
+    env = mabench.make("intersection-hard")
+    agent = MPCAgent()
+    episodes, times, outcomes = [], [], []
+    s = seed
+    while sum(map(len, episodes)) < steps:
+        obs, _ = env.reset(seed=s)
+        agent.reset("ego", seed=s)
+        episode = []
+        while env.agents and sum(map(len, episodes)) + len(episode) < steps:
+            o = obs["ego"]
+            t0 = time.perf_counter()
+            action = agent.act(o)
+            times.append(time.perf_counter() - t0)
+            episode.append({k: np.array(v, copy=True) for k, v in o.items()})
+            obs, _, _, _, _ = env.step({"ego": action})
+        episodes.append(episode)
+        outcomes.append(getattr(env, "outcomes", {}).get("ego", "running"))
+        s += 1
+    return episodes, np.array(times), outcomes, agent.solver_failures
+
+
+def synthetic_episodes(steps: int, seed: int):
+    """A closed loop on a straight-then-turning synthetic route with one crossing car."""
+    rng = np.random.default_rng(seed)
+    agent = MPCAgent()
+    agent.reset("ego")
+    state = np.array([0.0, 0.3, 0.0, 8.0])
+    episode, times = [], []
+    cross_x = 40.0
+    for t in range(steps):
+        s = np.arange(50.0)
+        route = np.stack([state[0] + s, np.zeros(50), np.zeros(50)], axis=1)
+        nb = np.zeros((9, 6))
+        nb[0] = [1.0, cross_x, -30.0 + 9.0 * (t % 60) * TS, 0.0, 9.0, np.pi / 2]
+        nb[1:4, 0] = 1.0
+        nb[1:4, 1:3] = rng.uniform(-60, 60, (3, 2))
+        o = {"state": state.copy(), "route": route, "neighbours": nb, "features": np.zeros(86)}
+        t0 = time.perf_counter()
+        a = agent.act(o)
+        times.append(time.perf_counter() - t0)
+        episode.append(o)
+        for _ in range(3):
+            state = f_d_numpy(state, a, TS / 3)
+        if t % 60 == 59:
+            cross_x = state[0] + 40.0
+    return [episode], np.array(times), ["synthetic"], agent.solver_failures
+
+
+def replay(episodes, **options):
+    """Time act() of a fresh MPCAgent(**options) over the recorded observation sequences."""
+    agent = MPCAgent(**options)
+    times = []
+    for episode in episodes:
+        agent.reset("ego")
+        for o in episode:
+            t0 = time.perf_counter()
+            agent.act(o)
+            times.append(time.perf_counter() - t0)
+    return np.array(times), agent.solver_failures
+
+
+def time_anchor(solve_rebuilt, episodes, n: int):
+    """Time the anchor on the same states, with our reference at the nominal 10 m/s."""
+    times = []
+    for episode in episodes:
+        u = np.zeros((2, N))
+        for o in episode:
+            if len(times) >= n:
+                return np.array(times)
+            ref = sample_reference(o["route"], o["state"], np.full(N + 1, 10.0), TS).T  # (4, N+1)
+            t0 = time.perf_counter()
+            u = solve_rebuilt(np.asarray(o["state"], dtype=float), ref, u)
+            times.append(time.perf_counter() - t0)
+            u = np.hstack([u[:, 1:], u[:, -1:]])
+    return np.array(times)
+
+
+def fmt(label: str, t: np.ndarray, extra: str = "") -> str:
+    ms = t * 1e3
+    return (f"{label:38s} median {np.median(ms):6.2f}  mean {np.mean(ms):6.2f}  "
+            f"p95 {np.percentile(ms, 95):6.2f}  max {ms.max():7.2f} ms  (n={len(ms)}){extra}")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--anchor", type=pathlib.Path, default=REPO / ".." / "shared" / "bench" / "paper_style_mpc.py",
+                        help="path to paper_style_mpc.py (defines solve_rebuilt)")
+    parser.add_argument("--steps", type=int, default=200, help="observations to collect")
+    parser.add_argument("--anchor-steps", type=int, default=100, help="anchor solves to time")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-variants", action="store_true", help="skip the solver-variant replays")
+    args = parser.parse_args(argv)
+
+    try:
+        episodes, live, outcomes, failures = env_episodes(args.steps, args.seed)
+        source = f"intersection-hard, {len(episodes)} episodes from seed {args.seed}, outcomes {outcomes}"
+    except Exception as exc:  # the env is developed in parallel: fall back, and say so
+        episodes, live, outcomes, failures = synthetic_episodes(args.steps, args.seed)
+        source = f"SYNTHETIC observations (mabench.make unavailable: {type(exc).__name__}: {exc})"
+    print(f"observations: {sum(map(len, episodes))} from {source}")
+    print(fmt("ours, live act() [ipopt, warm]", live, f"  failures {failures}"))
+
+    ours = live
+    if not args.no_variants:
+        for label, opts in [
+            ("replay [ipopt, warm] (default)", {}),
+            ("replay [ipopt, cold start]", {"warm_start": False}),
+            ("replay [ipopt, single shooting]", {"shooting": "single"}),
+            ("replay [sqp/qrqp, warm] (opt-in)", {"method": "sqp"}),
+            ("replay [ipopt, no collision logic]", {"collision_avoidance": False}),
+        ]:
+            t, f = replay(episodes, **opts)
+            print(fmt(label, t, f"  failures {f}"))
+            if not opts:
+                ours = np.concatenate([live, t])
+
+    if not args.anchor.exists():
+        print(f"anchor not found at {args.anchor}; pass --anchor")
+        return 1
+    anchor = time_anchor(load_anchor(args.anchor), episodes, args.anchor_steps)
+    print(fmt("anchor (rebuild solver every step)", anchor))
+    ratio = np.median(anchor) / np.median(ours)
+    print(f"ratio anchor median / our median (ipopt, warm, live + replay): {ratio:.1f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,129 @@
+"""Shipped policy checkpoints: weights in safetensors + JSON metadata, loaded without unpickling.
+
+A checkpoint is two files side by side::
+
+    <name>.safetensors   the actor's weights (float32): layer{i}.weight / layer{i}.bias
+    <name>.json          metadata: agent, scenario, steps, seed, hyper-parameters, spaces,
+                         package versions, git commit, sha256 of the weights file
+
+Loading checks the hash, the layer shapes and that the observation/action spaces match the
+ones the caller expects, and refuses anything else with a :class:`CheckpointError`.
+The actor is SB3's deterministic PPO actor: ``tanh`` hidden layers then a linear head giving
+the Gaussian mean, clipped to [-1, 1] (what ``model.predict(obs, deterministic=True)`` does).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mabench.errors import MabenchError
+
+FORMAT = "mabench.policy/1"
+CHECKPOINT_DIR = os.path.join(os.path.dirname(os.path.dirname(__file__)), "checkpoints")
+
+
+class CheckpointError(MabenchError):
+    """A missing, corrupt or mismatched checkpoint."""
+
+
+def sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def space_meta(space) -> dict[str, Any]:
+    """A JSON description of a Box space (shape, dtype, bounds)."""
+    return {"type": "Box", "shape": list(space.shape), "dtype": str(space.dtype),
+            "low": np.asarray(space.low).ravel().tolist(), "high": np.asarray(space.high).ravel().tolist()}
+
+
+@dataclass
+class MLPActor:
+    """A deterministic MLP actor in numpy: tanh hidden layers, linear output, clip to [-1, 1]."""
+
+    weights: list[tuple[np.ndarray, np.ndarray]]
+    meta: dict[str, Any]
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        h = np.asarray(x, dtype=np.float32)
+        for i, (w, b) in enumerate(self.weights):
+            h = h @ w.T + b
+            if i < len(self.weights) - 1:
+                h = np.tanh(h)
+        return np.clip(h, -1.0, 1.0)
+
+
+def export_actor(layers: list[tuple[np.ndarray, np.ndarray]], path: str, meta: dict[str, Any]) -> str:
+    """Write ``<path>.safetensors`` and ``<path>.json``; returns the JSON path. Atomic per file."""
+    from safetensors.numpy import save_file
+
+    from mabench.evaluation.runner import write_json_atomic
+
+    base = path[: -len(".json")] if path.endswith(".json") else path
+    tensors = {}
+    for i, (w, b) in enumerate(layers):
+        tensors[f"layer{i}.weight"] = np.ascontiguousarray(w, dtype=np.float32)
+        tensors[f"layer{i}.bias"] = np.ascontiguousarray(b, dtype=np.float32)
+    tmp = base + ".safetensors.tmp"
+    save_file(tensors, tmp)
+    os.replace(tmp, base + ".safetensors")
+    meta = {**meta, "format": FORMAT, "weights": os.path.basename(base) + ".safetensors",
+            "sha256": sha256(base + ".safetensors"), "layers": [[list(w.shape), list(b.shape)] for w, b in layers]}
+    write_json_atomic(base + ".json", meta)
+    return base + ".json"
+
+
+def load_actor(path: str, observation_space=None, action_space=None) -> MLPActor:
+    """Load and verify a checkpoint (``.json`` path or base name)."""
+    from safetensors import SafetensorError
+    from safetensors.numpy import load_file
+
+    base = path[: -len(".json")] if path.endswith(".json") else path[: -len(".safetensors")] if path.endswith(".safetensors") else path
+    meta_path, weights_path = base + ".json", base + ".safetensors"
+    for p in (meta_path, weights_path):
+        if not os.path.exists(p):
+            raise CheckpointError(f"checkpoint file {p!r} does not exist")
+    try:
+        with open(meta_path) as fh:
+            meta = json.load(fh)
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"checkpoint metadata {meta_path!r} is not valid JSON: {exc}") from None
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{meta_path!r}: expected format {FORMAT!r}, got {meta.get('format')!r}")
+    actual = sha256(weights_path)
+    if actual != meta.get("sha256"):
+        raise CheckpointError(f"{weights_path!r} is corrupt or was changed: sha256 {actual[:12]}..., the metadata expects {str(meta.get('sha256'))[:12]}...")
+    try:
+        tensors = load_file(weights_path)
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"{weights_path!r} cannot be read: {exc}") from None
+    layers = []
+    for i, (ws, bs) in enumerate(meta["layers"]):
+        w, b = tensors.get(f"layer{i}.weight"), tensors.get(f"layer{i}.bias")
+        if w is None or b is None or list(w.shape) != ws or list(b.shape) != bs:
+            raise CheckpointError(f"{weights_path!r}: layer {i} is missing or has the wrong shape")
+        layers.append((w, b))
+    for name, space in (("observation_space", observation_space), ("action_space", action_space)):
+        if space is None:
+            continue
+        expected, stored = space_meta(space), meta.get(name)
+        if stored is None or stored["shape"] != expected["shape"] or not np.allclose(stored["low"], expected["low"]) or not np.allclose(stored["high"], expected["high"]):
+            raise CheckpointError(
+                f"{meta_path!r} was trained with {name} shape {stored and stored['shape']} "
+                f"bounds [{stored and min(stored['low'])}, {stored and max(stored['high'])}], "
+                f"but this agent needs shape {expected['shape']} bounds [{min(expected['low'])}, {max(expected['high'])}]"
+            )
+    return MLPActor(layers, meta)
+
+
+def default_checkpoint(agent: str) -> str:
+    """Path (base name) of the shipped checkpoint of ``agent`` (``ppo`` or ``mpc_rl``)."""
+    return os.path.join(CHECKPOINT_DIR, f"{agent}_intersection-hard")

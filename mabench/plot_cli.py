@@ -1,0 +1,60 @@
+"""``mabench plot training RUN_DIR [RUN_DIR ...]``: loss curves side by side (paper Fig. 5)."""
+from __future__ import annotations
+
+import os
+
+
+PANELS = [
+    ("train/loss", "total loss"),
+    ("train/policy_gradient_loss", "policy loss"),
+    ("train/value_loss", "value loss"),
+    ("train/entropy_loss", "entropy loss"),
+    ("rollout/mean_return", "mean episode return"),
+    ("rollout/success_rate", "training success rate"),
+]
+
+
+def add_parser(sub, help_text: str) -> None:
+    p = sub.add_parser("plot", help=help_text)
+    p.add_argument("what", choices=["training"], help="what to plot")
+    p.add_argument("runs", nargs="+", help="run directories written by `mabench train`")
+    p.add_argument("--out", default="training.png", help="PNG path")
+    p.set_defaults(handler=cmd_plot)
+
+
+def plot_training(runs: list[str], out: str) -> str:
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mabench.training import read_progress
+
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
+    for run in runs:
+        data = read_progress(run)
+        label = os.path.basename(os.path.normpath(run))
+        try:
+            with open(os.path.join(run, "run.json")) as fh:
+                label = {"mpc_rl": "MPC-RL", "ppo": "Pure PPO"}.get(json.load(fh)["agent"], label)
+        except (OSError, KeyError, ValueError):
+            pass
+        x = data.get("time/total_timesteps")
+        for ax, (key, title) in zip(axes.ravel(), PANELS):
+            if key in data and x is not None:
+                ax.plot(x, data[key], label=label, lw=1.2)
+            ax.set_title(title)
+            ax.set_xlabel("environment steps")
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend()
+    tmp = out + ".tmp.png"
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, out)
+    return out
+
+
+def cmd_plot(args) -> int:
+    print(f"wrote {plot_training(args.runs, args.out)}")
+    return 0

@@ -1,0 +1,560 @@
+"""Fast simulation: drop-in subclasses of highway-env's road, network and IDM classes.
+
+Scenarios use these when ``config.fast`` is true (the default); ``fast=False`` runs the
+unmodified highway-env classes (the *reference mode*). highway-env stays an unmodified
+dependency: nothing here patches its classes, a fast world only gives *its own* road and
+network these classes (see :func:`make_fast`).
+
+Every override computes exactly what the method it replaces computes, with the same
+floating-point operations where a value is kept, so the traffic is the same, vehicle for
+vehicle, to the last bit (``tests/test_fast_equivalence.py`` checks it at 1e-9 against the
+reference mode). Where numpy vectorisation would change rounding, it is used only as a
+conservative *filter*: a pair, lane or vehicle is skipped only when an approximate value is
+farther than ``SLACK`` beyond the threshold that decides it, so the skipped work could not
+have changed anything; whatever is left runs the original highway-env code.
+
+============================================ ==================================================
+replaces (highway-env 1.12.1)                 why it was slow / what the override does
+============================================ ==================================================
+``RoadNetwork.get_closest_lane_index``        scans every lane on every vehicle update (20 lanes
+                                              at the intersection, 3 sub-steps per control
+                                              step): branch and bound on per-lane lower bounds
+``RegulatedRoad.enforce_road_rules`` /        predicts each vehicle once per pair, the
+``is_conflict_possible``                      kinematic ego by deep-copying it *and the whole
+                                              road*: one prediction per vehicle, numpy
+                                              kinematics, vectorised distance pre-check
+``Road.step`` (collisions)                    ``handle_collisions`` on every pair: pairs farther
+                                              than their bounding radii plus the distance moved
+                                              are skipped (``_is_colliding``'s own pre-check)
+``Road.neighbour_vehicles``                   lane coordinates of every vehicle, for every IDM
+                                              vehicle, every sub-step: vectorised lane filter
+``IDMVehicle.act`` / ``steering_control`` /   numpy scalar calls (``np.clip`` on one float
+``acceleration``                              costs microseconds): the same arithmetic on floats
+============================================ ==================================================
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from highway_env import utils
+from highway_env.road.lane import CircularLane, SineLane, StraightLane
+from highway_env.road.regulation import RegulatedRoad
+from highway_env.road.road import LaneIndex, Road, RoadNetwork
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
+from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Landmark
+
+
+#: [m] (or [m + rad]) margin by which an approximate value must clear a threshold before
+#: work is skipped. Far above the rounding error of the numpy filters (~1e-12 for the
+#: coordinates of these roads) and far below any distance that matters.
+SLACK = 1e-6
+
+
+# --- closest lane ---------------------------------------------------------------------------------
+CELL = 4.0  #: [m] side of the grid cells that cache each lane's distance lower bound
+
+
+class FastRoadNetwork(RoadNetwork):
+    """``RoadNetwork`` whose closest-lane search skips lanes that cannot be the closest."""
+
+    _lanes: tuple | None = None  # (indexes, lanes, boxes, margins, straight-lane headings)
+    _cells: dict | None = None  # (i, j) -> [(lower bound, k, lane heading or None), ...]
+    _filter: tuple | None = None  # on-lane filter arrays, see maybe_on_lanes
+
+    def add_lane(self, _from: str, _to: str, lane) -> None:
+        """As ``RoadNetwork.add_lane``; also forgets the cached lane tables."""
+        super().add_lane(_from, _to, lane)
+        self._lanes = self._cells = self._filter = None
+
+    def _lane_table(self) -> tuple:
+        if self._lanes is None:
+            indexes, lanes, boxes, margins, headings = [], [], [], [], []
+            for _from, to_dict in self.graph.items():
+                for _to, lane_list in to_dict.items():
+                    for _id, lane in enumerate(lane_list):
+                        box, margin = _centreline_box(lane)
+                        indexes.append((_from, _to, _id))
+                        lanes.append(lane)
+                        boxes.append(box)
+                        margins.append(margin)
+                        headings.append(float(lane.heading) if type(lane) is StraightLane else None)
+            self._lanes = (indexes, lanes, np.array(boxes, dtype=float).reshape(-1, 4), np.array(margins), headings)
+            self._cells = {}
+        return self._lanes
+
+    def _cell(self, i: int, j: int) -> list:
+        """Lanes sorted by a lower bound of their distance from any point of cell (i, j)."""
+        cell = self._cells.get((i, j))
+        if cell is None:
+            _, _, box, margin, headings = self._lanes
+            x0, y0 = i * CELL, j * CELL
+            gx = np.maximum(np.maximum(box[:, 0] - (x0 + CELL), x0 - box[:, 2]), 0.0)
+            gy = np.maximum(np.maximum(box[:, 1] - (y0 + CELL), y0 - box[:, 3]), 0.0)
+            lb = np.sqrt(gx * gx + gy * gy) - margin
+            order = np.argsort(lb, kind="stable").tolist()
+            lb = lb.tolist()
+            cell = self._cells[(i, j)] = [(lb[k], k, headings[k]) for k in order]
+        return cell
+
+    def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None) -> LaneIndex:
+        """Replaces ``RoadNetwork.get_closest_lane_index`` (a full scan of every lane).
+
+        Same result, proven: every lane has a lower bound on its ``distance_with_heading``
+        from any point of a ``CELL``-sized grid cell (the distance between the cell and a box
+        around the lane's centreline, minus a sine lane's amplitude; see
+        :func:`_centreline_box`), plus, for straight lanes, the heading term, which is exact.
+        Lanes are evaluated with the original method in increasing bound order, until the
+        bound exceeds the best exact distance found by more than ``SLACK``: no skipped lane
+        can reach the minimum. Among the evaluated lanes, the first in graph order with the
+        minimum distance wins, as ``np.argmin`` over the full scan does. A non-finite
+        position or distance falls back to the full scan.
+        """
+        indexes, lanes, _, _, _ = self._lane_table()
+        x, y = float(position[0]), float(position[1])
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return super().get_closest_lane_index(position, heading)
+        best, best_k = math.inf, -1
+        for lb, k, lane_heading in self._cell(math.floor(x / CELL), math.floor(y / CELL)):
+            if lb > best + SLACK:
+                break
+            if lane_heading is not None and heading is not None:
+                if lb + abs(utils.wrap_to_pi(heading - lane_heading)) > best + SLACK:
+                    continue
+            d = lanes[k].distance_with_heading(position, heading)
+            if d != d:  # NaN: np.argmin's NaN rule, leave it to the full scan
+                return super().get_closest_lane_index(position, heading)
+            if d < best or (d == best and k < best_k):
+                best, best_k = d, k
+        if best_k < 0:
+            return super().get_closest_lane_index(position, heading)
+        return indexes[best_k]
+
+    def maybe_on_lanes(self, pos: np.ndarray, margin: float) -> tuple[dict, np.ndarray]:
+        """For every lane and position, whether ``lane.on_lane(position, margin=margin)`` may
+        hold (``False`` only if it certainly fails; approximate lane coordinates must miss
+        the bounds by more than ``SLACK``). Returns ``{id(lane): row}`` and the
+        ``(lanes, positions)`` mask.
+
+        ``on_lane``: ``|lateral| <= width / 2 + margin`` and
+        ``-VEHICLE_LENGTH <= longitudinal < length + VEHICLE_LENGTH``; for a circular lane
+        ``|lateral| = | |position - centre| - radius |``; other lanes always may.
+        """
+        if self._filter is None:
+            _, lanes, _, _, _ = self._lane_table()
+            rows, kind, origin, u, w, half, lo, hi, radius = {}, [], [], [], [], [], [], [], []
+            for k, lane in enumerate(lanes):
+                rows[id(lane)] = k
+                if type(lane) is StraightLane:
+                    kind.append(0)
+                    origin.append(lane.start)
+                    u.append(lane.direction)
+                    w.append(lane.direction_lateral)
+                    lo.append(-lane.VEHICLE_LENGTH)
+                    hi.append(lane.length + lane.VEHICLE_LENGTH)
+                    radius.append(0.0)
+                    half.append(lane.width / 2)
+                elif type(lane) is CircularLane:
+                    kind.append(1)
+                    origin.append(lane.center)
+                    u.append((0.0, 0.0))
+                    w.append((0.0, 0.0))
+                    lo.append(-math.inf)
+                    hi.append(math.inf)
+                    radius.append(lane.radius)
+                    half.append(lane.width / 2)
+                else:
+                    kind.append(2)
+                    origin.append((0.0, 0.0))
+                    u.append((0.0, 0.0))
+                    w.append((0.0, 0.0))
+                    lo.append(-math.inf)
+                    hi.append(math.inf)
+                    radius.append(0.0)
+                    half.append(math.inf)
+            arrays = [np.array(a, dtype=float) for a in (kind, origin, u, w, half, lo, hi, radius)]
+            self._filter = (rows, *arrays)
+        rows, kind, origin, u, w, half, lo, hi, radius = self._filter
+        d = pos[None, :, :] - origin[:, None, :]  # (L, M, 2)
+        d0, d1 = d[..., 0], d[..., 1]
+        lon = d0 * u[:, None, 0] + d1 * u[:, None, 1]
+        lat = d0 * w[:, None, 0] + d1 * w[:, None, 1]
+        rho = np.sqrt(d0 * d0 + d1 * d1)
+        lat = np.where(kind[:, None] == 1, rho - radius[:, None], lat)
+        ok = (
+            (np.abs(lat) <= half[:, None] + (margin + SLACK))
+            & (lon >= lo[:, None] - SLACK)
+            & (lon <= hi[:, None] + SLACK)
+        )
+        ok |= kind[:, None] == 2
+        return rows, ok
+
+
+def _centreline_box(lane) -> tuple[list[float], float]:
+    """Axis-aligned box containing a lane's centreline, and a margin to subtract from the
+    distance to it, such that ``distance_with_heading >= dist(position, box) - margin``.
+
+    - straight lane: ``|r| + overshoot >= ||(r, overshoot)|| = distance to the segment``;
+    - circular lane: ``|r| + R |dphi|`` is the length of a path (radially to the circle,
+      then along it) to a point of the arc; the box of 65 samples is padded by the sagitta
+      between samples;
+    - sine lane: ``r`` is measured from the sine curve, which is within ``|amplitude|`` of
+      the straight base line: box of the base line, margin ``|amplitude|``;
+    - any other lane: no bound (an infinite box), always evaluated.
+    """
+    if type(lane) is StraightLane:
+        pts = np.array([lane.start, lane.end], dtype=float)
+        return [*pts.min(axis=0), *pts.max(axis=0)], 0.0
+    if type(lane) is SineLane:
+        pts = np.array([lane.start, lane.end], dtype=float)
+        return [*pts.min(axis=0), *pts.max(axis=0)], abs(float(lane.amplitude)) + SLACK
+    if type(lane) is CircularLane:
+        n = 64
+        pts = np.array([lane.position(s, 0.0) for s in np.linspace(0.0, lane.length, n + 1)])
+        dphi = abs(lane.length / lane.radius) / n
+        pad = lane.radius * (1.0 - math.cos(dphi / 2)) + SLACK
+        return [*(pts.min(axis=0) - pad), *(pts.max(axis=0) + pad)], 0.0
+    return [-math.inf, -math.inf, math.inf, math.inf], 0.0
+
+
+# --- road: collisions, neighbours ------------------------------------------------------------------
+class FastRoad(Road):
+    """``Road`` with broad-phase collision culling and a filtered neighbour search."""
+
+    _act_cache: dict | None = None  # memo of lane queries, valid while vehicles decide
+
+    def act(self) -> None:
+        """As ``Road.act``. Nothing moves while vehicles decide, so lane coordinates and
+        on-lane lists are memoised meanwhile (see :func:`local_coordinates`)."""
+        self._act_cache = {}
+        try:
+            for vehicle in self.vehicles:
+                vehicle.act()
+        finally:
+            self._act_cache = None
+
+    def step(self, dt: float) -> None:
+        """Replaces ``Road.step``: the same vehicle updates and ``handle_collisions`` calls,
+        in the same order, minus the pairs ``RoadObject._is_colliding`` would dismiss at its
+        spherical pre-check (centre distance > mean diagonal + ``speed * dt``): those calls
+        have no effect."""
+        vehicles, objects = self.vehicles, self.objects
+        for vehicle in vehicles:
+            vehicle.step(dt)
+        n = len(vehicles)
+        if n == 0:
+            return
+        everything = vehicles + objects
+        pos = _positions(everything)
+        radius = np.array([o.diagonal for o in everything]) / 2
+        reach = radius[:n] + np.array([v.speed for v in vehicles]) * dt + SLACK  # (n,)
+        diff = pos[None, :, :] - pos[:n, None, :]
+        dist = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)  # (n, n + m)
+        near = dist <= reach[:, None] + radius[None, :]
+        near[:, :n] &= np.triu(np.ones((n, n), dtype=bool), 1)  # vehicle pairs i < j
+        for i, j in zip(*np.nonzero(near)):
+            vehicles[i].handle_collisions(everything[j], dt)
+
+    def _on_lane(self, lane) -> list[tuple]:
+        """``(object, s)`` for the objects of ``vehicles + objects`` (in that order) that
+        pass ``lane.on_lane(.., margin=1)``, ``s`` their longitudinal lane coordinate."""
+        cache = self._act_cache
+        if cache is not None and ("on", id(lane)) in cache:
+            return cache[("on", id(lane))]
+        everything = self.vehicles + self.objects
+        filtered = cache.get("filter") if cache is not None else None
+        if filtered is None:
+            filtered = self.network.maybe_on_lanes(_positions(everything), margin=1.0)
+            if cache is not None:
+                cache["filter"] = filtered
+        rows, ok = filtered
+        row = rows.get(id(lane))
+        candidates = np.flatnonzero(ok[row]).tolist() if row is not None else range(len(everything))
+        out = []
+        for k in candidates:
+            v = everything[k]
+            if isinstance(v, Landmark):
+                continue
+            s_v, lat_v = local_coordinates(self, lane, v)
+            if lane.on_lane(v.position, s_v, lat_v, margin=1):
+                out.append((v, s_v))
+        if cache is not None:
+            cache[("on", id(lane))] = out
+        return out
+
+    def neighbour_vehicles(self, vehicle, lane_index: LaneIndex = None):
+        """Replaces ``Road.neighbour_vehicles``: the same scan and comparisons, but over the
+        objects on the lane only (pre-filtered in numpy by ``maybe_on_lanes``, then the
+        original ``on_lane`` test; memoised per lane during :meth:`act`); the others fail
+        ``on_lane`` and are skipped by the original too. The connected-lanes variant and a
+        network other than :class:`FastRoadNetwork` run the original."""
+        if self.neighbour_vehicles_connected_lanes or not isinstance(self.network, FastRoadNetwork):
+            return super().neighbour_vehicles(vehicle, lane_index)
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        lane = self.network.get_lane(lane_index)
+        s = local_coordinates(self, lane, vehicle)[0]
+        s_front = s_rear = None
+        v_front = v_rear = None
+        for v, s_v in self._on_lane(lane):
+            if v is vehicle:
+                continue
+            if s <= s_v and (s_front is None or s_v <= s_front):
+                s_front = s_v
+                v_front = v
+            if s_v < s and (s_rear is None or s_v > s_rear):
+                s_rear = s_v
+                v_rear = v
+        return v_front, v_rear
+
+
+def local_coordinates(road, lane, obj) -> tuple[float, float]:
+    """``lane.local_coordinates(obj.position)``, memoised while a :class:`FastRoad` acts
+    (positions do not change then, so the memo returns the very same numbers)."""
+    cache = getattr(road, "_act_cache", None)
+    if cache is None:
+        return lane.local_coordinates(obj.position)
+    key = (id(lane), id(obj))
+    value = cache.get(key)
+    if value is None:
+        value = cache[key] = lane.local_coordinates(obj.position)
+    return value
+
+
+def _positions(objects) -> np.ndarray:
+    return np.array([o.position for o in objects], dtype=float).reshape(-1, 2)
+
+
+# --- regulation (intersection priorities) ------------------------------------------------------------
+class FastRegulatedRoad(RegulatedRoad, FastRoad):
+    """``RegulatedRoad`` (intersection priorities) on a :class:`FastRoad`."""
+
+    def enforce_road_rules(self) -> None:
+        """Replaces ``RegulatedRoad.enforce_road_rules``.
+
+        The original calls ``is_conflict_possible`` on every pair, which predicts *both*
+        vehicles again for every pair, the kinematic ego by ``copy.deepcopy`` (of the vehicle,
+        its road and every vehicle on it) and 11 ``step`` calls. Here each vehicle is predicted
+        once (predictions do not depend on the pair nor on the yielding state set in the
+        loop), pairs that stay farther apart than the spherical pre-check's ``v1.LENGTH`` at
+        every time are dismissed in one numpy pass, and the rest run the original per-time
+        checks on the same positions and headings. Yielding is then resolved in the same
+        pair order.
+        """
+        vehicles = self.vehicles
+        for v in vehicles:  # unfreeze previous yielding vehicles (unchanged)
+            if getattr(v, "is_yielding", False):
+                if v.yield_timer >= self.YIELD_DURATION * self.REGULATION_FREQUENCY:
+                    v.target_speed = v.lane.speed_limit
+                    delattr(v, "color")
+                    v.is_yielding = False
+                else:
+                    v.yield_timer += 1
+        n = len(vehicles)
+        if n < 2:
+            return
+        times = np.arange(0.25, 3, 0.25)  # is_conflict_possible's defaults (step, horizon)
+        predictions = [predict_constant_speed(v, times) for v in vehicles]
+        pos = np.array([p for p, _ in predictions], dtype=float)  # (n, T, 2)
+        length = np.array([v.LENGTH for v in vehicles])
+        diff = pos[None, :, :, :] - pos[:, None, :, :]
+        close = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2) <= length[:, None, None] + SLACK
+        candidates = close.any(axis=2) & np.triu(np.ones((n, n), dtype=bool), 1)
+        for i, j in zip(*np.nonzero(candidates)):
+            v1, v2 = vehicles[i], vehicles[j]
+            if _conflict(v1, v2, predictions[i], predictions[j]):
+                yielding_vehicle = self.respect_priorities(v1, v2)
+                if (
+                    yielding_vehicle is not None
+                    and isinstance(yielding_vehicle, ControlledVehicle)
+                    and not isinstance(yielding_vehicle, MDPVehicle)
+                ):
+                    yielding_vehicle.color = self.YIELDING_COLOR
+                    yielding_vehicle.target_speed = 0
+                    yielding_vehicle.is_yielding = True
+                    yielding_vehicle.yield_timer = 0
+
+
+def _conflict(v1, v2, prediction_1, prediction_2) -> bool:
+    """The per-time loop of ``RegulatedRoad.is_conflict_possible``, on given predictions."""
+    for position_1, heading_1, position_2, heading_2 in zip(*prediction_1, *prediction_2, strict=False):
+        if np.linalg.norm(position_2 - position_1) > v1.LENGTH:
+            continue
+        if utils.rotated_rectangles_intersect(
+            (position_1, 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, heading_1),
+            (position_2, 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, heading_2),
+        ):
+            return True
+    return False
+
+
+def predict_constant_speed(vehicle, times: np.ndarray) -> tuple[list[np.ndarray], list[float]]:
+    """``vehicle.predict_trajectory_constant_speed(times)``, without a deep copy for the
+    kinematic ``Vehicle``.
+
+    ``Vehicle.predict_trajectory_constant_speed`` deep-copies the vehicle (and with it the
+    road and every vehicle) and steps the copy. For a vehicle whose class uses
+    ``Vehicle.step`` and ``Vehicle.clip_actions`` unchanged, this replays the same arithmetic
+    on floats, operation for operation (lane updates of the copy do not affect its motion).
+    Any other class (``ControlledVehicle`` and IDM predict along their route without copies)
+    uses its own method.
+    """
+    cls = type(vehicle)
+    if not (
+        cls.predict_trajectory_constant_speed is Vehicle.predict_trajectory_constant_speed
+        and cls.step is Vehicle.step
+        and cls.clip_actions is Vehicle.clip_actions
+        and cls.act is Vehicle.act
+    ):
+        return vehicle.predict_trajectory_constant_speed(times)
+    if vehicle.prediction_type == "zero_steering":
+        steering = 0.0
+    elif vehicle.prediction_type == "constant_steering":
+        steering = vehicle.action["steering"]
+    else:
+        raise ValueError("Unknown predition type")
+    acceleration = 0.0
+    dts = np.diff(np.concatenate(([0.0], times)))
+    x, y = vehicle.position  # float64 scalars, as the copy's position array holds
+    heading, speed = vehicle.heading, vehicle.speed
+    crashed, impact = vehicle.crashed, vehicle.impact
+    half_length = vehicle.LENGTH / 2
+    positions, headings = [], []
+    for dt in dts:
+        # Vehicle.clip_actions
+        if crashed:
+            steering = 0
+            acceleration = -1.0 * speed
+        steering = float(steering)
+        acceleration = float(acceleration)
+        if speed > vehicle.MAX_SPEED:
+            acceleration = min(acceleration, 1.0 * (vehicle.MAX_SPEED - speed))
+        elif speed < vehicle.MIN_SPEED:
+            acceleration = max(acceleration, 1.0 * (vehicle.MIN_SPEED - speed))
+        # Vehicle.step
+        beta = np.arctan(1 / 2 * np.tan(steering))
+        x = x + speed * np.cos(heading + beta) * dt
+        y = y + speed * np.sin(heading + beta) * dt
+        if impact is not None:
+            x, y = x + impact[0], y + impact[1]
+            crashed = True
+            impact = None
+        heading += speed * np.sin(beta) / half_length * dt
+        speed += acceleration * dt
+        positions.append(np.array([x, y]))
+        headings.append(heading)
+    return positions, headings
+
+
+# --- IDM traffic -------------------------------------------------------------------------------------
+def _clip(x, low, high):
+    """``np.clip`` for one number, without numpy's scalar overhead (NaN stays NaN)."""
+    return low if x < low else (high if x > high else x)
+
+
+class FastIDMMixin:
+    """IDM whose decisions skip numpy's per-call overhead on single numbers.
+
+    Replaces ``IDMVehicle.act``, ``ControlledVehicle.steering_control`` / ``follow_road``,
+    ``IDMVehicle.acceleration`` and ``RoadObject.lane_distance_to``: the same formulas in
+    the same order, with ``np.clip`` on one float (microseconds each) replaced by
+    comparisons, and lane coordinates memoised while the road acts
+    (:func:`local_coordinates`). ``np.power``, ``np.dot`` and the trigonometric functions
+    stay numpy's, so every value is the same to the bit.
+    """
+
+    def act(self, action=None):
+        if self.crashed:
+            return
+        action = {}
+        self.follow_road()
+        if self.enable_lane_change:
+            self.change_lane_policy()
+        action["steering"] = _clip(
+            self.steering_control(self.target_lane_index), -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE
+        )
+        front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.lane_index)
+        action["acceleration"] = self.acceleration(ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle)
+        if self.lane_index != self.target_lane_index:
+            front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.target_lane_index)
+            target_idm_acceleration = self.acceleration(
+                ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle
+            )
+            action["acceleration"] = min(action["acceleration"], target_idm_acceleration)
+        action["acceleration"] = _clip(action["acceleration"], -self.ACC_MAX, self.ACC_MAX)
+        Vehicle.act(self, action)
+
+    def follow_road(self) -> None:
+        lane = self.road.network.get_lane(self.target_lane_index)
+        if lane.after_end(self.position, local_coordinates(self.road, lane, self)[0]):
+            self.target_lane_index = self.road.network.next_lane(
+                self.target_lane_index, route=self.route, position=self.position, np_random=self.road.np_random
+            )
+
+    def lane_distance_to(self, other, lane=None) -> float:
+        if not other:
+            return np.nan
+        if not lane:
+            lane = self.lane
+        return local_coordinates(self.road, lane, other)[0] - local_coordinates(self.road, lane, self)[0]
+
+    def steering_control(self, target_lane_index: LaneIndex) -> float:
+        target_lane = self.road.network.get_lane(target_lane_index)
+        lane_coords = local_coordinates(self.road, target_lane, self)
+        lane_next_coords = lane_coords[0] + self.speed * self.TAU_PURSUIT
+        lane_future_heading = target_lane.heading_at(lane_next_coords)
+        lateral_speed_command = -self.KP_LATERAL * lane_coords[1]
+        heading_command = np.arcsin(_clip(lateral_speed_command / utils.not_zero(self.speed), -1, 1))
+        heading_ref = lane_future_heading + _clip(heading_command, -np.pi / 4, np.pi / 4)
+        heading_rate_command = self.KP_HEADING * utils.wrap_to_pi(heading_ref - self.heading)
+        slip_angle = np.arcsin(_clip(self.LENGTH / 2 / utils.not_zero(self.speed) * heading_rate_command, -1, 1))
+        steering_angle = np.arctan(2 * np.tan(slip_angle))
+        steering_angle = _clip(steering_angle, -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE)
+        return float(steering_angle)
+
+    def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
+        if not ego_vehicle or not isinstance(ego_vehicle, Vehicle):
+            return 0
+        ego_target_speed = getattr(ego_vehicle, "target_speed", 0)
+        if ego_vehicle.lane and ego_vehicle.lane.speed_limit is not None:
+            ego_target_speed = _clip(ego_target_speed, 0, ego_vehicle.lane.speed_limit)
+        acceleration = self.COMFORT_ACC_MAX * (
+            1 - np.power(max(ego_vehicle.speed, 0) / abs(utils.not_zero(ego_target_speed)), self.DELTA)
+        )
+        if front_vehicle:
+            d = ego_vehicle.lane_distance_to(front_vehicle)
+            acceleration -= self.COMFORT_ACC_MAX * np.power(self.desired_gap(ego_vehicle, front_vehicle) / utils.not_zero(d), 2)
+        return acceleration
+
+
+class FastIDMVehicle(FastIDMMixin, IDMVehicle):
+    """highway-env's ``IDMVehicle`` with :class:`FastIDMMixin` (merge traffic in fast mode)."""
+
+
+# --- wiring -------------------------------------------------------------------------------------------
+def make_fast(road: Road) -> Road:
+    """Give a freshly built highway-env road (and its network) the fast classes, in place.
+
+    Only the exact classes ``Road`` / ``RegulatedRoad`` / ``RoadNetwork`` are swapped (the
+    fast classes add no state of their own; objects keep their reference to the same road);
+    any other road class is left as it is.
+    """
+    if type(road) is RegulatedRoad:
+        road.__class__ = FastRegulatedRoad
+    elif type(road) is Road:
+        road.__class__ = FastRoad
+    if type(road.network) is RoadNetwork:
+        road.network.__class__ = FastRoadNetwork
+    return road
+
+
+class FastWorld:
+    """Mixin for a :class:`~mabench.scenarios.base.World`: ``_make_road`` builds highway-env's
+    road as usual (same RNG calls), then :func:`make_fast` swaps its classes."""
+
+    def _make_road(self, *args, **kwargs) -> None:
+        super()._make_road(*args, **kwargs)
+        make_fast(self.road)
