@@ -92,6 +92,9 @@ def predict_conflicts(
     *,
     min_speed: float = 1.0,
     ignore_followers: bool = True,
+    occupancy_radius: float = 5.0,
+    ego_accel: float = 0.0,
+    ego_cruise: float = 0.0,
 ) -> Conflicts:
     """Predict where each neighbour's constant-velocity path crosses the ego path.
 
@@ -111,6 +114,13 @@ def predict_conflicts(
         radius: neighbours farther than this from the path start are ignored [m].
         d_min: proximity threshold between a predicted neighbour position and a waypoint [m].
         min_speed: floor on the ego speed used for ``t_ego`` [m/s] (see ``ego_speed``).
+        occupancy_radius: a vehicle occupies a crossing while its centre is within this of
+            it [m] (about a car length: 2.5 m half length + d_min); 0 gives the published
+            point rule |t_ego - t_other| < time_gap. ``t_ego`` is then the time until the ego
+            is ``occupancy_radius`` before the crossing, ``t_other`` when the other arrives.
+        ego_accel, ego_cruise: the ego is predicted along its path from its current speed,
+            accelerating at ``ego_accel`` [m/s^2] up to ``ego_cruise`` [m/s] (what it will do
+            when no conflict holds it back); 0, 0 gives constant speed.
         ignore_followers: ignore a neighbour that is currently behind the ego (negative
             projection on the path's initial tangent) and heading within 60 degrees of the ego
             path. Without this, a car following in the same lane "crosses" the ego path at
@@ -151,19 +161,37 @@ def predict_conflicts(
         - 2.0 * pred @ path.T
         + np.einsum("kc,kc->k", path, path)[None, None, :]
     )
-    k_near = d2.argmin(axis=2)  # (m, M)
-    d2_near = np.take_along_axis(d2, k_near[:, :, None], axis=2)[:, :, 0]
-    inside = d2_near < d_min * d_min  # (m, M)
-    found = inside.any(axis=1)  # (m,)
-    j_first = inside.argmax(axis=1)  # first sample within d_min (0 if none; masked below)
-    k_cross = k_near[np.arange(len(idx)), j_first]
+    # The crossing point is the waypoint of closest approach between the neighbour's predicted
+    # path and the ego path (where the two centrelines meet); the first sample within d_min
+    # would put it downstream on a curved path, and the ego would stop too late.
+    flat = d2.reshape(len(idx), -1).argmin(axis=1)
+    j_first, k_cross = np.unravel_index(flat, d2.shape[1:])
+    found = d2[np.arange(len(idx)), j_first, k_cross] < d_min * d_min
 
-    v = max(float(ego_speed), float(min_speed))
-    s = np.where(found, s_path[k_cross], np.inf)
-    t_other = np.where(found, t[j_first], np.inf)
-    t_ego = s / v
-    with np.errstate(invalid="ignore"):
-        conflict = found & (np.abs(t_ego - t_other) < time_gap)
+    # Occupancy of the crossing point: the neighbour "occupies" it while its predicted centre
+    # is within occupancy_radius of it (first contiguous run); the ego occupies it from when
+    # its centre is occupancy_radius before it to occupancy_radius past it. A conflict is an
+    # overlap of the two intervals, widened by time_gap. For point vehicles (radius 0) this is
+    # exactly |t_ego - t_other| < time_gap; with extent it also catches a car that is on the
+    # crossing now (t_other = 0) while the ego is about to arrive, and a car still clearing it.
+    p_cross = path[k_cross]  # (m, 2)
+    dc = np.linalg.norm(pred - p_cross[:, None, :], axis=2)  # (m, M)
+    occ = dc < occupancy_radius
+    j_enter = np.where(occ.any(axis=1), occ.argmax(axis=1), j_first)
+    steps = np.arange(len(t))[None, :]
+    left = ~occ & (steps > j_enter[:, None])
+    j_leave = np.where(left.any(axis=1), left.argmax(axis=1), len(t))  # first sample after leaving
+    t_enter = t[j_enter]
+    t_exit = t[np.maximum(j_leave - 1, j_enter)]
+
+    s_c = s_path[k_cross]
+    s = np.where(found, s_c, np.inf)
+    t_other = np.where(found, t_enter, np.inf)
+    v0 = max(float(ego_speed), float(min_speed))
+    ego_enter = travel_time(np.maximum(s_c - occupancy_radius, 0.0), v0, ego_accel, ego_cruise)
+    ego_exit = travel_time(s_c + occupancy_radius, v0, ego_accel, ego_cruise)
+    t_ego = np.where(found, ego_enter, np.inf)
+    conflict = found & (ego_enter < t_exit + time_gap) & (t_enter < ego_exit + time_gap)
 
     out = _empty(n)
     out.has_crossing[idx] = found
@@ -173,6 +201,17 @@ def predict_conflicts(
     out.is_conflict[idx] = conflict
     out.points[idx[found]] = path[k_cross[found]]
     return out
+
+
+def travel_time(s, v0: float, accel: float = 0.0, cruise: float = 0.0):
+    """Time [s] to cover arc length ``s`` [m] from speed ``v0`` (> 0), accelerating at
+    ``accel`` up to ``cruise`` (constant speed if ``accel <= 0`` or ``cruise <= v0``)."""
+    s = np.asarray(s, dtype=float)
+    if accel <= 0.0 or cruise <= v0:
+        return s / v0
+    s_acc = (cruise * cruise - v0 * v0) / (2.0 * accel)
+    t_acc = (-v0 + np.sqrt(v0 * v0 + 2.0 * accel * np.minimum(s, s_acc))) / accel
+    return t_acc + np.maximum(s - s_acc, 0.0) / cruise
 
 
 def speed_ramp(

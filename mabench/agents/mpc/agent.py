@@ -55,8 +55,11 @@ class MPCAgent:
         ttc_threshold: float = 3.0,
         time_gap: float = 0.8,
         memory_steps: int = 10,
-        stop_margin: float = 5.0,
+        stop_margin: float = 7.0,
         radius: float = 100.0,
+        d_min: float = 3.5,
+        ego_accel: float = 4.0,
+        horizon: float = 3.0,
     ) -> None:
         if v_ref < 0:
             raise ValueError(f"v_ref must be >= 0 m/s, got {v_ref}")
@@ -66,7 +69,8 @@ class MPCAgent:
                                         max_iter=max_iter, tol=tol, jit=jit)
         self.collision = CollisionAvoidance(ttc_threshold=ttc_threshold, time_gap=time_gap,
                                             memory_steps=memory_steps, stop_margin=stop_margin,
-                                            radius=radius)
+                                            radius=radius, d_min=d_min, ego_accel=ego_accel,
+                                            horizon=horizon)
         self.agent_id: str | None = None
         self.last_v_ref: np.ndarray | None = None  # (N + 1,) reference speeds of the last step
 
@@ -107,7 +111,7 @@ class MPCAgent:
             )
         v_ref = max(float(v_ref), 0.0)
         if self.collision_avoidance:
-            self.collision.update(state, route, np.asarray(observation["neighbours"], dtype=float))
+            self.collision.update(state, route, np.asarray(observation["neighbours"], dtype=float), v_cruise=v_ref)
             v_profile, w_v = self.collision.reference_speed(v_ref, state[3], N + 1, TS)
         else:
             v_profile, w_v = np.full(N + 1, v_ref), 1.0

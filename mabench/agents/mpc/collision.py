@@ -45,11 +45,15 @@ class CollisionAvoidance:
         horizon: float = 3.0,
         dt: float = 0.1,
         radius: float = 100.0,
-        d_min: float = 2.5,
+        d_min: float = 3.5,
         memory_steps: int = 10,
-        stop_margin: float = 5.0,
+        stop_margin: float = 7.0,
         w_v_active: float = 100.0,
+        ego_accel: float = 4.0,
+        commit_distance: float = 3.5,
     ) -> None:
+        self.commit_distance = float(commit_distance)
+        self.ego_accel = float(ego_accel)
         self.ttc_threshold = float(ttc_threshold)
         self.time_gap = float(time_gap)
         self.horizon = float(horizon)
@@ -69,7 +73,7 @@ class CollisionAvoidance:
         self._steps_since = self.memory_steps + 1  # steps since the last trigger
         self._s_cross = np.inf
 
-    def update(self, state: np.ndarray, route: np.ndarray, neighbours: np.ndarray) -> bool:
+    def update(self, state: np.ndarray, route: np.ndarray, neighbours: np.ndarray, v_cruise: float = 0.0) -> bool:
         """Check for conflicts at this step; returns whether a conflict is active.
 
         Args:
@@ -78,9 +82,14 @@ class CollisionAvoidance:
             neighbours: (9, 6) [presence, x, y, vx, vy, heading].
         """
         c = predict_conflicts(route, float(state[3]), neighbours, self.horizon, self.dt,
-                              self.time_gap, self.radius, self.d_min)
+                              self.time_gap, self.radius, self.d_min,
+                              ego_accel=self.ego_accel, ego_cruise=float(v_cruise))
         self.last_conflicts = c
-        triggered = c.is_conflict & (c.t_ego < self.ttc_threshold)
+        # A crossing the ego can no longer stop before (with the margin) is committed to:
+        # braking there would leave it standing in the other car's path.
+        v = max(float(state[3]), 0.0)
+        can_stop = c.s - v * v / (2.0 * A_MAX) > self.commit_distance
+        triggered = c.is_conflict & (c.t_ego < self.ttc_threshold) & can_stop
         if triggered.any():
             i = int(np.argmin(np.where(triggered, c.s, np.inf)))
             self.crossing = c.points[i].copy()
