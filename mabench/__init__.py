@@ -46,7 +46,13 @@ def make_agent(name: str, observation_space, action_space, **options: Any):
     from mabench import registry
 
     factory = registry.agent_spec(name).load()
-    return factory(observation_space, action_space, **options)
+    try:
+        return factory(observation_space, action_space, **options)
+    except MabenchError:
+        raise
+    except (TypeError, ValueError) as exc:
+        # A factory rejects bad options with TypeError/ValueError (its message names them).
+        raise MabenchError(f"agent {name!r}: {exc}") from exc
 
 
 __all__ = ["make", "list_scenarios", "list_agents", "make_agent", "MabenchError", "UnknownNameError", "__version__"]

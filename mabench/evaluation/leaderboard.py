@@ -1,0 +1,458 @@
+"""Run a suite and build its leaderboard: JSON (schema-validated), Markdown, plots.
+
+Flow: suite -> tasks (agent, cell, seed) -> episodes (local processes or Ray tasks), streamed
+to ``<out>/<suite>.episodes.jsonl`` as they finish (a killed run resumes from it) -> per-cell
+statistics -> pairwise Fisher tests with Holm correction -> transfer matrix ->
+``<suite>.json`` + ``<suite>.md`` + ``<suite>_outcomes.png`` + ``<suite>_transfer.png``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from collections import defaultdict
+from itertools import combinations
+from typing import Any
+
+import numpy as np
+
+from mabench.errors import MabenchError
+from mabench.evaluation import stats
+from mabench.evaluation.runner import RESULT_OUTCOMES, RunSpec, _Worker, versions, write_json_atomic
+from mabench.evaluation.suites import Suite, SuiteAgent
+
+SCHEMA_VERSION = "1.0"
+SCHEMA_PATH = os.path.join(os.path.dirname(os.path.dirname(__file__)), "schemas", "leaderboard.schema.json")
+
+#: the paper's Tables IV and V: success / collision [%]
+PAPER_RESULTS = {
+    "intersection-easy": {"MPC-RL": (94.8, 5.2), "Pure MPC": (89.4, 10.5), "Pure PPO": (83.4, 5.9)},
+    "intersection-moderate": {"MPC-RL": (82.6, 17.2), "Pure MPC": (77.6, 22.3), "Pure PPO": (73.8, 26.1)},
+    "intersection-hard": {"MPC-RL": (67.3, 32.2), "Pure MPC": (62.8, 36.4), "Pure PPO": (53.3, 42.1)},
+    "intersection (pooled)": {"MPC-RL": (81.6, 18.2), "Pure MPC": (76.6, 23.1), "Pure PPO": (70.2, 24.7)},
+    "merge-easy": {"MPC-RL": (100.0, 0.0), "Pure MPC": (100.0, 0.0), "Pure PPO": (0.0, 0.0)},
+    "merge-moderate": {"MPC-RL": (100.0, 0.0), "Pure MPC": (100.0, 0.0), "Pure PPO": (0.0, 0.0)},
+    "merge-hard": {"MPC-RL": (83.3, 16.7), "Pure MPC": (87.8, 12.2), "Pure PPO": (0.0, 0.0)},
+}
+
+
+# --- episodes ------------------------------------------------------------------------------------
+_CACHE: dict[tuple, _Worker] = {}
+
+
+def _spec(agent: SuiteAgent, cell: str) -> RunSpec:
+    return RunSpec(agent=agent.name, scenario=cell, episodes=1, agent_options=dict(agent.options))
+
+
+def run_task(agent: SuiteAgent, cell: str, seed: int) -> dict[str, Any]:
+    """One episode, as a JSONL record. Workers keep the last few (agent, cell) set-ups."""
+    key = (agent.name, json.dumps(agent.options, sort_keys=True), cell)
+    worker = _CACHE.get(key)
+    if worker is None:
+        if len(_CACHE) >= 4:
+            _CACHE.pop(next(iter(_CACHE)))
+        try:
+            worker = _CACHE[key] = _Worker(_spec(agent, cell))
+        except MabenchError as exc:
+            return {"agent": agent.label, "scenario": cell, "seed": seed, "outcome": "error", "steps": 0, "return": 0.0, "error": str(exc)}
+    record = worker.episode(seed)
+    times = record.pop("_times", [])
+    record.pop("traceback", None)
+    t = np.asarray(times)
+    record["act_ms"] = [int(t.size), float(t.mean()) if t.size else None, float(t.std()) if t.size else None,
+                        float(np.median(t)) if t.size else None, float(np.percentile(t, 95)) if t.size else None]
+    return {"agent": agent.label, "scenario": cell, **record}
+
+
+def _init_local() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+
+
+def _run_local_task(task):
+    return run_task(*task)
+
+
+def execute(tasks, workers: int = 1, backend: str = "local", address: str | None = None, on_record=None, progress: bool = True):
+    """Run tasks, calling ``on_record`` for each finished episode (in completion order)."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(tasks), unit="ep", desc="leaderboard", disable=not progress, file=sys.stderr, mininterval=1.0)
+    try:
+        if backend == "local":
+            if workers <= 1:
+                _init_local()
+                for task in tasks:
+                    on_record(run_task(*task))
+                    bar.update(1)
+            else:
+                import multiprocessing as mp
+
+                with mp.get_context("fork").Pool(workers, initializer=_init_local) as pool:
+                    for record in pool.imap_unordered(_run_local_task, tasks, chunksize=4):
+                        on_record(record)
+                        bar.update(1)
+        elif backend == "ray":
+            _execute_ray(tasks, workers, address, on_record, bar)
+        else:
+            raise MabenchError(f"--backend must be 'local' or 'ray', got {backend!r}")
+    finally:
+        bar.close()
+
+
+def _execute_ray(tasks, workers, address, on_record, bar) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise MabenchError("the ray backend needs Ray: pip install 'mabench[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+                 log_to_driver=False, ignore_reinit_error=True)
+    remote = ray.remote(num_cpus=1)(_ray_batch)
+    batch = 8
+    pending = [remote.remote(tasks[i:i + batch]) for i in range(0, len(tasks), batch)]
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for record in ray.get(done[0]):
+                on_record(record)
+                bar.update(1)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_batch(tasks):
+    _init_local()
+    return [run_task(*t) for t in tasks]
+
+
+# --- the run -------------------------------------------------------------------------------------
+def jsonl_path(out_dir: str, suite: Suite) -> str:
+    return os.path.join(out_dir, f"{suite.name}.episodes.jsonl")
+
+
+def load_jsonl(path: str) -> list[dict]:
+    records = []
+    if not os.path.exists(path):
+        return records
+    with open(path) as fh:
+        for line in fh:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError:
+                break  # a line cut by a kill: everything before it is good
+    return records
+
+
+def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "local", address: str | None = None,
+              resume: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) a suite and write its leaderboard files; returns the leaderboard dict."""
+    os.makedirs(out_dir, exist_ok=True)
+    path = jsonl_path(out_dir, suite)
+    done = load_jsonl(path) if resume else []
+    finished = {(r["agent"], r["scenario"], r["seed"]) for r in done}
+    tasks = [t for t in suite.tasks() if (t[0].label, t[1], t[2]) not in finished]
+    t0 = time.perf_counter()
+    previous_wall = _previous_wall(out_dir, suite) if resume and done else 0.0
+    with open(path, "a" if resume else "w") as fh:
+        if resume and done:
+            fh.seek(0, os.SEEK_END)
+
+        def on_record(record):
+            done.append(record)
+            fh.write(json.dumps(record) + "\n")
+            fh.flush()
+
+        interrupted = False
+        try:
+            execute(tasks, workers, backend, address, on_record, progress)
+        except KeyboardInterrupt:
+            interrupted = True
+    wall = previous_wall + time.perf_counter() - t0
+    _save_wall(out_dir, suite, wall)
+    if interrupted:
+        raise KeyboardInterrupt(f"{len(done)} of {len(suite.tasks())} episodes are in {path}; rerun with --resume")
+    board = build(suite, done, wall_time=wall, workers=workers, backend=backend)
+    write_board(board, out_dir)
+    return board
+
+
+def _wall_path(out_dir, suite):
+    return os.path.join(out_dir, f".{suite.name}.wall")
+
+
+def _previous_wall(out_dir, suite) -> float:
+    try:
+        with open(_wall_path(out_dir, suite)) as fh:
+            return float(fh.read().strip())
+    except (OSError, ValueError):
+        return 0.0
+
+
+def _save_wall(out_dir, suite, wall) -> None:
+    with open(_wall_path(out_dir, suite), "w") as fh:
+        fh.write(f"{wall:.3f}\n")
+
+
+# --- statistics ----------------------------------------------------------------------------------
+def _cell_stats(records: list[dict]) -> dict[str, Any]:
+    n = len(records)
+    counts = {o: sum(r["outcome"] == o for r in records) for o in RESULT_OUTCOMES}
+    rates = {o: {"rate": counts[o] / n if n else None, "ci95": list(stats.wilson(counts[o], n))} for o in RESULT_OUTCOMES}
+    succ = [r["steps"] for r in records if r["outcome"] == "success"]
+    timing = [r["act_ms"] for r in records if r.get("act_ms") and r["act_ms"][0]]
+    if timing:
+        ns = np.array([t[0] for t in timing], dtype=float)
+        means, stds = np.array([t[1] for t in timing]), np.array([t[2] for t in timing])
+        mean = float((ns * means).sum() / ns.sum())
+        var = float((ns * (stds ** 2 + (means - mean) ** 2)).sum() / ns.sum())
+        step_time = {"mean": mean, "std": var ** 0.5, "median": float(np.median([t[3] for t in timing])),
+                     "p95": float(np.median([t[4] for t in timing])), "n": int(ns.sum())}
+    else:
+        step_time = {"mean": None, "std": None, "median": None, "p95": None, "n": 0}
+    return {
+        "episodes": n,
+        "counts": counts,
+        "rates": rates,
+        "mean_return": float(np.mean([r["return"] for r in records])) if n else None,
+        "mean_time_to_success_s": float(np.mean(succ)) / 10.0 if succ else None,
+        "step_time_ms": step_time,
+        "solver_failures": int(sum(r.get("solver_failures", 0) for r in records)),
+        "errors": sorted({r["error"] for r in records if r["outcome"] == "error"})[:5],
+    }
+
+
+def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
+    labels = [a.label for a in suite.agents]
+    scopes = [(c, [c]) for c in suite.cells]
+    for family in sorted({c.split("-")[0] for c in suite.cells}):
+        members = [c for c in suite.cells if c.split("-")[0] == family]
+        if len(members) > 1:
+            scopes.append((f"{family} (pooled)", members))
+    rows = []
+    for a, b in combinations(labels, 2):
+        for scope, members in scopes:
+            for metric in ("success", "collision"):
+                ka = sum(by_cell[(a, c)]["counts"][metric] for c in members if (a, c) in by_cell)
+                na = sum(by_cell[(a, c)]["episodes"] for c in members if (a, c) in by_cell)
+                kb = sum(by_cell[(b, c)]["counts"][metric] for c in members if (b, c) in by_cell)
+                nb = sum(by_cell[(b, c)]["episodes"] for c in members if (b, c) in by_cell)
+                if not na or not nb:
+                    continue
+                rel = stats.relative_change(ka / na, kb / nb)
+                rows.append({"a": a, "b": b, "scope": scope, "metric": metric, "a_rate": ka / na, "b_rate": kb / nb,
+                             "relative_change": rel, "p": stats.fisher(ka, na, kb, nb)})
+    for row, adj in zip(rows, stats.holm([r["p"] for r in rows])):
+        row["p_holm"] = adj
+    return rows
+
+
+def build(suite: Suite, records: list[dict], wall_time: float | None = None, workers: int = 1, backend: str = "local") -> dict[str, Any]:
+    """The leaderboard dict from the suite's episode records (order-independent)."""
+    expected = {(a.label, c, s) for a, c, s in suite.tasks()}
+    grouped: dict[tuple, list] = defaultdict(list)
+    for r in records:
+        if (r["agent"], r["scenario"], r["seed"]) in expected:
+            grouped[(r["agent"], r["scenario"])].append(r)
+    cells, by_cell = [], {}
+    for agent in suite.agents:
+        for cell in suite.cells:
+            recs = sorted(grouped.get((agent.label, cell), []), key=lambda r: r["seed"])
+            s = _cell_stats(recs)
+            by_cell[(agent.label, cell)] = s
+            transfer = None if agent.trained_on is None else ("in-distribution" if cell == agent.trained_on else "zero-shot")
+            cells.append({"agent": agent.label, "agent_name": agent.name, "trained_on": agent.trained_on,
+                          "scenario": cell, "transfer": transfer,
+                          "seed_range": [recs[0]["seed"], recs[-1]["seed"]] if recs else None, **s})
+    matrix = {
+        "rows": [{"agent": a.label, "trained_on": a.trained_on} for a in suite.agents],
+        "columns": list(suite.cells),
+        "success": [[by_cell[(a.label, c)]["rates"]["success"]["rate"] for c in suite.cells] for a in suite.agents],
+        "collision": [[by_cell[(a.label, c)]["rates"]["collision"]["rate"] for c in suite.cells] for a in suite.agents],
+    }
+    from mabench.training import _git_commit
+
+    n_done = sum(len(v) for v in grouped.values())
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "suite": suite.to_json(),
+        "complete": n_done == len(expected),
+        "episodes_run": n_done,
+        "versions": versions(),
+        "git_commit": _git_commit(),
+        "platform": {"python": platform.python_version(), "machine": platform.machine(), "system": platform.system(),
+                     "cpus": os.cpu_count(), "processor": platform.processor() or None},
+        "run": {"wall_time_s": wall_time, "workers": workers, "backend": backend,
+                "episodes_per_s": (n_done / wall_time) if wall_time else None},
+        "cells": cells,
+        "comparisons": _comparisons(suite, by_cell),
+        "transfer_matrix": matrix,
+        "paper_reference": {k: {a: {"success": v[0], "collision": v[1]} for a, v in d.items()} for k, d in PAPER_RESULTS.items()},
+    }
+
+
+# --- schema ----------------------------------------------------------------------------------------
+def validate(board: dict[str, Any], where: str = "leaderboard") -> None:
+    """Validate against the JSON Schema; the error names the offending field's path."""
+    import jsonschema
+
+    with open(SCHEMA_PATH) as fh:
+        schema = json.load(fh)
+    errors = sorted(jsonschema.Draft202012Validator(schema).iter_errors(board), key=lambda e: list(e.absolute_path))
+    if errors:
+        e = errors[0]
+        path = "/".join(str(p) for p in e.absolute_path) or "(top level)"
+        raise MabenchError(f"{where} does not match the leaderboard schema {SCHEMA_VERSION} at {path}: {e.message}")
+
+
+def read_board(path: str) -> dict[str, Any]:
+    try:
+        with open(path) as fh:
+            board = json.load(fh)
+    except FileNotFoundError:
+        raise MabenchError(f"leaderboard {path!r} does not exist") from None
+    except json.JSONDecodeError as exc:
+        raise MabenchError(f"leaderboard {path!r} is not valid JSON: {exc}") from None
+    validate(board, path)
+    return board
+
+
+def write_board(board: dict[str, Any], out_dir: str) -> None:
+    validate(board)
+    name = board["suite"]["name"]
+    write_json_atomic(os.path.join(out_dir, f"{name}.json"), board)
+    _write_text_atomic(os.path.join(out_dir, f"{name}.md"), markdown(board))
+    plots(board, out_dir)
+
+
+def _write_text_atomic(path: str, text: str) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+# --- check -------------------------------------------------------------------------------------------
+def outcome_table(board: dict[str, Any]) -> dict[tuple[str, str], dict[str, int]]:
+    return {(c["agent"], c["scenario"]): c["counts"] for c in board["cells"]}
+
+
+def diff_boards(committed: dict[str, Any], fresh: dict[str, Any]) -> list[str]:
+    """Cells whose outcome counts differ (timing fields are not compared)."""
+    a, b = outcome_table(committed), outcome_table(fresh)
+    lines = []
+    for key in sorted(set(a) | set(b)):
+        if a.get(key) != b.get(key):
+            lines.append(f"{key[0]} on {key[1]}: committed {a.get(key)}, regenerated {b.get(key)}")
+    if committed["suite"] != fresh["suite"]:
+        lines.append("the suite definition differs")
+    return lines
+
+
+# --- presentation ---------------------------------------------------------------------------------
+def _pct(x):
+    return "n/a" if x is None else f"{100 * x:.1f}"
+
+
+def markdown(board: dict[str, Any]) -> str:
+    s = board["suite"]
+    run = board["run"]
+    out = [f"# mabench leaderboard: `{s['name']}`", "", s.get("description", ""), ""]
+    wall = run.get("wall_time_s")
+    out.append(
+        f"{board['episodes_run']} episodes ({s['episodes']} per agent per cell, seeds {s['base_seed']}..{s['base_seed'] + s['episodes'] - 1}, "
+        f"paired across agents){'' if board['complete'] else ' -- INCOMPLETE'}. "
+        f"Wall time {wall / 60:.1f} min with {run['workers']} {run['backend']} worker(s) on {board['platform']['cpus']} CPUs "
+        f"({board['platform']['machine']}, Python {board['platform']['python']}); mabench {board['versions'].get('mabench')}, "
+        f"commit {str(board.get('git_commit'))[:10]}." if wall else ""
+    )
+    out += ["", "Rates in %, with Wilson 95% intervals; the paper's Tables IV-V beside ours (success / collision).", ""]
+    out.append("| cell | agent | trained on | success | collision | off-road | timeout | error | paper (succ / coll) | act median / p95 [ms] |")
+    out.append("|---|---|---|---|---|---|---|---|---|---|")
+    for c in board["cells"]:
+        r = c["rates"]
+        paper = board["paper_reference"].get(c["scenario"], {}).get(c["agent"])
+        ref = f"{paper['success']:.1f} / {paper['collision']:.1f}" if paper else ""
+        st = c["step_time_ms"]
+        t = f"{st['median']:.2f} / {st['p95']:.2f}" if st["median"] is not None else ""
+        trained = f"{c['trained_on']} ({c['transfer']})" if c["trained_on"] else "-"
+        out.append(
+            f"| {c['scenario']} | {c['agent']} | {trained} | {_pct(r['success']['rate'])} [{_pct(r['success']['ci95'][0])}, {_pct(r['success']['ci95'][1])}] "
+            f"| {_pct(r['collision']['rate'])} [{_pct(r['collision']['ci95'][0])}, {_pct(r['collision']['ci95'][1])}] "
+            f"| {_pct(r['offroad']['rate'])} | {_pct(r['timeout']['rate'])} | {c['counts']['error']} | {ref} | {t} |"
+        )
+    out += ["", "## Pairwise comparisons", "",
+            "Fisher's exact test (two-sided), Holm-corrected over all comparisons listed; relative change of A vs B as the paper reports it.", "",
+            "| scope | A vs B | metric | A | B | relative change | p | p (Holm) |", "|---|---|---|---|---|---|---|---|"]
+    for row in board["comparisons"]:
+        rel = "n/a" if row["relative_change"] is None else f"{100 * row['relative_change']:+.1f}%"
+        out.append(f"| {row['scope']} | {row['a']} vs {row['b']} | {row['metric']} | {_pct(row['a_rate'])} | {_pct(row['b_rate'])} | {rel} | {row['p']:.3g} | {row['p_holm']:.3g} |")
+    m = board["transfer_matrix"]
+    out += ["", "## Transfer matrix (success %)", "", "| agent (trained on) | " + " | ".join(m["columns"]) + " |",
+            "|---|" + "---|" * len(m["columns"])]
+    for row, vals in zip(m["rows"], m["success"]):
+        out.append(f"| {row['agent']} ({row['trained_on'] or 'not learned'}) | " + " | ".join(_pct(v) for v in vals) + " |")
+    out += ["", f"Plots: `{s['name']}_outcomes.png` (success and collision with 95% intervals), `{s['name']}_transfer.png`.", ""]
+    return "\n".join(out)
+
+
+def plots(board: dict[str, Any], out_dir: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = board["suite"]
+    agents = [a["label"] for a in s["agents"]]
+    cells = s["cells"]
+    by = {(c["agent"], c["scenario"]): c for c in board["cells"]}
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2), constrained_layout=True)
+    width = 0.8 / max(len(agents), 1)
+    for ax, metric in zip(axes, ("success", "collision")):
+        for i, agent in enumerate(agents):
+            rates = [by[(agent, c)]["rates"][metric] for c in cells]
+            y = np.array([np.nan if r["rate"] is None else 100 * r["rate"] for r in rates])
+            lo = np.array([100 * r["ci95"][0] for r in rates])
+            hi = np.array([100 * r["ci95"][1] for r in rates])
+            x = np.arange(len(cells)) + (i - (len(agents) - 1) / 2) * width
+            ax.bar(x, y, width, label=agent, yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)], capsize=2)
+        ax.set_xticks(np.arange(len(cells)), cells, rotation=25, ha="right")
+        ax.set_ylabel(f"{metric} rate [%]")
+        ax.set_ylim(0, 105)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend()
+    fig.suptitle(f"mabench `{s['name']}`: {s['episodes']} episodes per cell, Wilson 95% intervals")
+    _save(fig, os.path.join(out_dir, f"{s['name']}_outcomes.png"))
+
+    m = board["transfer_matrix"]
+    data = np.array([[np.nan if v is None else 100 * v for v in row] for row in m["success"]])
+    fig, ax = plt.subplots(figsize=(1.6 * len(cells) + 2, 0.7 * len(agents) + 1.6), constrained_layout=True)
+    im = ax.imshow(data, vmin=0, vmax=100, cmap="viridis")
+    ax.set_xticks(range(len(cells)), cells, rotation=25, ha="right")
+    ax.set_yticks(range(len(agents)), [f"{r['agent']}\n({r['trained_on'] or 'not learned'})" for r in m["rows"]])
+    for i in range(data.shape[0]):
+        for j in range(data.shape[1]):
+            if not np.isnan(data[i, j]):
+                ax.text(j, i, f"{data[i, j]:.0f}", ha="center", va="center", color="w" if data[i, j] < 60 else "k")
+    fig.colorbar(im, ax=ax, label="success [%]")
+    ax.set_title("transfer: success by agent (training scenario) and evaluation cell")
+    _save(fig, os.path.join(out_dir, f"{s['name']}_transfer.png"))
+    plt.close("all")
+
+
+def _save(fig, path: str) -> None:
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp, dpi=100)
+    os.replace(tmp, path)

@@ -1,0 +1,76 @@
+"""Leaderboard suites: named sets of agents x scenario cells x episodes x base seed.
+
+Episode i of every cell uses seed ``base_seed + i`` for every agent (a paired design: all
+agents face the same initial traffic). Built-in suites:
+
+- ``paper``: the paper's protocol, Pure MPC / Pure PPO / MPC-RL on the six scenario cells,
+  1,000 episodes each (18,000 episodes).
+- ``ci``: the same agents and cells, 3 episodes each: small enough for CI, regenerated there
+  and compared with the committed ``leaderboards/ci.json``.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from mabench.errors import UnknownNameError
+
+PAPER_CELLS = (
+    "intersection-easy", "intersection-moderate", "intersection-hard",
+    "merge-easy", "merge-moderate", "merge-hard",
+)
+EVAL_SEED = 10_000  #: base seed of evaluation episodes (training uses seeds from 0)
+
+
+@dataclass(frozen=True)
+class SuiteAgent:
+    """One row of a suite: a registered agent with options, and what it was trained on."""
+
+    name: str
+    label: str
+    options: dict[str, Any] = field(default_factory=dict)
+    trained_on: str | None = None  #: scenario id of its training data, None if not learned
+
+    @property
+    def key(self) -> str:
+        return self.label
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    agents: tuple[SuiteAgent, ...]
+    cells: tuple[str, ...]
+    episodes: int
+    base_seed: int = EVAL_SEED
+    description: str = ""
+
+    def tasks(self) -> list[tuple[SuiteAgent, str, int]]:
+        """Every (agent, cell, seed) of the suite, in a fixed order."""
+        return [(a, c, self.base_seed + i) for a in self.agents for c in self.cells for i in range(self.episodes)]
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["agents"] = [asdict(a) for a in self.agents]
+        d["cells"] = list(self.cells)
+        return d
+
+
+PAPER_AGENTS = (
+    SuiteAgent("mpc", "Pure MPC"),
+    SuiteAgent("ppo", "Pure PPO", trained_on="intersection-hard"),
+    SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"),
+)
+
+SUITES = {
+    "paper": Suite("paper", PAPER_AGENTS, PAPER_CELLS, 1000,
+                   description="the paper's protocol: 3 agents x 6 cells x 1,000 paired episodes"),
+    "ci": Suite("ci", PAPER_AGENTS, PAPER_CELLS, 3,
+                description="the paper's cells, 3 paired episodes each: regenerated and checked in CI"),
+}
+
+
+def get_suite(name: str) -> Suite:
+    if name not in SUITES:
+        raise UnknownNameError("suite", name, SUITES)
+    return SUITES[name]

@@ -1,0 +1,46 @@
+"""``mabench leaderboard --suite NAME``: run a suite, write the leaderboard, or check it."""
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+
+
+def add_parser(sub, help_text: str) -> None:
+    p = sub.add_parser("leaderboard", help=help_text)
+    p.add_argument("--suite", required=True, help="suite name: paper, ci")
+    p.add_argument("--workers", type=int, default=1, help="processes (local) or CPUs (ray)")
+    p.add_argument("--backend", default="local", choices=["local", "ray"])
+    p.add_argument("--address", default=None, help="address of an existing Ray cluster (ray backend)")
+    p.add_argument("--resume", action="store_true", help="continue from <out>/<suite>.episodes.jsonl")
+    p.add_argument("--out", default="leaderboards", help="output directory")
+    p.add_argument("--check", action="store_true", help="regenerate in a temporary directory and compare outcome counts with <out>/<suite>.json")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(handler=cmd_leaderboard)
+
+
+def cmd_leaderboard(args) -> int:
+    from mabench.errors import MabenchError
+    from mabench.evaluation import leaderboard as lb
+    from mabench.evaluation.suites import get_suite
+
+    suite = get_suite(args.suite)
+    if args.workers < 1:
+        raise MabenchError(f"--workers must be positive, got {args.workers}")
+    if args.check:
+        committed = lb.read_board(os.path.join(args.out, f"{suite.name}.json"))
+        with tempfile.TemporaryDirectory() as tmp:
+            fresh = lb.run_suite(suite, tmp, args.workers, args.backend, args.address, progress=not args.no_progress)
+        diff = lb.diff_boards(committed, fresh)
+        if diff:
+            print(f"leaderboard {suite.name!r} differs from {os.path.join(args.out, suite.name + '.json')}:", file=sys.stderr)
+            for line in diff:
+                print(f"  {line}", file=sys.stderr)
+            return 1
+        print(f"leaderboard {suite.name!r}: all {len(fresh['cells'])} cells reproduce the committed outcome counts")
+        return 0
+    os.makedirs(args.out, exist_ok=True)
+    board = lb.run_suite(suite, args.out, args.workers, args.backend, args.address, resume=args.resume, progress=not args.no_progress)
+    print(f"wrote {os.path.join(args.out, suite.name)}.json/.md/_outcomes.png/_transfer.png "
+          f"({board['episodes_run']} episodes, {board['run']['wall_time_s']:.0f} s)")
+    return 0

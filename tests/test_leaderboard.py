@@ -1,0 +1,99 @@
+"""Leaderboard: paired suites, reproducibility across workers/backends, schema, check, resume."""
+import copy
+import json
+
+import pytest
+
+from mabench.errors import MabenchError, UnknownNameError
+from mabench.evaluation import leaderboard as lb
+from mabench.evaluation.suites import SUITES, Suite, SuiteAgent, get_suite
+
+TINY = Suite(
+    "tiny",
+    (SuiteAgent("lane_follow", "Follow", {"speed": 12.0}), SuiteAgent("idle", "Idle"), SuiteAgent("ppo", "PPO?", {"checkpoint": "/nonexistent/policy"}, "intersection-hard")),
+    ("intersection-easy", "merge-easy"),
+    2,
+    base_seed=5,
+)
+
+
+def counts(board):
+    return {(c["agent"], c["scenario"]): c["counts"] for c in board["cells"]}
+
+
+def test_builtin_suites():
+    paper = get_suite("paper")
+    assert len(paper.tasks()) == 18_000
+    assert {a.name for a in paper.agents} == {"mpc", "ppo", "mpc_rl"} and len(paper.cells) == 6
+    ci = get_suite("ci")
+    assert ci.cells == paper.cells and ci.agents == paper.agents and ci.episodes < 10
+    # paired: every agent sees the same seeds in every cell
+    seeds = {(a.label, c): [] for a in ci.agents for c in ci.cells}
+    for a, c, s in ci.tasks():
+        seeds[(a.label, c)].append(s)
+    assert len({tuple(v) for v in seeds.values()}) == 1
+    with pytest.raises(UnknownNameError, match="paper"):
+        get_suite("papr")
+
+
+def test_same_counts_for_1_and_2_workers_and_errors_are_counted(tmp_path):
+    a = lb.run_suite(TINY, str(tmp_path / "a"), workers=1, progress=False)
+    b = lb.run_suite(TINY, str(tmp_path / "b"), workers=2, progress=False)
+    assert counts(a) == counts(b)
+    assert not lb.diff_boards(a, b)
+    ppo = [c for c in a["cells"] if c["agent"] == "PPO?"]
+    assert all(c["counts"]["error"] == 2 and c["errors"] for c in ppo)  # a broken agent is recorded, never dropped
+    assert all(sum(c["counts"].values()) == 2 for c in a["cells"])
+    for name in ("tiny.json", "tiny.md", "tiny_outcomes.png", "tiny_transfer.png", "tiny.episodes.jsonl"):
+        assert (tmp_path / "a" / name).exists()
+    md = (tmp_path / "a" / "tiny.md").read_text()
+    assert "Pairwise comparisons" in md and "Transfer matrix" in md
+    assert {c["transfer"] for c in a["cells"]} == {None, "zero-shot"}
+    lb.read_board(str(tmp_path / "a" / "tiny.json"))  # validates
+
+
+def test_check_reports_differing_cells(tmp_path):
+    board = lb.run_suite(TINY, str(tmp_path), workers=1, progress=False)
+    changed = copy.deepcopy(board)
+    changed["cells"][0]["counts"]["success"] += 1
+    changed["cells"][0]["step_time_ms"]["median"] = 123.0
+    diff = lb.diff_boards(changed, board)
+    assert len(diff) == 1 and "Follow on intersection-easy" in diff[0]
+    timing_only = copy.deepcopy(board)
+    timing_only["cells"][1]["step_time_ms"]["mean"] = 99.0
+    timing_only["run"]["wall_time_s"] = 1e6
+    assert lb.diff_boards(timing_only, board) == []
+
+
+def test_schema_refuses_a_bad_board_with_the_field_path(tmp_path):
+    board = lb.run_suite(TINY, str(tmp_path), workers=1, progress=False)
+    bad = copy.deepcopy(board)
+    bad["cells"][2]["rates"]["success"]["rate"] = 1.5
+    with pytest.raises(MabenchError, match="cells/2/rates/success/rate"):
+        lb.validate(bad)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(bad))
+    with pytest.raises(MabenchError, match="cells/2/rates/success/rate"):
+        lb.read_board(str(path))
+
+
+def test_resume_does_not_redo_finished_episodes(tmp_path, monkeypatch):
+    full = lb.run_suite(TINY, str(tmp_path / "full"), workers=1, progress=False)
+    out = tmp_path / "part"
+    out.mkdir()
+    lines = (tmp_path / "full" / "tiny.episodes.jsonl").read_text().splitlines()
+    (out / "tiny.episodes.jsonl").write_text("\n".join(lines[:5]) + "\n" + lines[5][:20])  # killed mid-write
+    ran = []
+    real = lb.run_task
+    monkeypatch.setattr(lb, "run_task", lambda *t: ran.append(t[1:]) or real(*t))
+    resumed = lb.run_suite(TINY, str(out), workers=1, resume=True, progress=False)
+    assert len(ran) == len(TINY.tasks()) - 5
+    assert counts(resumed) == counts(full)
+
+
+def test_ray_backend_gives_the_same_counts(tmp_path):
+    pytest.importorskip("ray")
+    local = lb.run_suite(TINY, str(tmp_path / "local"), workers=1, progress=False)
+    ray_board = lb.run_suite(TINY, str(tmp_path / "ray"), workers=2, backend="ray", progress=False)
+    assert counts(ray_board) == counts(local)
+    assert ray_board["run"]["backend"] == "ray"

@@ -1,0 +1,173 @@
+"""Runner and CLI: determinism across workers, counts, bad input, errors, plugins."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import mabench
+from mabench import registry
+from mabench.cli import main
+from mabench.evaluation.runner import RunSpec, run_episodes, summarise
+
+
+def outcomes(result):
+    return [(r["seed"], r["outcome"], r["steps"], round(r["return"], 9)) for r in result["records"]]
+
+
+def test_same_seeds_same_outcomes_for_1_and_2_workers(tmp_path):
+    runs = []
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}.json"
+        assert main(["run", "--agent", "mpc", "--scenario", "intersection-moderate", "--episodes", "4", "--seed", "7",
+                     "--workers", str(workers), "--out", str(out), "--no-progress"]) == 0
+        runs.append(json.loads(out.read_text()))
+    a, b = runs
+    assert outcomes(a) == outcomes(b)
+    assert a["counts"] == b["counts"]
+    assert sum(a["counts"].values()) == a["episodes"] == 4
+    assert [r["seed"] for r in a["records"]] == [7, 8, 9, 10]
+    for key in ("agent", "scenario", "episodes", "seed", "counts", "rates", "mean_return", "step_time_ms", "solver_failures", "versions", "records"):
+        assert key in a
+    assert set(a["step_time_ms"]) >= {"mean", "std", "median", "p95"}
+    lo, hi = a["rates"]["success"]["ci95"]
+    assert 0 <= lo <= a["rates"]["success"]["rate"] <= hi <= 1
+
+
+def test_traffic_agents_are_recorded(tmp_path):
+    out = tmp_path / "k.json"
+    assert main(["run", "--agent", "lane_follow", "--scenario", "intersection-easy", "--episodes", "2", "--controlled-vehicles", "3",
+                 "--traffic-agent", "idle", "--out", str(out), "--no-progress"]) == 0
+    result = json.loads(out.read_text())
+    for record in result["records"]:
+        assert set(record["traffic"]) == {"agent_1", "agent_2"}
+    assert result["traffic_agent"] == "idle"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--agent", "mcp", "--scenario", "merge-easy"], "Did you mean 'mpc'"),
+    (["--agent", "mpc", "--scenario", "merge-hrad"], "Did you mean 'merge-hard'"),
+    (["--agent", "mpc", "--scenario", "merge-easy", "--out", "/nonexistent-dir/x.json"], "does not exist"),
+    (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "horizn=3"], "horizon"),
+])
+def test_user_mistakes_exit_2_with_one_line(argv, message, capsys, tmp_path):
+    assert main(["run", *argv, "--episodes", "1", "--no-progress"] + ([] if "--out" in argv else ["--out", str(tmp_path / "x.json")])) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("episodes", ["0", "-3"])
+def test_non_positive_episodes_rejected(episodes, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--agent", "mpc", "--scenario", "merge-easy", "--episodes", episodes])
+    assert exc.value.code == 2
+    assert "positive integer" in capsys.readouterr().err
+
+
+class Flaky:
+    """Raises on the 5th step of episodes with an odd seed."""
+
+    def reset(self, agent_id, seed=None):
+        self.seed, self.t = seed, 0
+
+    def act(self, observation):
+        self.t += 1
+        if self.seed % 2 and self.t == 5:
+            raise RuntimeError("boom")
+        return np.zeros(2)
+
+
+def test_an_agent_that_raises_is_recorded_as_error_and_the_run_goes_on(monkeypatch):
+    monkeypatch.setattr(registry, "agent_spec", lambda name: type("S", (), {"load": lambda self: (lambda o, a, **k: Flaky())})())
+    spec = RunSpec(agent="flaky", scenario="merge-easy", episodes=4, seed=0, scenario_options={"episode_steps": 10})
+    records, interrupted = run_episodes(spec, workers=1, progress=False)
+    result = summarise(spec, records)
+    assert [r["outcome"] for r in records] == ["timeout", "error", "timeout", "error"]
+    assert "boom" in records[1]["error"] and records[1]["steps"] == 4
+    assert result["counts"]["error"] == 2 and sum(result["counts"].values()) == 4
+
+
+def test_ctrl_c_keeps_finished_episodes(monkeypatch):
+    calls = {"n": 0}
+    real = mabench.evaluation.runner._run_one
+
+    def interrupting(seed):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(seed)
+
+    monkeypatch.setattr(mabench.evaluation.runner, "_run_one", interrupting)
+    spec = RunSpec(agent="idle", scenario="merge-easy", episodes=5, scenario_options={"episode_steps": 5})
+    records, interrupted = run_episodes(spec, workers=1, progress=False)
+    assert interrupted and [r["seed"] for r in records] == [0, 1]
+
+
+PLUGIN = '''
+import numpy as np
+
+
+class Brake:
+    """Third-party test agent: brakes."""
+
+    def reset(self, agent_id, seed=None):
+        pass
+
+    def act(self, observation):
+        return np.array([-1.0, 0.0])
+
+
+def factory(observation_space, action_space, **options):
+    """Third-party braking agent (test plugin)."""
+    return Brake()
+'''
+
+
+def test_third_party_agent_through_an_installed_distribution(tmp_path):
+    """A package with one entry-point line becomes runnable without touching mabench."""
+    site = tmp_path / "site"
+    (site / "mabench_brake").mkdir(parents=True)
+    (site / "mabench_brake" / "__init__.py").write_text(PLUGIN)
+    dist = site / "mabench_brake-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: mabench-brake\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[mabench.agents]\nbrake = mabench_brake:factory\n")
+    env = {**os.environ, "PYTHONPATH": str(site) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    listed = subprocess.run([sys.executable, "-m", "mabench", "list"], capture_output=True, text=True, env=env, check=True).stdout
+    assert "brake" in listed and "mabench-brake" in listed
+    out = tmp_path / "brake.json"
+    run = subprocess.run([sys.executable, "-m", "mabench", "run", "--agent", "brake", "--scenario", "merge-easy", "--episodes", "2",
+                          "--scenario-option", "episode_steps=8", "--out", str(out), "--no-progress"], capture_output=True, text=True, env=env)
+    assert run.returncode == 0, run.stderr
+    assert json.loads(out.read_text())["counts"]["timeout"] == 2
+
+
+def test_scenario_plugin_by_subclassing(tmp_path, monkeypatch):
+    site = tmp_path / "site"
+    (site / "my_scenarios").mkdir(parents=True)
+    (site / "my_scenarios" / "__init__.py").write_text(textwrap.dedent('''
+        from mabench.scenarios.merge import MergeScenario
+
+        class QuietMerge(MergeScenario):
+            """A merge with an empty highway."""
+            family = "quietmerge"
+            description = "merge with no traffic"
+            densities = {"default": {"highway_vehicles": 0}}
+    '''))
+    dist = site / "my_scenarios-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my-scenarios\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[mabench.scenarios]\nquietmerge = my_scenarios:QuietMerge\n")
+    monkeypatch.syspath_prepend(str(site))
+    registry.refresh()
+    try:
+        assert "quietmerge" in mabench.list_scenarios()
+        env = mabench.make("quietmerge")
+        env.reset(seed=0)
+        assert len(env.world.road.vehicles) == 1
+    finally:
+        monkeypatch.undo()
+        registry.refresh()
