@@ -17,9 +17,10 @@ Per scenario-density, in one run and with the same seeds, it steps
 - ``fast``: ``mabench.make(id)`` (``fast=True``), fixed action ``[0, 0]``;
 
 and prints control steps per second of each (best of ``--repeat`` timed passes over the seeds,
-wall clock), the ratios and the peak memory, then a markdown table for the README. Each
-(scenario, mode) runs in its own fresh subprocess, so peak memory is that process's
-``ru_maxrss``; ``+sim`` is its growth over the same process right after the imports.
+wall clock, passes taken round-robin over the modes), the ratios and the peak memory, then a
+markdown table for the README. Each (scenario, mode) runs in its own fresh subprocess, so
+peak memory is that process's ``ru_maxrss``; ``+sim`` is its growth over the same process
+right after the imports.
 """
 from __future__ import annotations
 
@@ -94,8 +95,9 @@ def _maxrss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
 
 
-def worker(scenario_id: str, mode: str, seeds: list[int], repeat: int) -> dict[str, float]:
-    """Time one mode in this process: ``{"steps", "seconds" (best pass), "rss_mb", "rss_sim_mb"}``."""
+def worker(scenario_id: str, mode: str, seeds: list[int]) -> None:
+    """Serve timed passes of one mode: each input line runs one pass over the seeds and
+    answers ``{"steps", "seconds", "rss_mb", "rss_sim_mb"}`` as a JSON line."""
     base = _maxrss_mb()
     if mode == "stock":
         env, cap = _stock_env(scenario_id)
@@ -104,23 +106,45 @@ def worker(scenario_id: str, mode: str, seeds: list[int], repeat: int) -> dict[s
         env = mabench.make(scenario_id, fast=mode == "fast")
         run = lambda: _run_mabench(env, seeds)  # noqa: E731
     run()  # warm-up
-    best, steps = float("inf"), 0
-    for _ in range(repeat):
+    for _ in sys.stdin:
         t0 = time.perf_counter()
         steps = run()
-        best = min(best, time.perf_counter() - t0)
-    rss = _maxrss_mb()
-    return {"steps": steps, "seconds": best, "rss_mb": rss, "rss_sim_mb": rss - base}
+        seconds = time.perf_counter() - t0
+        rss = _maxrss_mb()
+        print(json.dumps({"steps": steps, "seconds": seconds, "rss_mb": rss, "rss_sim_mb": rss - base}), flush=True)
+
+
+MODES = ("stock", "reference", "fast")
 
 
 def measure(scenario_id: str, seeds: list[int], repeat: int) -> dict[str, dict[str, float]]:
-    """``{mode: worker result}`` for stock, reference and fast, each in a fresh subprocess."""
-    out = {}
-    for mode in ("stock", "reference", "fast"):
-        cmd = [sys.executable, __file__, "--worker", scenario_id, mode, "--seeds", str(len(seeds)), "--repeat", str(repeat)]
-        res = subprocess.run(cmd, capture_output=True, text=True, check=True)
-        out[mode] = json.loads(res.stdout.strip().splitlines()[-1])
-        out[mode]["steps_per_s"] = out[mode]["steps"] / out[mode]["seconds"]
+    """``{mode: {"steps", "seconds", "steps_per_s", "rss_mb", "rss_sim_mb"}}``.
+
+    One fresh subprocess per mode; the timed passes go round-robin over the modes, so a
+    change of machine load hits all of them alike; the best pass of each mode is kept.
+    """
+    procs = {
+        mode: subprocess.Popen(
+            [sys.executable, __file__, "--worker", scenario_id, mode, "--seeds", str(len(seeds))],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        )
+        for mode in MODES
+    }
+    out: dict[str, dict[str, float]] = {}
+    try:
+        for _ in range(repeat):
+            for mode, proc in procs.items():
+                proc.stdin.write("run\n")
+                proc.stdin.flush()
+                res = json.loads(proc.stdout.readline())
+                if mode not in out or res["seconds"] < out[mode]["seconds"]:
+                    out[mode] = res
+    finally:
+        for proc in procs.values():
+            proc.stdin.close()
+            proc.wait()
+    for res in out.values():
+        res["steps_per_s"] = res["steps"] / res["seconds"]
     return out
 
 
@@ -133,7 +157,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     warnings.filterwarnings("ignore")
     if args.worker:
-        print(json.dumps(worker(*args.worker, list(range(args.seeds)), args.repeat)))
+        worker(*args.worker, list(range(args.seeds)))
         return
     ids = args.ids or list(mabench.list_scenarios())
     seeds = list(range(args.seeds))

@@ -16,21 +16,30 @@ have changed anything; whatever is left runs the original highway-env code.
 ============================================ ==================================================
 replaces (highway-env 1.12.1)                 why it was slow / what the override does
 ============================================ ==================================================
-``RoadNetwork.get_closest_lane_index``        scans every lane on every vehicle update (20 lanes
-                                              at the intersection, 3 sub-steps per control
-                                              step): branch and bound on per-lane lower bounds
-``RegulatedRoad.enforce_road_rules`` /        predicts each vehicle once per pair, the
+``RoadNetwork.get_closest_lane_index``        full scan of every lane (20 at the intersection)
+                                              on every vehicle update, 3 per control step:
+                                              branch and bound on cached per-cell lower bounds
+``RegulatedRoad.enforce_road_rules`` /        re-predicts both vehicles for every pair, the
 ``is_conflict_possible``                      kinematic ego by deep-copying it *and the whole
-                                              road*: one prediction per vehicle, numpy
-                                              kinematics, vectorised distance pre-check
+                                              road*: one prediction per vehicle (floats, no
+                                              copy), one numpy distance pre-check for all pairs
+``ControlledVehicle.``                        one route walk per time: all times at once
+``predict_trajectory_constant_speed``
 ``Road.step`` (collisions)                    ``handle_collisions`` on every pair: pairs farther
-                                              than their bounding radii plus the distance moved
-                                              are skipped (``_is_colliding``'s own pre-check)
+                                              apart than their bounding radii plus the distance
+                                              moved are skipped (``_is_colliding``'s pre-check)
 ``Road.neighbour_vehicles``                   lane coordinates of every vehicle, for every IDM
-                                              vehicle, every sub-step: vectorised lane filter
-``IDMVehicle.act`` / ``steering_control`` /   numpy scalar calls (``np.clip`` on one float
-``acceleration``                              costs microseconds): the same arithmetic on floats
+                                              vehicle, every sub-step: numpy on-lane filter and
+                                              per-lane lists memoised while vehicles decide
+``IDMVehicle.act`` / ``acceleration``,        ``np.clip`` on single floats (microseconds each),
+``ControlledVehicle.steering_control`` /      repeated lane coordinates: comparisons, memo
+``follow_road``, ``lane_distance_to``
 ============================================ ==================================================
+
+Profile (cProfile, ``intersection-hard``, fixed action, 3 episodes): the reference mode spends
+52% of a step in ``enforce_road_rules`` (40% in the ego's deep-copy prediction alone) and 35%
+in ``get_closest_lane_index``; the fast mode spends ~45% in IDM decisions, ~17% in the
+closest-lane search, ~9% in mabench's own observation.
 """
 from __future__ import annotations
 
@@ -55,6 +64,7 @@ SLACK = 1e-6
 
 # --- closest lane ---------------------------------------------------------------------------------
 CELL = 4.0  #: [m] side of the grid cells that cache each lane's distance lower bound
+_CELL_CACHE: dict[tuple, dict] = {}  # lane geometry -> {(i, j): cell}, shared by equal networks
 
 
 class FastRoadNetwork(RoadNetwork):
@@ -82,7 +92,11 @@ class FastRoadNetwork(RoadNetwork):
                         margins.append(margin)
                         headings.append(float(lane.heading) if type(lane) is StraightLane else None)
             self._lanes = (indexes, lanes, np.array(boxes, dtype=float).reshape(-1, 4), np.array(margins), headings)
-            self._cells = {}
+            # Cells depend on nothing else, and scenarios rebuild the same road every episode.
+            key = tuple(zip(indexes, map(tuple, boxes), margins, headings))
+            if key not in _CELL_CACHE and len(_CELL_CACHE) >= 16:
+                _CELL_CACHE.pop(next(iter(_CELL_CACHE)))
+            self._cells = _CELL_CACHE.setdefault(key, {})
         return self._lanes
 
     def _cell(self, i: int, j: int) -> list:
@@ -365,7 +379,7 @@ class FastRegulatedRoad(RegulatedRoad, FastRoad):
         candidates = close.any(axis=2) & np.triu(np.ones((n, n), dtype=bool), 1)
         for i, j in zip(*np.nonzero(candidates)):
             v1, v2 = vehicles[i], vehicles[j]
-            if _conflict(v1, v2, predictions[i], predictions[j]):
+            if _conflict(v1, v2, predictions[i], predictions[j], close[i, j]):
                 yielding_vehicle = self.respect_priorities(v1, v2)
                 if (
                     yielding_vehicle is not None
@@ -378,10 +392,13 @@ class FastRegulatedRoad(RegulatedRoad, FastRoad):
                     yielding_vehicle.yield_timer = 0
 
 
-def _conflict(v1, v2, prediction_1, prediction_2) -> bool:
-    """The per-time loop of ``RegulatedRoad.is_conflict_possible``, on given predictions."""
-    for position_1, heading_1, position_2, heading_2 in zip(*prediction_1, *prediction_2, strict=False):
-        if np.linalg.norm(position_2 - position_1) > v1.LENGTH:
+def _conflict(v1, v2, prediction_1, prediction_2, close) -> bool:
+    """The per-time loop of ``RegulatedRoad.is_conflict_possible``, on given predictions,
+    minus the times ``close`` rules out (centres certainly farther apart than ``v1.LENGTH``:
+    the loop's ``continue``)."""
+    rows = zip(*prediction_1, *prediction_2, close, strict=False)
+    for position_1, heading_1, position_2, heading_2, maybe in rows:
+        if not maybe or np.linalg.norm(position_2 - position_1) > v1.LENGTH:
             continue
         if utils.rotated_rectangles_intersect(
             (position_1, 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, heading_1),
@@ -399,10 +416,12 @@ def predict_constant_speed(vehicle, times: np.ndarray) -> tuple[list[np.ndarray]
     road and every vehicle) and steps the copy. For a vehicle whose class uses
     ``Vehicle.step`` and ``Vehicle.clip_actions`` unchanged, this replays the same arithmetic
     on floats, operation for operation (lane updates of the copy do not affect its motion).
-    Any other class (``ControlledVehicle`` and IDM predict along their route without copies)
-    uses its own method.
+    ``ControlledVehicle`` (and IDM) predictions along the route go to
+    :func:`_predict_along_route`; any other class uses its own method.
     """
     cls = type(vehicle)
+    if cls.predict_trajectory_constant_speed is ControlledVehicle.predict_trajectory_constant_speed:
+        return _predict_along_route(vehicle, times)
     if not (
         cls.predict_trajectory_constant_speed is Vehicle.predict_trajectory_constant_speed
         and cls.step is Vehicle.step
@@ -446,6 +465,58 @@ def predict_constant_speed(vehicle, times: np.ndarray) -> tuple[list[np.ndarray]
         speed += acceleration * dt
         positions.append(np.array([x, y]))
         headings.append(heading)
+    return positions, headings
+
+
+def _predict_along_route(vehicle, times: np.ndarray) -> tuple[list[np.ndarray], list[float]]:
+    """``ControlledVehicle.predict_trajectory_constant_speed``, all times at once.
+
+    The original calls ``RoadNetwork.position_heading_along_route`` once per time. Here the
+    same walk along the route (subtract each passed lane's length while beyond it) runs on
+    the array of longitudinal positions, element by element the same subtractions, and
+    straight lanes give positions with the same element-wise operations as
+    ``StraightLane.position``; other lanes use their own ``position`` / ``heading_at`` for
+    each time.
+    """
+    network = vehicle.road.network
+    current = vehicle.lane_index
+    coordinates = vehicle.lane.local_coordinates(vehicle.position)
+    route = vehicle.route or [current]
+
+    def head(route_):  # position_heading_along_route's _get_route_head_with_id
+        lane_index_ = route_[0]
+        if lane_index_[2] is None:
+            id_ = current[2] if current[2] < len(network.graph[current[0]][current[1]]) else 0
+            lane_index_ = (lane_index_[0], lane_index_[1], id_)
+        return lane_index_
+
+    longitudinal = coordinates[0] + vehicle.speed * times
+    lane = network.get_lane(head(route))
+    owner = [lane] * len(times)
+    moving = np.ones(len(times), dtype=bool)
+    while len(route) > 1:
+        moving &= longitudinal > lane.length
+        if not moving.any():
+            break
+        longitudinal[moving] -= lane.length
+        route = route[1:]
+        lane = network.get_lane(head(route))
+        for k in np.flatnonzero(moving).tolist():
+            owner[k] = lane
+    positions: list = [None] * len(times)
+    headings: list = [None] * len(times)
+    for lane in {id(o): o for o in owner}.values():
+        ks = [k for k, o in enumerate(owner) if o is lane]
+        if type(lane) is StraightLane:
+            lon = longitudinal[ks]
+            xy = lane.start + lon[:, None] * lane.direction + 0 * lane.direction_lateral
+            for row, k in enumerate(ks):
+                positions[k] = xy[row]
+                headings[k] = lane.heading
+        else:
+            for k in ks:
+                positions[k] = lane.position(longitudinal[k], 0)
+                headings[k] = lane.heading_at(longitudinal[k])
     return positions, headings
 
 
