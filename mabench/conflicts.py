@@ -1,21 +1,35 @@
 """Predicted path conflicts between one vehicle and its neighbours (paper Section III-A.3).
 
 The MPC's collision avoidance, the MPC-RL features (distance to the nearest predicted
-conflict point) and the renderer all ask the same question: *where does a neighbour's
-predicted path cross my route, and do we both get there at about the same time?*
+conflict) and the renderer all ask the same question: *where does a neighbour's predicted
+path cross my route, and do we both get there at about the same time?*
 
-- The ego is predicted **along its route** (arc-length spaced waypoints) at its current
-  speed: it reaches arc length ``s`` at ``t_ego = s / max(speed, min_speed)``.
+- The ego is predicted **along its route** (arc-length spaced waypoints ``k``): it reaches
+  waypoint ``k`` (arc length ``s_k``) at ``t_ego(s_k)``, from its current speed (floored at
+  ``min_speed``), accelerating at ``ego_accel`` up to ``ego_cruise`` (what it does when
+  nothing holds it back; ``0, 0``: constant speed).
 - Each present neighbour within ``radius`` is predicted with **constant velocity** from its
   ``(x, y, vx, vy)`` at ``t_j = j * dt``, ``j = 0 .. round(horizon / dt)`` (paper:
   ``x_{i,k+1} = x_{i,k} + v cos(theta) dt``).
-- A neighbour *crosses* the route at the first sample ``j`` at which it is within ``d_min``
-  of a route waypoint (the paper's TTC definition, eq. (7)); the crossing's arc length is that
-  of the nearest waypoint, ``t_other = t_j``.
-- The crossing is a *conflict* when ``|t_ego - t_other| < time_gap``.
+- The paths *cross* where they come within ``d_min`` of each other: the pairs ``(j, k)`` with
+  ``|p_j - w_k| < d_min`` (the paper's proximity test, eq. (7)). The stretch of the ego route
+  covered by such pairs is the *conflict zone* of that neighbour; the reported crossing is the
+  **zone entry**, the first such waypoint (arc length ``s``, time ``t_ego``). For a crossing
+  at an angle the zone is a few metres long around the intersection of the centrelines; for
+  a merge (or a car standing on the route) it starts where the ego's path first comes close
+  to the other's, well before the centrelines meet. Stopping before the zone entry never
+  leaves the ego's nose in the other's lane (stopping before the centreline intersection of a
+  merge did: the ego stood in the other lane and was clipped).
+- The crossing is a *conflict* when some close pair is also reached **within the time gap**:
+  ``|t_ego(s_k) - t_j| < time_gap``. For two point vehicles on straight crossing paths this
+  is the published rule ``|t_ego - t_other| < time_gap`` at the crossing point, with the
+  vehicles' extent (``d_min``) added; it also holds for merges and for vehicles on the route
+  (a car standing on the route ahead is a conflict as soon as the ego would get there within
+  the horizon), which a single crossing point does not describe.
 
 Everything is one broadcast over (neighbours x time samples x waypoints); there is no Python
-loop over vehicles and no shapely geometry (9 x 31 x 50 takes a few tens of microseconds).
+loop over vehicles and no shapely geometry (9 neighbours x 51 samples x 50 waypoints: about
+0.2 ms per call, mostly NumPy call overhead).
 """
 from __future__ import annotations
 
@@ -23,24 +37,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Conflicts", "predict_conflicts", "speed_ramp", "arc_length"]
+__all__ = ["Conflicts", "predict_conflicts", "speed_ramp", "arc_length", "travel_time"]
 
 
 @dataclass(frozen=True)
 class Conflicts:
     """Per-neighbour crossing predictions; every array has one entry per row of ``neighbours``.
 
-    Rows without a crossing (absent, out of radius, ignored follower, or no crossing within
-    the horizon) have ``has_crossing = False``, ``s = t_ego = t_other = inf`` and
-    ``is_conflict = False``.
+    Rows without a crossing (absent, out of radius, ignored follower, or paths never within
+    ``d_min`` over the horizon) have ``has_crossing = False``, ``s = t_ego = t_other = inf``,
+    ``is_conflict = on_path = False`` and ``points = nan``.
     """
 
-    has_crossing: np.ndarray  # (n,) bool
-    s: np.ndarray  # (n,) arc length of the crossing along the ego path [m]
-    t_ego: np.ndarray  # (n,) ego arrival time at the crossing [s]
-    t_other: np.ndarray  # (n,) neighbour arrival time at the crossing [s]
-    is_conflict: np.ndarray  # (n,) bool, |t_ego - t_other| < time_gap
-    points: np.ndarray  # (n, 2) crossing point (the route waypoint) [m], nan if none
+    has_crossing: np.ndarray  # (n,) bool, the paths come within d_min over the horizon
+    s: np.ndarray  # (n,) arc length of the zone entry along the ego path [m]
+    t_ego: np.ndarray  # (n,) ego arrival time at the zone entry [s] (its time to conflict)
+    t_other: np.ndarray  # (n,) first time the neighbour is within d_min of the ego path [s]
+    is_conflict: np.ndarray  # (n,) bool, some close pair is reached within the time gap
+    points: np.ndarray  # (n, 2) zone entry (a route waypoint) [m], nan if none
+    on_path: np.ndarray  # (n,) bool, the neighbour is within d_min of the ego path now (t = 0)
 
     @property
     def any(self) -> bool:
@@ -77,7 +92,7 @@ def arc_length(path: np.ndarray) -> np.ndarray:
 def _empty(n: int) -> Conflicts:
     inf = np.full(n, np.inf)
     no = np.zeros(n, dtype=bool)
-    return Conflicts(no, inf, inf.copy(), inf.copy(), no.copy(), np.full((n, 2), np.nan))
+    return Conflicts(no, inf, inf.copy(), inf.copy(), no.copy(), np.full((n, 2), np.nan), no.copy())
 
 
 def predict_conflicts(
@@ -88,44 +103,42 @@ def predict_conflicts(
     dt: float = 0.1,
     time_gap: float = 0.8,
     radius: float = 100.0,
-    d_min: float = 2.5,
+    d_min: float = 3.5,
     *,
     min_speed: float = 1.0,
     ignore_followers: bool = True,
-    occupancy_radius: float = 5.0,
     ego_accel: float = 0.0,
     ego_cruise: float = 0.0,
 ) -> Conflicts:
-    """Predict where each neighbour's constant-velocity path crosses the ego path.
+    """Predict where each neighbour's constant-velocity path crosses the ego path (module doc).
 
     Args:
         ego_path: (K, 2) or (K, 3) waypoints [x, y, (heading)] [m], arc-length spaced, starting
             at the ego's projection on its route (the observation's ``route``).
-        ego_speed: ego speed [m/s]. The ego is predicted along the path at
+        ego_speed: ego speed [m/s]. The ego is predicted along the path from
             ``max(ego_speed, min_speed)``: a stopped ego (speed 0) would otherwise have
             ``t_ego = inf`` everywhere and never see a conflict, and would pull out in front
             of crossing traffic as soon as the conflict memory expired. With the default
             ``min_speed = 1.0`` m/s (a creep speed), ``t_ego`` reads "if I set off now".
         neighbours: (n, 6) rows [presence, x, y, vx, vy, heading] [m, m/s, rad]; rows with
             presence <= 0.5 are ignored.
-        horizon: neighbour prediction horizon [s].
+        horizon: neighbour prediction horizon [s] (SPEC: 3 s).
         dt: neighbour prediction step [s].
-        time_gap: arrival-time difference below which a crossing is a conflict [s].
+        time_gap: arrival-time difference below which a close pair is a conflict [s] (0.8 s,
+            the published code's value).
         radius: neighbours farther than this from the path start are ignored [m].
-        d_min: proximity threshold between a predicted neighbour position and a waypoint [m].
+        d_min: centre distance below which a predicted neighbour position and a waypoint are
+            "close" [m]. 3.5 m is the two half widths (2 x 1 m) plus 1.5 m of clearance, and
+            stays below the 4 m lane width so that traffic in an adjacent parallel lane
+            (e.g. oncoming on the approach) never crosses.
         min_speed: floor on the ego speed used for ``t_ego`` [m/s] (see ``ego_speed``).
-        occupancy_radius: a vehicle occupies a crossing while its centre is within this of
-            it [m] (about a car length: 2.5 m half length + d_min); 0 gives the published
-            point rule |t_ego - t_other| < time_gap. ``t_ego`` is then the time until the ego
-            is ``occupancy_radius`` before the crossing, ``t_other`` when the other arrives.
-        ego_accel, ego_cruise: the ego is predicted along its path from its current speed,
-            accelerating at ``ego_accel`` [m/s^2] up to ``ego_cruise`` [m/s] (what it will do
-            when no conflict holds it back); 0, 0 gives constant speed.
         ignore_followers: ignore a neighbour that is currently behind the ego (negative
             projection on the path's initial tangent) and heading within 60 degrees of the ego
             path. Without this, a car following in the same lane "crosses" the ego path at
             s ~ 0 within the time gap and the ego brakes for a car behind it, which only
             makes a rear-end collision more likely.
+        ego_accel, ego_cruise: the ego's predicted acceleration [m/s^2] and the speed it
+            accelerates up to [m/s] (``travel_time``); 0, 0 gives constant speed.
 
     Returns:
         Conflicts with one entry per row of ``neighbours``.
@@ -161,45 +174,26 @@ def predict_conflicts(
         - 2.0 * pred @ path.T
         + np.einsum("kc,kc->k", path, path)[None, None, :]
     )
-    # The crossing point is the waypoint of closest approach between the neighbour's predicted
-    # path and the ego path (where the two centrelines meet); the first sample within d_min
-    # would put it downstream on a curved path, and the ego would stop too late.
-    flat = d2.reshape(len(idx), -1).argmin(axis=1)
-    j_first, k_cross = np.unravel_index(flat, d2.shape[1:])
-    found = d2[np.arange(len(idx)), j_first, k_cross] < d_min * d_min
+    close = d2 < d_min * d_min  # (m, M, K) close pairs
+    zone = close.any(axis=1)  # (m, K) ego waypoints inside the neighbour's swept corridor
+    found = zone.any(axis=1)
+    k_in = zone.argmax(axis=1)  # zone entry (first waypoint), 0 where not found
+    near_t = close.any(axis=2)  # (m, M)
+    j_in = near_t.argmax(axis=1)
 
-    # Occupancy of the crossing point: the neighbour "occupies" it while its predicted centre
-    # is within occupancy_radius of it (first contiguous run); the ego occupies it from when
-    # its centre is occupancy_radius before it to occupancy_radius past it. A conflict is an
-    # overlap of the two intervals, widened by time_gap. For point vehicles (radius 0) this is
-    # exactly |t_ego - t_other| < time_gap; with extent it also catches a car that is on the
-    # crossing now (t_other = 0) while the ego is about to arrive, and a car still clearing it.
-    p_cross = path[k_cross]  # (m, 2)
-    dc = np.linalg.norm(pred - p_cross[:, None, :], axis=2)  # (m, M)
-    occ = dc < occupancy_radius
-    j_enter = np.where(occ.any(axis=1), occ.argmax(axis=1), j_first)
-    steps = np.arange(len(t))[None, :]
-    left = ~occ & (steps > j_enter[:, None])
-    j_leave = np.where(left.any(axis=1), left.argmax(axis=1), len(t))  # first sample after leaving
-    t_enter = t[j_enter]
-    t_exit = t[np.maximum(j_leave - 1, j_enter)]
-
-    s_c = s_path[k_cross]
-    s = np.where(found, s_c, np.inf)
-    t_other = np.where(found, t_enter, np.inf)
     v0 = max(float(ego_speed), float(min_speed))
-    ego_enter = travel_time(np.maximum(s_c - occupancy_radius, 0.0), v0, ego_accel, ego_cruise)
-    ego_exit = travel_time(s_c + occupancy_radius, v0, ego_accel, ego_cruise)
-    t_ego = np.where(found, ego_enter, np.inf)
-    conflict = found & (ego_enter < t_exit + time_gap) & (t_enter < ego_exit + time_gap)
+    t_ego_k = travel_time(s_path, v0, ego_accel, ego_cruise)  # (K,)
+    sync = np.abs(t_ego_k[None, :] - t[:, None]) < time_gap  # (M, K)
+    conflict = (close & sync[None]).any(axis=(1, 2))
 
     out = _empty(n)
     out.has_crossing[idx] = found
-    out.s[idx] = s
-    out.t_ego[idx] = t_ego
-    out.t_other[idx] = t_other
+    out.s[idx] = np.where(found, s_path[k_in], np.inf)
+    out.t_ego[idx] = np.where(found, t_ego_k[k_in], np.inf)
+    out.t_other[idx] = np.where(found, t[j_in], np.inf)
     out.is_conflict[idx] = conflict
-    out.points[idx[found]] = path[k_cross[found]]
+    out.on_path[idx] = near_t[:, 0]
+    out.points[idx[found]] = path[k_in[found]]
     return out
 
 

@@ -265,6 +265,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         if not os.path.exists(model_path):
             raise MabenchError(f"--resume {cfg.out!r}: no model.zip to resume from")
         model = PPO.load(model_path, env=venv, device="cpu")
+        # New episodes for the new segment, still reproducible: seed + steps done so far.
+        venv.seed(cfg.seed + int(model.num_timesteps))
     else:
         model = PPO(
             "MlpPolicy", venv, n_steps=n_steps, batch_size=hp["batch_size"], n_epochs=hp["n_epochs"],
@@ -273,10 +275,20 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
             policy_kwargs={"net_arch": {"pi": hp["net_arch"], "vf": hp["net_arch"]}},
             seed=cfg.seed, device="cpu", verbose=0,
         )
-    model.set_logger(configure(cfg.out, ["csv", "tensorboard"] if _has_tensorboard() else ["csv"]))
     start = int(model.num_timesteps)
-    with open(os.path.join(cfg.out, "run.json"), "w") as fh:
-        json.dump({**asdict(cfg), "resumed_from_steps": start}, fh, indent=1)
+    progress = os.path.join(cfg.out, "progress.csv")
+    if resume and os.path.exists(progress):
+        # SB3's CSV logger truncates its file: keep each segment (read_progress joins them).
+        os.replace(progress, os.path.join(cfg.out, f"progress.{start:010d}.csv"))
+    model.set_logger(configure(cfg.out, ["csv", "tensorboard"] if _has_tensorboard() else ["csv"]))
+    run_json = os.path.join(cfg.out, "run.json")
+    segments = []
+    if resume and os.path.exists(run_json):
+        with open(run_json) as fh:
+            segments = json.load(fh).get("segments", [])
+    segments.append({"from_steps": start, "to_steps": cfg.steps, "envs": cfg.envs, "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+    with open(run_json, "w") as fh:
+        json.dump({**asdict(cfg), "segments": segments}, fh, indent=1)
     callback = _Progress(cfg.out, cfg.steps, start, cfg.checkpoint_every)
     t0 = time.perf_counter()
     try:
@@ -306,10 +318,14 @@ def _has_tensorboard() -> bool:
 
 def read_progress(run_dir: str) -> dict[str, np.ndarray]:
     """Columns of a run's ``progress.csv`` as float arrays (missing values are NaN)."""
+    import glob
+
     path = os.path.join(run_dir, "progress.csv")
     if not os.path.exists(path):
         raise MabenchError(f"{run_dir!r} has no progress.csv (is it a `mabench train` run directory?)")
-    with open(path) as fh:
-        rows = list(csv.DictReader(fh))
-    keys = rows[0].keys() if rows else []
+    rows = []
+    for part in sorted(glob.glob(os.path.join(run_dir, "progress.*.csv"))) + [path]:  # resumed segments first
+        with open(part) as fh:
+            rows += list(csv.DictReader(fh))
+    keys = list(dict.fromkeys(k for r in rows for k in r))
     return {k: np.array([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows]) for k in keys}

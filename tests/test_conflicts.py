@@ -4,7 +4,7 @@ import time
 import numpy as np
 import pytest
 
-from mabench.conflicts import Conflicts, predict_conflicts, speed_ramp
+from mabench.conflicts import Conflicts, predict_conflicts, speed_ramp, travel_time
 
 
 def straight_route(k: int = 50) -> np.ndarray:
@@ -21,39 +21,69 @@ def neighbours(*rows) -> np.ndarray:
 
 
 def test_crossing_with_matched_arrival_is_a_conflict():
-    # Ego at 10 m/s reaches x = 20 at t = 2 s; the other car, from y = -20 at 10 m/s, too.
+    # Ego at 10 m/s along y = 0; the other car crosses x = 20 upwards at 10 m/s, both there at
+    # t = 2 s. The zone entry is the first waypoint within d_min = 3.5 m of the other's
+    # predicted path: x = 17 (3 m from it), reached at t = 1.7 s; the other first comes within
+    # 3.5 m of the route at y = -3, t = 1.7 s.
     c = predict_conflicts(straight_route(), 10.0, neighbours((20.0, -20.0, 0.0, 10.0)))
     assert isinstance(c, Conflicts)
     assert c.has_crossing[0] and c.is_conflict[0]
-    assert c.s[0] == pytest.approx(20.0, abs=1.0)
-    assert c.t_ego[0] == pytest.approx(2.0, abs=0.1)
-    # first sample within d_min = 2.5 m of the route: 0.25 s early at 10 m/s
-    assert c.t_other[0] == pytest.approx(1.8, abs=0.11)
-    assert c.nearest_distance == pytest.approx(20.0, abs=1.0)
-    assert c.min_ttc == pytest.approx(2.0, abs=0.1)
+    assert c.s[0] == pytest.approx(17.0, abs=1e-9)
+    assert np.allclose(c.points[0], [17.0, 0.0])
+    assert c.t_ego[0] == pytest.approx(1.7, abs=1e-9)
+    assert c.t_other[0] == pytest.approx(1.7, abs=1e-9)
+    assert not c.on_path[0]
+    assert c.nearest_distance == pytest.approx(17.0, abs=1e-9)
+    assert c.min_ttc == pytest.approx(1.7, abs=1e-9)
     assert c.any and c.nearest_index == 0
-    assert not c.is_conflict[1:].any() and np.isinf(c.s[1:]).all()
+    assert not c.is_conflict[1:].any() and np.isinf(c.s[1:]).all() and np.isnan(c.points[1:]).all()
 
 
-def test_crossing_with_different_arrival_times_is_not_a_conflict():
-    # Other car reaches the crossing ~1.5 s before the ego: a crossing, not a conflict.
-    c = predict_conflicts(straight_route(), 10.0, neighbours((20.0, -5.0, 0.0, 10.0)))
-    assert c.has_crossing[0]
-    assert not c.is_conflict[0]
-    assert c.nearest_distance == np.inf and c.min_ttc == np.inf
+def test_time_gap_decides_which_crossings_are_conflicts():
+    # The other car starts at (20, y0), 10 m/s upwards; the ego at 10 m/s along y = 0. Both
+    # sample at 1 m / 0.1 s, so the ego is at waypoint k at t = k / 10 and the other at
+    # y0 + j at t = j / 10. A pair (j, k) is close when (k - 20)^2 + (y0 + j)^2 < 3.5^2
+    # (k in 17..23) and in time when |k - j| / 10 < 0.75, i.e. |k - j| <= 7.
+    # Other too early: for y0 = -8 every close pair has k - j >= 8 (j = 9..11 at y = 1..3
+    # against k >= 17, 18, 19); y0 = -9 has (j, k) = (12, 19). Other too late: y0 = -31 has
+    # (28, 21) (y = -3), y0 = -32 needs k >= 24 or j <= 28, impossible.
+    conflicting = [
+        y0 for y0 in range(-45, 0)
+        if predict_conflicts(straight_route(), 10.0, neighbours((20.0, float(y0), 0.0, 10.0)),
+                             horizon=5.0, time_gap=0.75).is_conflict[0]
+    ]
+    assert conflicting == list(range(-31, -8))
+    # Every one of them still crosses the route (a crossing, not a conflict).
+    for y0 in (-40, -32, -8, -5):
+        c = predict_conflicts(straight_route(), 10.0, neighbours((20.0, float(y0), 0.0, 10.0)),
+                              horizon=5.0, time_gap=0.75)
+        assert c.has_crossing[0] and c.s[0] == pytest.approx(17.0) and not c.is_conflict[0]
+        assert c.nearest_distance == np.inf and c.min_ttc == np.inf
 
 
 def test_parallel_and_diverging_paths_do_not_cross():
     nb = neighbours(
-        (5.0, 3.5, 10.0, 0.0),  # adjacent lane, same direction
-        (40.0, -3.5, -10.0, 0.0),  # adjacent lane, oncoming
+        (5.0, 4.0, 10.0, 0.0),  # adjacent lane (4 m lane width), same direction
+        (40.0, -4.0, -10.0, 0.0),  # adjacent lane, oncoming
         (10.0, 4.0, 0.0, 8.0),  # moving away from the route
         (30.0, -6.0, 3.0, -8.0),  # diverging
     )
-    c = predict_conflicts(straight_route(), 10.0, nb)
+    c = predict_conflicts(straight_route(), 10.0, nb, horizon=5.0)
     assert not c.has_crossing.any()
-    assert not c.is_conflict.any()
+    assert not c.is_conflict.any() and not c.on_path.any()
     assert c.nearest_distance == np.inf and c.min_ttc == np.inf
+
+
+def test_merge_zone_starts_where_the_paths_first_come_close():
+    # The other car merges at a shallow angle: from (10, -6) it reaches (30, 0), where the
+    # centrelines meet, at t = 3 s, when the ego does. Its path's distance from waypoint k is
+    # |k - 30| * 6 / sqrt(20^2 + 6^2) = 0.287 |k - 30|: 3.45 m at k = 18, 3.74 m at k = 17.
+    # The crossing (the point the ego must stop before) is the zone entry x = 18, not x = 30:
+    # stopping before x = 30 would leave the ego's nose in the other's lane.
+    c = predict_conflicts(straight_route(), 10.0, neighbours((10.0, -6.0, 20.0 / 3.0, 2.0)))
+    assert c.is_conflict[0]
+    assert c.s[0] == pytest.approx(18.0, abs=1e-9)
+    assert c.t_ego[0] == pytest.approx(1.8, abs=1e-9)
 
 
 def test_vehicle_beyond_radius_is_ignored():
@@ -83,14 +113,39 @@ def test_follower_in_the_same_lane_is_ignored_leader_is_not():
     assert predict_conflicts(straight_route(), 10.0, follower, ignore_followers=False).is_conflict[0]
     leader = neighbours((6.0, 0.0, 2.0, 0.0))  # slow car 6 m ahead: 0.6 s headway
     c = predict_conflicts(straight_route(), 10.0, leader)
-    assert c.is_conflict[0] and c.s[0] == pytest.approx(6.0, abs=1.0)
+    # on the route now; zone entry 3 m ahead of the ego (3.5 m short of the leader's centre)
+    assert c.is_conflict[0] and c.on_path[0]
+    assert c.s[0] == pytest.approx(3.0) and c.t_other[0] == 0.0
+
+
+def test_car_standing_on_the_route_is_a_conflict_within_the_horizon():
+    standing = neighbours((25.0, 0.5, 0.0, 0.0))  # e.g. an IDM car yielding in the junction
+    c = predict_conflicts(straight_route(), 10.0, standing, horizon=3.0)
+    # zone entry: first k with (k - 25)^2 + 0.25 < 12.25, k = 22, reached at 2.2 s
+    assert c.is_conflict[0] and c.on_path[0] and c.s[0] == pytest.approx(22.0)
+    # ... but only while the ego gets there within the horizon (+ time gap): at 5 m/s the
+    # ego is at the car's zone at 4.4 s > 3 + 0.8 s
+    assert not predict_conflicts(straight_route(), 5.0, standing, horizon=3.0).is_conflict[0]
+    assert predict_conflicts(straight_route(), 5.0, standing, horizon=5.0).is_conflict[0]
 
 
 def test_stopped_ego_still_sees_a_crossing_ahead():
     # A car about to pass 2 m ahead of a stopped ego: t_ego uses the 1 m/s creep speed.
     c = predict_conflicts(straight_route(), 0.0, neighbours((2.0, -12.0, 0.0, 6.0)))
-    assert c.has_crossing[0] and np.isfinite(c.t_ego[0])
+    assert c.has_crossing[0] and c.s[0] == 0.0 and c.t_ego[0] == 0.0
     assert c.is_conflict[0]
+
+
+def test_accelerating_ego_prediction():
+    # From 2 m/s at 4 m/s^2 to 10 m/s: 12 m in 2 s, then 10 m/s.
+    assert travel_time(12.0, 2.0, 4.0, 10.0) == pytest.approx(2.0)
+    assert travel_time(32.0, 2.0, 4.0, 10.0) == pytest.approx(4.0)
+    assert travel_time(6.0, 2.0, 0.0, 0.0) == pytest.approx(3.0)
+    # A stopped ego that would set off now sees a car that reaches x = 12 at t = 2 s, which
+    # at the 1 m/s creep speed it would miss by 10 s.
+    nb = neighbours((12.0, -12.0, 0.0, 6.0))
+    assert not predict_conflicts(straight_route(), 0.0, nb).is_conflict[0]
+    assert predict_conflicts(straight_route(), 0.0, nb, ego_accel=4.0, ego_cruise=10.0).is_conflict[0]
 
 
 def test_speed_is_vectorised_and_fast():
@@ -104,7 +159,7 @@ def test_speed_is_vectorised_and_fast():
     n = 300
     t0 = time.perf_counter()
     for _ in range(n):
-        predict_conflicts(route, 10.0, nb)
+        predict_conflicts(route, 10.0, nb, horizon=5.0)
     assert (time.perf_counter() - t0) / n < 2e-3  # ~0.1 ms on the reference machine
 
 

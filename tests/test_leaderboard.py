@@ -91,9 +91,10 @@ def test_resume_does_not_redo_finished_episodes(tmp_path, monkeypatch):
     assert counts(resumed) == counts(full)
 
 
-def test_ray_backend_gives_the_same_counts(tmp_path):
+def test_ray_backend_gives_the_same_counts_on_the_ci_suite(tmp_path):
     pytest.importorskip("ray")
-    local = lb.run_suite(TINY, str(tmp_path / "local"), workers=1, progress=False)
-    ray_board = lb.run_suite(TINY, str(tmp_path / "ray"), workers=2, backend="ray", progress=False)
+    suite = get_suite("ci")
+    local = lb.run_suite(suite, str(tmp_path / "local"), workers=2, progress=False)
+    ray_board = lb.run_suite(suite, str(tmp_path / "ray"), workers=2, backend="ray", progress=False)
     assert counts(ray_board) == counts(local)
     assert ray_board["run"]["backend"] == "ray"

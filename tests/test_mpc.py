@@ -4,7 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mabench.agents.mpc import MPCAgent, MPCController, build_problem, f_d, f_d_numpy, make_mpc
+from mabench.agents.mpc import CollisionAvoidance, MPCAgent, MPCController, build_problem, f_d, f_d_numpy, make_mpc
 from mabench.agents.mpc.controller import project_on_path, sample_reference
 from mabench.agents.mpc.model import A_MAX, DELTA_MAX, N
 
@@ -226,7 +226,9 @@ def test_max_iter_zero_counts_as_failure():
 
 
 def test_conflict_slows_the_ego_and_lowers_only():
-    # A car from the right reaches x = 20 when the ego does (10 m/s, both).
+    # A car from the right reaches x = 20 when the ego does (10 m/s, both). Its corridor
+    # (d_min = 3.5 m) starts at x = 17 on the ego route: the ramp stops the ego stop_margin
+    # = 7 m before that, at x = 10, and it waits there while the car passes.
     def crossing(state):
         nb = np.zeros((9, 6))
         t = crossing.t
@@ -236,10 +238,13 @@ def test_conflict_slows_the_ego_and_lowers_only():
 
     crossing.t = 0.0
     agent = MPCAgent()
-    _, actions, states = closed_loop(agent, [0.0, 0.0, 0.0, 10.0], "straight", steps=15, neighbours=crossing)
+    _, actions, states = closed_loop(agent, [0.0, 0.0, 0.0, 10.0], "straight", steps=24, neighbours=crossing)
     assert agent.collision.active
     assert actions[0, 0] < -1.0  # brakes at the first detection
-    assert states[:, 0].max() < 20.0 - 2.5  # stops before the crossing
+    assert agent.collision.crossing is not None and np.allclose(agent.collision.crossing[1], 0.0)
+    stop = 17.0 - agent.collision.stop_margin
+    assert states[:, 0].max() < stop + 1.0  # stops before the crossing, within tracking slack
+    assert states[-1, 3] < 0.2
 
     crossing.t = 0.0
     plain = MPCAgent(collision_avoidance=False)
@@ -260,7 +265,8 @@ def test_conflict_memory_lasts_ten_steps_and_reset_clears_it():
     nb[0] = [1.0, 20.0, -20.0, 0.0, 10.0, np.pi / 2]
     route = route_from(0.0, 0.0, 0.0)
     agent.act(observation([0.0, 0.0, 0.0, 10.0], route, nb))
-    assert agent.collision.active and agent.collision.s_cross == pytest.approx(20.0, abs=1.0)
+    # the zone entry: 3 m short of the other's path (d_min = 3.5 m, waypoints 1 m apart)
+    assert agent.collision.active and agent.collision.s_cross == pytest.approx(17.0)
     for _ in range(10):
         agent.act(observation([0.0, 0.0, 0.0, 10.0], route))
         assert agent.collision.active  # remembered
@@ -269,6 +275,29 @@ def test_conflict_memory_lasts_ten_steps_and_reset_clears_it():
     agent.act(observation([0.0, 0.0, 0.0, 10.0], route, nb))
     agent.reset("ego")
     assert not agent.collision.active and agent.last_plan is None
+
+
+def test_commit_rule_drives_through_unless_the_car_is_on_the_route():
+    ca = CollisionAvoidance()
+    route = route_from(0.0, 0.0, 0.0)
+    state = np.array([0.0, 0.0, 0.0, 10.0])  # 10 m to stop at full braking
+    # A car crossing x = 11 upwards, there when the ego is: zone entry x = 8, which the ego
+    # cannot stop 3.5 m before. A conflict, but braking would stop the ego in its path.
+    nb = np.zeros((9, 6))
+    nb[0] = [1.0, 11.0, -11.0, 0.0, 10.0, np.pi / 2]
+    assert not ca.update(state, route, nb, v_cruise=10.0)
+    assert ca.last_conflicts.is_conflict[0] and ca.last_conflicts.s[0] == pytest.approx(8.0)
+    # The same crossing 20 m further on is far enough to stop before: it triggers.
+    ca.reset()
+    nb[0, 1] = 31.0
+    nb[0, 2] = -31.0
+    assert ca.update(state, route, nb, v_cruise=10.0) and ca.s_cross == pytest.approx(28.0)
+    # A car standing on the route 11 m ahead: no driving through it, brake whatever the distance.
+    ca.reset()
+    nb[0] = [1.0, 11.0, 0.0, 0.0, 0.0, 0.0]
+    assert ca.update(state, route, nb, v_cruise=10.0) and ca.s_cross == pytest.approx(8.0)
+    v, w_v = ca.reference_speed(10.0, 10.0, N + 1, 0.1)
+    assert w_v == 100.0 and v[0] == 10.0 and np.all(np.diff(v) < 0)
 
 
 def test_factory_validates_options():

@@ -329,9 +329,11 @@ class Scenario(ParallelEnv):
         return float(r)
 
     def _info(self, agent: str, outcome: str | None, reward: float | None = None) -> dict[str, Any]:
-        progress = self._progress[agent][0]
-        info = {"step": self.t, "progress": progress, "outcome": outcome}
+        info = {"step": self.t, "progress": self._progress[agent][0]}
         if outcome is not None:
+            # Only on the agent's last step: vector envs merge the next episode's reset infos
+            # into the final step's, and a None would hide the outcome.
+            info["outcome"] = outcome
             info["return"] = self.returns[agent]
         return info
 

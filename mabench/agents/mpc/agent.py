@@ -35,6 +35,11 @@ class MPCAgent:
         memory_steps: control steps a conflict stays active after its last detection.
         stop_margin: stop this far before a conflicting crossing [m].
         radius: neighbours beyond this are ignored by the conflict check [m].
+        d_min: proximity threshold of the conflict check [m].
+        ego_accel: the ego's predicted acceleration up to ``v_ref`` in the check [m/s^2].
+        horizon: neighbour prediction horizon of the check [s] (5 s, not the SPEC's 3 s:
+            ``collision`` module doc says why).
+        (Defaults and their reasons: ``mabench.agents.mpc.collision``.)
 
     Attributes:
         solver_failures: solves that fell back to a safe control, since construction.
@@ -59,7 +64,7 @@ class MPCAgent:
         radius: float = 100.0,
         d_min: float = 3.5,
         ego_accel: float = 4.0,
-        horizon: float = 3.0,
+        horizon: float = 5.0,
     ) -> None:
         if v_ref < 0:
             raise ValueError(f"v_ref must be >= 0 m/s, got {v_ref}")
