@@ -13,7 +13,7 @@ import numpy as np
 
 from .collision import CollisionAvoidance
 from .controller import MPCController
-from .model import N, TS
+from .model import A_MAX, N, TS
 
 __all__ = ["MPCAgent", "make_mpc"]
 
@@ -115,11 +115,16 @@ class MPCAgent:
                 f"(K, 3), actually: {state.shape} and {route.shape}"
             )
         v_ref = max(float(v_ref), 0.0)
+        # The nominal profile goes from the current speed to v_ref no faster than the input
+        # bound allows: a reference the car cannot follow (e.g. 20 -> 10 m/s in one step at the
+        # merge's start) makes IPOPT exhaust its iterations. Equal to v_ref once reached.
+        k = np.arange(N + 1) * TS * A_MAX
+        v_nominal = np.clip(v_ref, state[3] - k, state[3] + k)
         if self.collision_avoidance:
             self.collision.update(state, route, np.asarray(observation["neighbours"], dtype=float), v_cruise=v_ref)
-            v_profile, w_v = self.collision.reference_speed(v_ref, state[3], N + 1, TS)
+            v_profile, w_v = self.collision.reference_speed(v_nominal, state[3], N + 1, TS)
         else:
-            v_profile, w_v = np.full(N + 1, v_ref), 1.0
+            v_profile, w_v = v_nominal, 1.0
         self.last_v_ref = v_profile
         return self.controller.track(state, route, v_profile, w_v)
 
