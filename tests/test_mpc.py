@@ -255,7 +255,8 @@ def test_conflict_slows_the_ego_and_lowers_only():
     agent.reset("ego")
     obs = observation([0.0, 0.0, 0.0, 5.0], route_from(0.0, 0.0, 0.0))
     agent.act_with_speed(obs, 4.0)
-    assert np.allclose(agent.last_v_ref, 4.0)
+    # from 5 m/s down to the caller's 4 m/s at the 5 m/s^2 input bound, then 4
+    assert np.allclose(agent.last_v_ref, np.maximum(4.0, 5.0 - 0.5 * np.arange(17)))
 
 
 def test_conflict_memory_lasts_ten_steps_and_reset_clears_it():
