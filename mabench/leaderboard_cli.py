@@ -40,7 +40,11 @@ def cmd_leaderboard(args) -> int:
         print(f"leaderboard {suite.name!r}: all {len(fresh['cells'])} cells reproduce the committed outcome counts")
         return 0
     os.makedirs(args.out, exist_ok=True)
-    board = lb.run_suite(suite, args.out, args.workers, args.backend, args.address, resume=args.resume, progress=not args.no_progress)
+    try:
+        board = lb.run_suite(suite, args.out, args.workers, args.backend, args.address, resume=args.resume, progress=not args.no_progress)
+    except KeyboardInterrupt as exc:
+        print(f"interrupted: {exc}", file=sys.stderr)
+        return 130
     print(f"wrote {os.path.join(args.out, suite.name)}.json/.md/_outcomes.png/_transfer.png "
           f"({board['episodes_run']} episodes, {board['run']['wall_time_s']:.0f} s)")
     return 0

@@ -18,7 +18,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import subprocess
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -142,14 +141,6 @@ def make_vec_env(cfg: TrainConfig):
     return SeededVecEnv(ss.concat_vec_envs_v1(vec, cfg.envs, num_cpus=num_cpus, base_class="gymnasium"))
 
 
-def _git_commit() -> str | None:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=os.path.dirname(os.path.abspath(__file__))).stdout.strip() or None
-    except (OSError, subprocess.CalledProcessError):
-        return None
-
-
 class _Progress:
     """SB3 callback: tqdm bar (steps/s, ETA), outcome counting, CSV rows per update, saves."""
 
@@ -222,7 +213,7 @@ def actor_layers(model) -> list[tuple[np.ndarray, np.ndarray]]:
 
 def export(model, cfg: TrainConfig, run_dir: str, steps: int, throughput: float | None) -> str:
     from mabench.agents.checkpoint import export_actor, space_meta
-    from mabench.evaluation.runner import versions
+    from mabench.evaluation.runner import git_commit, versions
 
     import mabench
 
@@ -240,7 +231,7 @@ def export(model, cfg: TrainConfig, run_dir: str, steps: int, throughput: float 
         "action_space": space_meta(action_space),
         "activation": "tanh",
         "versions": versions(),
-        "git_commit": _git_commit(),
+        "git_commit": git_commit(),
         "train_steps_per_s": throughput,
     }
     return export_actor(actor_layers(model), os.path.join(run_dir, "policy"), meta)
@@ -291,9 +282,12 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         json.dump({**asdict(cfg), "segments": segments}, fh, indent=1)
     callback = _Progress(cfg.out, cfg.steps, start, cfg.checkpoint_every)
     t0 = time.perf_counter()
+    interrupted = False
     try:
         if cfg.steps > start:
             model.learn(total_timesteps=cfg.steps, callback=callback, reset_num_timesteps=False, log_interval=1)
+    except KeyboardInterrupt:
+        interrupted = True  # Ctrl-C: save, export what there is; --resume continues
     finally:
         save_model(model, cfg.out)
         venv.close()
@@ -301,7 +295,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
     done = int(model.num_timesteps)
     throughput = (done - start) / elapsed if done > start else None
     policy = export(model, cfg, cfg.out, done, throughput)
-    return {"run_dir": cfg.out, "steps": done, "policy": policy, "steps_per_s": throughput, "wall_time_s": elapsed}
+    return {"run_dir": cfg.out, "steps": done, "policy": policy, "steps_per_s": throughput, "wall_time_s": elapsed,
+            "interrupted": interrupted}
 
 
 def _agents(cfg: TrainConfig) -> list[str]:

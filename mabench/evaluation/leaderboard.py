@@ -20,7 +20,7 @@ import numpy as np
 
 from mabench.errors import MabenchError
 from mabench.evaluation import stats
-from mabench.evaluation.runner import RESULT_OUTCOMES, RunSpec, _Worker, versions, write_json_atomic
+from mabench.evaluation.runner import RESULT_OUTCOMES, RunSpec, _Worker, git_commit, versions, write_json_atomic
 from mabench.evaluation.suites import Suite, SuiteAgent
 
 SCHEMA_VERSION = "1.0"
@@ -182,10 +182,10 @@ def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "loca
             interrupted = True
     wall = previous_wall + time.perf_counter() - t0
     _save_wall(out_dir, suite, wall)
+    board = build(suite, done, wall_time=wall, workers=workers, backend=backend)
+    write_board(board, out_dir)  # an interrupted run writes its partial board too ("complete": false)
     if interrupted:
         raise KeyboardInterrupt(f"{len(done)} of {len(suite.tasks())} episodes are in {path}; rerun with --resume")
-    board = build(suite, done, wall_time=wall, workers=workers, backend=backend)
-    write_board(board, out_dir)
     return board
 
 
@@ -282,8 +282,6 @@ def build(suite: Suite, records: list[dict], wall_time: float | None = None, wor
         "success": [[by_cell[(a.label, c)]["rates"]["success"]["rate"] for c in suite.cells] for a in suite.agents],
         "collision": [[by_cell[(a.label, c)]["rates"]["collision"]["rate"] for c in suite.cells] for a in suite.agents],
     }
-    from mabench.training import _git_commit
-
     n_done = sum(len(v) for v in grouped.values())
     return {
         "schema_version": SCHEMA_VERSION,
@@ -291,7 +289,7 @@ def build(suite: Suite, records: list[dict], wall_time: float | None = None, wor
         "complete": n_done == len(expected),
         "episodes_run": n_done,
         "versions": versions(),
-        "git_commit": _git_commit(),
+        "git_commit": git_commit(),
         "platform": {"python": platform.python_version(), "machine": platform.machine(), "system": platform.system(),
                      "cpus": os.cpu_count(), "processor": platform.processor() or None},
         "run": {"wall_time_s": wall_time, "workers": workers, "backend": backend,

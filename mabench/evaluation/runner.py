@@ -14,7 +14,7 @@ import sys
 import tempfile
 import time
 import traceback
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any
 
@@ -203,6 +203,7 @@ def summarise(spec: RunSpec, records: list[dict], interrupted: bool = False, wal
         "workers": workers,
         "wall_time_s": wall_time,
         "versions": versions(),
+        "git_commit": git_commit(),
         "platform": {"python": platform.python_version(), "machine": platform.machine(), "system": platform.system(), "cpus": os.cpu_count()},
         "records": [{k: v for k, v in r.items() if not k.startswith("_")} for r in records],
     }
@@ -270,5 +271,13 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def spec_dict(spec: RunSpec) -> dict[str, Any]:
-    return asdict(spec)
+def git_commit() -> str | None:
+    """The commit of the mabench checkout, if it is one."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                             cwd=os.path.dirname(os.path.abspath(__file__)))
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return out.stdout.strip() or None
