@@ -171,3 +171,10 @@ def test_scenario_plugin_by_subclassing(tmp_path, monkeypatch):
     finally:
         monkeypatch.undo()
         registry.refresh()
+
+
+@pytest.mark.parametrize("name, options", [("lane_follow", {}), ("idle", {}), ("mpc", {"method": "sqp"})])
+def test_builtin_agents_pass_the_plugin_conformance_check(name, options):
+    from mabench.testing import check_agent
+
+    check_agent(name, "merge-easy", episodes=1, **options)
