@@ -47,11 +47,11 @@ def _spec(agent: SuiteAgent, cell: str) -> RunSpec:
 
 
 def run_task(agent: SuiteAgent, cell: str, seed: int) -> dict[str, Any]:
-    """One episode, as a JSONL record. Workers keep the last few (agent, cell) set-ups."""
+    """One episode, as a JSONL record. Each worker keeps its (agent, cell) set-ups."""
     key = (agent.name, json.dumps(agent.options, sort_keys=True), cell)
     worker = _CACHE.get(key)
     if worker is None:
-        if len(_CACHE) >= 4:
+        if len(_CACHE) >= 32:
             _CACHE.pop(next(iter(_CACHE)))
         try:
             worker = _CACHE[key] = _Worker(_spec(agent, cell))

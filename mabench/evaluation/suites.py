@@ -46,8 +46,9 @@ class Suite:
     description: str = ""
 
     def tasks(self) -> list[tuple[SuiteAgent, str, int]]:
-        """Every (agent, cell, seed) of the suite, in a fixed order."""
-        return [(a, c, self.base_seed + i) for a in self.agents for c in self.cells for i in range(self.episodes)]
+        """Every (agent, cell, seed) of the suite, seed-major: a partial run holds the first
+        paired seeds of every cell, not every seed of the first cells."""
+        return [(a, c, self.base_seed + i) for i in range(self.episodes) for a in self.agents for c in self.cells]
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
