@@ -267,24 +267,27 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
             seed=cfg.seed, device="cpu", verbose=0,
         )
     start = int(model.num_timesteps)
+    learning = cfg.steps > start  # False: export the saved model only (e.g. --resume DIR --steps 1)
     progress = os.path.join(cfg.out, "progress.csv")
-    if resume and os.path.exists(progress):
+    if learning and resume and os.path.exists(progress):
         # SB3's CSV logger truncates its file: keep each segment (read_progress joins them).
         os.replace(progress, os.path.join(cfg.out, f"progress.{start:010d}.csv"))
-    model.set_logger(configure(cfg.out, ["csv", "tensorboard"] if _has_tensorboard() else ["csv"]))
-    run_json = os.path.join(cfg.out, "run.json")
-    segments = []
-    if resume and os.path.exists(run_json):
-        with open(run_json) as fh:
-            segments = json.load(fh).get("segments", [])
-    segments.append({"from_steps": start, "to_steps": cfg.steps, "envs": cfg.envs, "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
-    with open(run_json, "w") as fh:
-        json.dump({**asdict(cfg), "segments": segments}, fh, indent=1)
+    if learning:
+        model.set_logger(configure(cfg.out, ["csv", "tensorboard"] if _has_tensorboard() else ["csv"]))
+        run_json = os.path.join(cfg.out, "run.json")
+        segments = []
+        if resume and os.path.exists(run_json):
+            with open(run_json) as fh:
+                segments = json.load(fh).get("segments", [])
+        segments.append({"from_steps": start, "to_steps": cfg.steps, "envs": cfg.envs,
+                         "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+        with open(run_json, "w") as fh:
+            json.dump({**asdict(cfg), "segments": segments}, fh, indent=1)
     callback = _Progress(cfg.out, cfg.steps, start, cfg.checkpoint_every)
     t0 = time.perf_counter()
     interrupted = False
     try:
-        if cfg.steps > start:
+        if learning:
             model.learn(total_timesteps=cfg.steps, callback=callback, reset_num_timesteps=False, log_interval=1)
     except KeyboardInterrupt:
         interrupted = True  # Ctrl-C: save, export what there is; --resume continues
@@ -294,6 +297,9 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
     elapsed = time.perf_counter() - t0
     done = int(model.num_timesteps)
     throughput = (done - start) / elapsed if done > start else None
+    if throughput is None:  # export only: report the run's own measured throughput
+        rates = read_progress(cfg.out).get("time/steps_per_s")
+        throughput = float(np.nanmean(rates)) if rates is not None and np.isfinite(rates).any() else None
     policy = export(model, cfg, cfg.out, done, throughput)
     return {"run_dir": cfg.out, "steps": done, "policy": policy, "steps_per_s": throughput, "wall_time_s": elapsed,
             "interrupted": interrupted}
