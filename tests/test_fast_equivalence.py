@@ -78,7 +78,7 @@ def _assert_same(reference, candidate, where: str) -> None:
             assert rewards_r.keys() == rewards_f.keys(), at
             for agent in rewards_r:
                 assert abs(rewards_r[agent] - rewards_f[agent]) <= 1e-6, f"{at}: reward of {agent}"
-                assert infos_r[agent]["outcome"] == infos_f[agent]["outcome"], at
+                assert infos_r[agent].get("outcome") == infos_f[agent].get("outcome"), at
 
 
 def _check(scenario_id: str, seed: int, **options) -> None:
