@@ -91,6 +91,42 @@ def test_resume_does_not_redo_finished_episodes(tmp_path, monkeypatch):
     assert counts(resumed) == counts(full)
 
 
+def test_resume_reruns_episodes_of_another_checkpoint(tmp_path, monkeypatch):
+    out = tmp_path / "b"
+    monkeypatch.setattr(lb, "_checkpoint_ids", lambda suite: {a.label: ("old" if a.label == "Follow" else None) for a in suite.agents})
+    first = lb.run_suite(TINY, str(out), workers=1, progress=False)
+    lines = [json.loads(x) for x in (out / "tiny.episodes.jsonl").read_text().splitlines()]
+    assert {r.get("checkpoint") for r in lines if r["agent"] == "Follow"} == {"old"}
+    # a new policy is shipped for "Follow": its episodes are run again, the others are kept
+    monkeypatch.setattr(lb, "_checkpoint_ids", lambda suite: {a.label: ("new" if a.label == "Follow" else None) for a in suite.agents})
+    ran = []
+    real = lb.run_task
+    monkeypatch.setattr(lb, "run_task", lambda *t: ran.append(t) or real(*t))
+    resumed = lb.run_suite(TINY, str(out), workers=1, resume=True, progress=False)
+    assert {t[0].label for t in ran} == {"Follow"}
+    assert len(ran) == sum(1 for t in TINY.tasks() if t[0].label == "Follow")
+    lines = [json.loads(x) for x in (out / "tiny.episodes.jsonl").read_text().splitlines()]
+    assert len(lines) == len(TINY.tasks())
+    assert {r.get("checkpoint") for r in lines if r["agent"] == "Follow"} == {"new"}
+    assert counts(resumed) == counts(first)
+
+
+def test_board_records_the_checkpoints_it_evaluated():
+    info = lb.checkpoint_info(SuiteAgent("mpc_rl", "MPC-RL"))
+    with open(lb.default_checkpoint("mpc_rl") + ".json") as fh:
+        meta = json.load(fh)
+    assert info["sha256"] == meta["sha256"] and info["steps"] == meta["steps"]
+    assert lb.checkpoint_info(SuiteAgent("mpc", "Pure MPC")) is None
+    assert lb.checkpoint_info(SuiteAgent("ppo", "PPO?", {"checkpoint": "/nonexistent/policy"})) is None
+
+
+def test_check_names_a_changed_checkpoint():
+    a = {"suite": {}, "cells": [], "checkpoints": {"MPC-RL": {"sha256": "a" * 64}}}
+    b = {"suite": {}, "cells": [], "checkpoints": {"MPC-RL": {"sha256": "b" * 64}}}
+    lines = lb.diff_boards(a, b)
+    assert any("MPC-RL" in x and "aaaa" in x and "bbbb" in x for x in lines)
+
+
 def test_ray_backend_gives_the_same_counts_on_the_ci_suite(tmp_path):
     pytest.importorskip("ray")
     suite = get_suite("ci")

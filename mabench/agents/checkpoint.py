@@ -127,3 +127,28 @@ def load_actor(path: str, observation_space=None, action_space=None) -> MLPActor
 def default_checkpoint(agent: str) -> str:
     """Path (base name) of the shipped checkpoint of ``agent`` (``ppo`` or ``mpc_rl``)."""
     return os.path.join(CHECKPOINT_DIR, f"{agent}_intersection-hard")
+
+
+#: built-in agents that act from a shipped checkpoint by default
+LEARNED_AGENTS = ("ppo", "mpc_rl")
+
+
+def describe(agent: str, options: dict[str, Any] | None = None) -> dict[str, Any] | None:
+    """Which policy an agent with these options acts from: the checkpoint's file, sha256 of
+    its weights, training steps and scenario (read from the JSON metadata; the weights' hash is
+    verified again when the agent loads). None for agents without a checkpoint (Pure MPC,
+    most third-party agents) or when the file is missing (the agent reports that itself)."""
+    path = (options or {}).get("checkpoint")
+    if path is None and agent in LEARNED_AGENTS:
+        path = default_checkpoint(agent)
+    if path is None:
+        return None
+    path = str(path)
+    base = path[: -len(".json")] if path.endswith(".json") else path[: -len(".safetensors")] if path.endswith(".safetensors") else path
+    try:
+        with open(base + ".json") as fh:
+            meta = json.load(fh)
+    except (OSError, json.JSONDecodeError):
+        return None
+    return {"file": os.path.basename(base + ".json"), "sha256": meta.get("sha256"), "steps": meta.get("steps"),
+            "scenario": meta.get("scenario")}

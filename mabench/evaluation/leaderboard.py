@@ -21,6 +21,7 @@ import numpy as np
 from mabench.errors import MabenchError
 from mabench.evaluation import stats
 from mabench.evaluation.runner import RESULT_OUTCOMES, RunSpec, _Worker, git_commit, versions, write_json_atomic
+from mabench.agents.checkpoint import default_checkpoint, describe
 from mabench.evaluation.suites import Suite, SuiteAgent
 
 SCHEMA_VERSION = "1.0"
@@ -46,8 +47,23 @@ def _spec(agent: SuiteAgent, cell: str) -> RunSpec:
     return RunSpec(agent=agent.name, scenario=cell, episodes=1, agent_options=dict(agent.options))
 
 
-def run_task(agent: SuiteAgent, cell: str, seed: int) -> dict[str, Any]:
-    """One episode, as a JSONL record. Each worker keeps its (agent, cell) set-ups."""
+def checkpoint_info(agent: SuiteAgent) -> dict[str, Any] | None:
+    """Which policy a suite row evaluates (``mabench.agents.checkpoint.describe``)."""
+    return describe(agent.name, agent.options)
+
+
+def _checkpoint_ids(suite: Suite) -> dict[str, str | None]:
+    """Per agent label, the short checkpoint hash that its episode records carry."""
+    ids = {}
+    for agent in suite.agents:
+        info = checkpoint_info(agent)
+        ids[agent.label] = info["sha256"][:16] if info and info.get("sha256") else None
+    return ids
+
+
+def run_task(agent: SuiteAgent, cell: str, seed: int, checkpoint: str | None = None) -> dict[str, Any]:
+    """One episode, as a JSONL record (tagged with the agent's checkpoint hash, so a resumed
+    run never mixes episodes of two policies). Each worker keeps its (agent, cell) set-ups."""
     key = (agent.name, json.dumps(agent.options, sort_keys=True), cell)
     worker = _CACHE.get(key)
     if worker is None:
@@ -56,14 +72,15 @@ def run_task(agent: SuiteAgent, cell: str, seed: int) -> dict[str, Any]:
         try:
             worker = _CACHE[key] = _Worker(_spec(agent, cell))
         except MabenchError as exc:
-            return {"agent": agent.label, "scenario": cell, "seed": seed, "outcome": "error", "steps": 0, "return": 0.0, "error": str(exc)}
+            return {"agent": agent.label, "scenario": cell, "seed": seed, "outcome": "error", "steps": 0, "return": 0.0,
+                    "error": str(exc), **({"checkpoint": checkpoint} if checkpoint else {})}
     record = worker.episode(seed)
     times = record.pop("_times", [])
     record.pop("traceback", None)
     t = np.asarray(times)
     record["act_ms"] = [int(t.size), float(t.mean()) if t.size else None, float(t.std()) if t.size else None,
                         float(np.median(t)) if t.size else None, float(np.percentile(t, 95)) if t.size else None]
-    return {"agent": agent.label, "scenario": cell, **record}
+    return {"agent": agent.label, "scenario": cell, **record, **({"checkpoint": checkpoint} if checkpoint else {})}
 
 
 def _init_local() -> None:
@@ -161,11 +178,22 @@ def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "loca
     """Run (or resume) a suite and write its leaderboard files; returns the leaderboard dict."""
     os.makedirs(out_dir, exist_ok=True)
     path = jsonl_path(out_dir, suite)
+    ids = _checkpoint_ids(suite)
     done = load_jsonl(path) if resume else []
-    finished = {(r["agent"], r["scenario"], r["seed"]) for r in done}
-    tasks = [t for t in suite.tasks() if (t[0].label, t[1], t[2]) not in finished]
-    t0 = time.perf_counter()
     previous_wall = _previous_wall(out_dir, suite) if resume and done else 0.0
+    stale = [r for r in done if r.get("agent") in ids and r.get("checkpoint") != ids[r["agent"]]]
+    if stale:
+        # Episodes of another policy (a checkpoint shipped since): re-run them, and keep the
+        # JSONL honest by rewriting it without them (atomically).
+        labels = sorted({r["agent"] for r in stale})
+        print(f"resume: {len(stale)} episode(s) of {', '.join(labels)} were run with another checkpoint; they are run again",
+              file=sys.stderr)
+        done = [r for r in done if not (r.get("agent") in ids and r.get("checkpoint") != ids[r["agent"]])]
+        _write_lines_atomic(path, done)
+        previous_wall = 0.0  # the wall time no longer describes the episodes kept
+    finished = {(r["agent"], r["scenario"], r["seed"]) for r in done}
+    tasks = [(a, c, s, ids[a.label]) for a, c, s in suite.tasks() if (a.label, c, s) not in finished]
+    t0 = time.perf_counter()
     with open(path, "a" if resume else "w") as fh:
         if resume and done:
             fh.seek(0, os.SEEK_END)
@@ -187,6 +215,14 @@ def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "loca
     if interrupted:
         raise KeyboardInterrupt(f"{len(done)} of {len(suite.tasks())} episodes are in {path}; rerun with --resume")
     return board
+
+
+def _write_lines_atomic(path: str, records: list[dict]) -> None:
+    tmp = f"{path}.tmp.{os.getpid()}"
+    with open(tmp, "w") as fh:
+        for r in records:
+            fh.write(json.dumps(r) + "\n")
+    os.replace(tmp, path)
 
 
 def _wall_path(out_dir, suite):
@@ -294,6 +330,7 @@ def build(suite: Suite, records: list[dict], wall_time: float | None = None, wor
                      "cpus": os.cpu_count(), "processor": platform.processor() or None},
         "run": {"wall_time_s": wall_time, "workers": workers, "backend": backend,
                 "episodes_per_s": (n_done / wall_time) if wall_time else None},
+        "checkpoints": {a.label: checkpoint_info(a) for a in suite.agents},
         "cells": cells,
         "comparisons": _comparisons(suite, by_cell),
         "transfer_matrix": matrix,
@@ -356,6 +393,12 @@ def diff_boards(committed: dict[str, Any], fresh: dict[str, Any]) -> list[str]:
             lines.append(f"{key[0]} on {key[1]}: committed {a.get(key)}, regenerated {b.get(key)}")
     if committed["suite"] != fresh["suite"]:
         lines.append("the suite definition differs")
+    for label, info in (fresh.get("checkpoints") or {}).items():
+        old = (committed.get("checkpoints") or {}).get(label)
+        if (old or {}).get("sha256") != (info or {}).get("sha256"):
+            was = ((old or {}).get("sha256") or "none")[:16]
+            now = ((info or {}).get("sha256") or "none")[:16]
+            lines.append(f"{label}: committed with checkpoint {was}, now {now} (regenerate the committed file)")
     return lines
 
 
@@ -376,6 +419,11 @@ def markdown(board: dict[str, Any]) -> str:
         f"({board['platform']['machine']}, Python {board['platform']['python']}); mabench {board['versions'].get('mabench')}, "
         f"commit {str(board.get('git_commit'))[:10]}." if wall else ""
     )
+    ckpts = [(label, info) for label, info in (board.get("checkpoints") or {}).items() if info]
+    if ckpts:
+        out += ["", "Policies evaluated: " + "; ".join(
+            f"{label} `{info['file']}` ({info['steps']:,} training steps on {info.get('scenario')}, sha256 {str(info['sha256'])[:12]})"
+            for label, info in ckpts) + "."]
     out += ["", "Rates in %, with Wilson 95% intervals; the paper's Tables IV-V beside ours (success / collision).", ""]
     out.append("| cell | agent | trained on | success | collision | off-road | timeout | error | paper (succ / coll) | act median / p95 [ms] |")
     out.append("|---|---|---|---|---|---|---|---|---|---|")

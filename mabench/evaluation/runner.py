@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from mabench.agents.checkpoint import describe
 from mabench.errors import MabenchError
 from mabench.evaluation.stats import timing_summary, wilson
 from mabench.scenarios.base import OUTCOMES
@@ -192,6 +193,7 @@ def summarise(spec: RunSpec, records: list[dict], interrupted: bool = False, wal
         "controlled_vehicles": spec.controlled_vehicles,
         "traffic_agent": (spec.traffic_agent or spec.agent) if spec.controlled_vehicles > 1 else None,
         "agent_options": spec.agent_options,
+        "checkpoint": describe(spec.agent, spec.agent_options),
         "scenario_options": spec.scenario_options,
         "interrupted": interrupted,
         "counts": counts,
