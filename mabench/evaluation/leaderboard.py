@@ -190,7 +190,7 @@ def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "loca
               file=sys.stderr)
         done = [r for r in done if not (r.get("agent") in ids and r.get("checkpoint") != ids[r["agent"]])]
         _write_lines_atomic(path, done)
-        previous_wall = 0.0  # the wall time no longer describes the episodes kept
+        # previous_wall stays: it over-counts (it includes the discarded episodes), never under-counts
     finished = {(r["agent"], r["scenario"], r["seed"]) for r in done}
     tasks = [(a, c, s, ids[a.label]) for a, c, s in suite.tasks() if (a.label, c, s) not in finished]
     t0 = time.perf_counter()
