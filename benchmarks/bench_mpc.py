@@ -118,6 +118,33 @@ def time_anchor(solve_rebuilt, episodes, n: int):
     return np.array(times)
 
 
+def ipopt_floor(episodes, calls: int = 300):
+    """Where IPOPT's time goes: re-solve one recorded problem from its own converged solution
+    with max_iter 0 / 1 / default, and read CasADi's function-evaluation time from stats()."""
+    from mabench.agents.mpc.problem import build_problem
+
+    agent = MPCAgent()
+    agent.reset("ego")
+    for o in episodes[0][: min(20, len(episodes[0]))]:
+        agent.act(o)  # a realistic state, reference and warm start
+    c = agent.controller
+    pb = c.problem
+    args = dict(x0=c._z, lam_x0=c._lam_x, lam_g0=c._lam_g, p=c.last_params, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg)
+    lines = []
+    for max_iter in (0, 1, 100):
+        solver = build_problem(max_iter=max_iter).solver if max_iter != 100 else pb.solver
+        ts = []
+        for _ in range(calls):
+            t0 = time.perf_counter()
+            solver(**args)
+            ts.append(time.perf_counter() - t0)
+        st = solver.stats()
+        evals = sum(v for k, v in st.items() if k.startswith("t_wall_nlp_"))
+        lines.append(f"  max_iter {max_iter:3d}: {st['iter_count']} iterations, median {np.median(ts) * 1e3:.3f} ms, "
+                     f"of which NLP function evaluations {evals * 1e3:.3f} ms")
+    return lines
+
+
 def fmt(label: str, t: np.ndarray, extra: str = "") -> str:
     ms = t * 1e3
     return (f"{label:38s} median {np.median(ms):6.2f}  mean {np.mean(ms):6.2f}  "
@@ -156,6 +183,9 @@ def main(argv=None) -> int:
             print(fmt(label, t, f"  failures {f}"))
             if not opts:
                 ours = np.concatenate([live, t])
+
+    print("IPOPT floor (the same problem re-solved from its converged solution):")
+    print("\n".join(ipopt_floor(episodes)))
 
     if not args.anchor.exists():
         print(f"anchor not found at {args.anchor}; pass --anchor")

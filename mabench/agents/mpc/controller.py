@@ -119,6 +119,7 @@ class MPCController:
         """Forget the warm start, the plan and the previous input (new episode)."""
         self.last_plan: np.ndarray | None = None
         self.last_reference: np.ndarray | None = None
+        self.last_params: np.ndarray | None = None  # parameter vector of the last solve
         self.last_status: str = ""
         self.last_solve_time: float = 0.0
         self._u_prev = np.zeros(2)
@@ -166,7 +167,7 @@ class MPCController:
         # measured speed outside [0, 30] (highway-env lets a car reverse) would make the NLP
         # infeasible, so the model starts from the clamped speed.
         x0[3] = min(max(x0[3], V_MIN), V_MAX)
-        p = pack_params(x0, reference, w_v, self._u_prev)
+        p = self.last_params = pack_params(x0, reference, w_v, self._u_prev)
         z0, lam_x0, lam_g0 = self._shifted_guess(x0)
         args = dict(x0=z0, p=p, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg)
         if lam_x0 is not None:
