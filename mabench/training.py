@@ -288,7 +288,9 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
     interrupted = False
     try:
         if learning:
-            model.learn(total_timesteps=cfg.steps, callback=callback, reset_num_timesteps=False, log_interval=1)
+            # With reset_num_timesteps=False SB3 adds the steps already done to total_timesteps:
+            # pass what is left, so a resumed run stops at cfg.steps (rounded up to a rollout).
+            model.learn(total_timesteps=cfg.steps - start, callback=callback, reset_num_timesteps=False, log_interval=1)
     except KeyboardInterrupt:
         interrupted = True  # Ctrl-C: save, export what there is; --resume continues
     finally:

@@ -31,6 +31,7 @@ def test_tiny_training_run_exports_a_loadable_policy(agent, tmp_path):
     assert np.array_equal(a1, policy.act(obs["ego"]))
     # resume continues the same run to a larger budget
     cfg2 = TrainConfig(**{**cfg.__dict__, "steps": 192})
-    assert train(cfg2, resume=True)["steps"] >= 192
+    resumed = train(cfg2, resume=True)["steps"]
+    assert 192 <= resumed < 192 + 64  # stops at the total (rounded up to one 64-step rollout), not 128 + 192
     png = plot_training([str(tmp_path / agent)], str(tmp_path / "curves.png"))
     assert (tmp_path / "curves.png").stat().st_size > 1000 and png.endswith(".png")
