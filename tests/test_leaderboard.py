@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+from mabench.agents.checkpoint import default_checkpoint
 from mabench.errors import MabenchError, UnknownNameError
 from mabench.evaluation import leaderboard as lb
 from mabench.evaluation.suites import SUITES, Suite, SuiteAgent, get_suite
@@ -113,7 +114,7 @@ def test_resume_reruns_episodes_of_another_checkpoint(tmp_path, monkeypatch):
 
 def test_board_records_the_checkpoints_it_evaluated():
     info = lb.checkpoint_info(SuiteAgent("mpc_rl", "MPC-RL"))
-    with open(lb.default_checkpoint("mpc_rl") + ".json") as fh:
+    with open(default_checkpoint("mpc_rl") + ".json") as fh:
         meta = json.load(fh)
     assert info["sha256"] == meta["sha256"] and info["steps"] == meta["steps"]
     assert lb.checkpoint_info(SuiteAgent("mpc", "Pure MPC")) is None

@@ -81,12 +81,20 @@ def export_actor(layers: list[tuple[np.ndarray, np.ndarray]], path: str, meta: d
     return base + ".json"
 
 
+def _base(path: str) -> str:
+    """A checkpoint's base name from its ``.json``, its ``.safetensors`` or the base itself."""
+    for suffix in (".json", ".safetensors"):
+        if path.endswith(suffix):
+            return path[: -len(suffix)]
+    return path
+
+
 def load_actor(path: str, observation_space=None, action_space=None) -> MLPActor:
     """Load and verify a checkpoint (``.json`` path or base name)."""
     from safetensors import SafetensorError
     from safetensors.numpy import load_file
 
-    base = path[: -len(".json")] if path.endswith(".json") else path[: -len(".safetensors")] if path.endswith(".safetensors") else path
+    base = _base(path)
     meta_path, weights_path = base + ".json", base + ".safetensors"
     for p in (meta_path, weights_path):
         if not os.path.exists(p):
@@ -143,8 +151,7 @@ def describe(agent: str, options: dict[str, Any] | None = None) -> dict[str, Any
         path = default_checkpoint(agent)
     if path is None:
         return None
-    path = str(path)
-    base = path[: -len(".json")] if path.endswith(".json") else path[: -len(".safetensors")] if path.endswith(".safetensors") else path
+    base = _base(str(path))
     try:
         with open(base + ".json") as fh:
             meta = json.load(fh)

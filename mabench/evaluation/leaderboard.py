@@ -20,8 +20,8 @@ import numpy as np
 
 from mabench.errors import MabenchError
 from mabench.evaluation import stats
+from mabench.agents.checkpoint import describe
 from mabench.evaluation.runner import RESULT_OUTCOMES, RunSpec, _Worker, git_commit, versions, write_json_atomic
-from mabench.agents.checkpoint import default_checkpoint, describe
 from mabench.evaluation.suites import Suite, SuiteAgent
 
 SCHEMA_VERSION = "1.0"
@@ -181,14 +181,17 @@ def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "loca
     ids = _checkpoint_ids(suite)
     done = load_jsonl(path) if resume else []
     previous_wall = _previous_wall(out_dir, suite) if resume and done else 0.0
-    stale = [r for r in done if r.get("agent") in ids and r.get("checkpoint") != ids[r["agent"]]]
+    def is_stale(r):
+        return r.get("agent") in ids and r.get("checkpoint") != ids[r["agent"]]
+
+    stale = [r for r in done if is_stale(r)]
     if stale:
         # Episodes of another policy (a checkpoint shipped since): re-run them, and keep the
         # JSONL honest by rewriting it without them (atomically).
         labels = sorted({r["agent"] for r in stale})
         print(f"resume: {len(stale)} episode(s) of {', '.join(labels)} were run with another checkpoint; they are run again",
               file=sys.stderr)
-        done = [r for r in done if not (r.get("agent") in ids and r.get("checkpoint") != ids[r["agent"]])]
+        done = [r for r in done if not is_stale(r)]
         _write_lines_atomic(path, done)
         # previous_wall stays: it over-counts (it includes the discarded episodes), never under-counts
     finished = {(r["agent"], r["scenario"], r["seed"]) for r in done}
