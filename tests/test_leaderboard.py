@@ -135,3 +135,21 @@ def test_ray_backend_gives_the_same_counts_on_the_ci_suite(tmp_path):
     ray_board = lb.run_suite(suite, str(tmp_path / "ray"), workers=2, backend="ray", progress=False)
     assert counts(ray_board) == counts(local)
     assert ray_board["run"]["backend"] == "ray"
+
+
+def test_comparisons_put_the_later_agent_first_like_the_paper():
+    # "MPC-RL vs Pure MPC" (the paper's framing): the relative change is MPC-RL's gain.
+    paper = get_suite("paper")
+    rates = {"Pure MPC": 0.5, "Pure PPO": 0.1, "MPC-RL": 0.6}
+    by_cell = {}
+    for a in paper.agents:
+        for c in paper.cells:
+            k = int(100 * rates[a.label])
+            by_cell[(a.label, c)] = {"episodes": 100, "counts": {"success": k, "collision": 100 - k}}
+    rows = lb._comparisons(paper, by_cell)
+    pairs = {(r["a"], r["b"]) for r in rows}
+    assert pairs == {("Pure PPO", "Pure MPC"), ("MPC-RL", "Pure MPC"), ("MPC-RL", "Pure PPO")}
+    row = next(r for r in rows if (r["a"], r["b"], r["metric"], r["scope"]) == ("MPC-RL", "Pure MPC", "success", "intersection (pooled)"))
+    assert row["a_rate"] == pytest.approx(0.6) and row["b_rate"] == pytest.approx(0.5)
+    assert row["relative_change"] == pytest.approx(0.2)
+    assert 0 < row["p"] <= row["p_holm"] <= 1

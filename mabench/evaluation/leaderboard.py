@@ -281,7 +281,9 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
         if len(members) > 1:
             scopes.append((f"{family} (pooled)", members))
     rows = []
-    for a, b in combinations(labels, 2):
+    # A later agent of the suite against an earlier one ("MPC-RL vs Pure MPC"): the paper's
+    # framing, the new method against the baseline, so a relative change is A's gain over B.
+    for b, a in combinations(labels, 2):
         for scope, members in scopes:
             for metric in ("success", "collision"):
                 ka = sum(by_cell[(a, c)]["counts"][metric] for c in members if (a, c) in by_cell)
