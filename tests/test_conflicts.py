@@ -190,3 +190,29 @@ def test_speed_ramp_edge_cases():
     assert np.allclose(-np.diff(v)[:10], 5.0 * 0.1, atol=1e-9)
     # without the cap: zeros (brake now)
     assert np.all(speed_ramp(10.0, 3.0, 17, 0.1, a_max=None) == 0.0)
+
+
+def test_dropping_far_neighbours_changes_nothing(monkeypatch):
+    # predict_conflicts drops neighbours whose swept segment never comes within d_min of the
+    # path; on random traffic around a curved route the result must equal the unpruned one.
+    import mabench.conflicts as conflicts
+
+    rng = np.random.default_rng(3)
+    s = np.linspace(0.0, np.pi / 2, 50)
+    route = np.stack([30 * np.sin(s), 30 * (1 - np.cos(s)), s], axis=1)
+    cases = []
+    for _ in range(200):
+        nb = np.zeros((9, 6))
+        nb[:, 0] = rng.random(9) < 0.8
+        nb[:, 1:3] = rng.uniform(-40.0, 60.0, (9, 2))
+        nb[:, 3:5] = rng.uniform(-12.0, 12.0, (9, 2))
+        nb[:, 5] = np.arctan2(nb[:, 4], nb[:, 3])
+        nb[0, 1:5] = [10.0, 3.0, 0.0, 0.0]  # a standing car right by the route
+        cases.append((nb, float(rng.uniform(0.0, 12.0)), float(rng.choice([3.0, 5.0]))))
+    pruned = [predict_conflicts(route, v, nb, horizon=h) for nb, v, h in cases]
+    monkeypatch.setattr(conflicts, "_may_come_close", lambda start, *a: np.ones(len(start), dtype=bool))
+    full = [predict_conflicts(route, v, nb, horizon=h) for nb, v, h in cases]
+    assert sum(int(c.has_crossing.sum()) for c in full) > 50  # the cases do cross
+    for a, b in zip(pruned, full):
+        for field in ("has_crossing", "s", "t_ego", "t_other", "is_conflict", "points", "on_path"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
