@@ -10,6 +10,8 @@ CI runs 3 seeds per id; the 20-seed check of issue 4 is marked ``slow`` and runs
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from highway_env.road.lane import CircularLane, StraightLane
@@ -168,3 +170,10 @@ def test_kinematic_prediction_matches_deepcopy(crashed):
     fast_positions, fast_headings = fast.predict_constant_speed(ego, times)
     np.testing.assert_array_equal(np.array(fast_positions), np.array(positions))
     np.testing.assert_array_equal(np.array(fast_headings), np.array(headings))
+
+
+def test_math_cos_sin_equal_numpy_on_this_platform():
+    # FastIDMMixin.step uses math.cos / math.sin where highway-env uses np.cos / np.sin on one
+    # float; that is bit-identical only if both give the same values (they do on glibc x86-64).
+    x = np.random.default_rng(0).uniform(-20.0, 20.0, 20_000)
+    assert all(math.cos(v) == np.cos(v) and math.sin(v) == np.sin(v) for v in x.tolist())

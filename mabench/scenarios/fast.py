@@ -32,8 +32,9 @@ replaces (highway-env 1.12.1)                 why it was slow / what the overrid
                                               vehicle, every sub-step: numpy on-lane filter and
                                               per-lane lists memoised while vehicles decide
 ``IDMVehicle.act`` / ``acceleration``,        ``np.clip`` on single floats (microseconds each),
-``ControlledVehicle.steering_control`` /      repeated lane coordinates: comparisons, memo
-``follow_road``, ``lane_distance_to``
+``ControlledVehicle.steering_control`` /      repeated lane coordinates: comparisons, memo;
+``follow_road``, ``lane_distance_to``,        two-element arrays for one position update:
+``IDMVehicle.step``                           the same operations on floats
 ============================================ ==================================================
 
 Profile (cProfile, ``intersection-hard``, fixed action, 3 episodes): the reference mode spends
@@ -63,7 +64,8 @@ SLACK = 1e-6
 
 
 # --- closest lane ---------------------------------------------------------------------------------
-CELL = 4.0  #: [m] side of the grid cells that cache each lane's distance lower bound
+CELL = 1.0  #: [m] side of the grid cells that cache each lane's distance lower bound (1 m: half the
+#: distance evaluations of 4 m cells on the merge, whose parallel lanes are 4 m apart)
 _CELL_CACHE: dict[tuple, dict] = {}  # lane geometry -> {(i, j): cell}, shared by equal networks
 
 
@@ -533,9 +535,35 @@ class FastIDMMixin:
     ``IDMVehicle.acceleration`` and ``RoadObject.lane_distance_to``: the same formulas in
     the same order, with ``np.clip`` on one float (microseconds each) replaced by
     comparisons, and lane coordinates memoised while the road acts
-    (:func:`local_coordinates`). ``np.power``, ``np.dot`` and the trigonometric functions
-    stay numpy's, so every value is the same to the bit.
+    (:func:`local_coordinates`). ``np.power``, ``np.dot``, ``np.tan``, ``np.arctan`` and
+    ``np.arcsin`` stay numpy's (Python's ``math`` versions differ from them in the last bit on
+    x86-64); ``math.cos`` / ``math.sin`` give numpy's values (a test checks it), so every value
+    is the same to the bit.
     """
+
+    _direction_memo: tuple = (None, None)  # (heading object, its direction array)
+    _velocity_memo: tuple = (None, None, None)  # (speed object, heading object, velocity array)
+
+    # RoadObject.direction / Vehicle.velocity, memoised on the very heading (and speed) objects
+    # they were computed from: every IDM decision asks for them several times between two
+    # updates (its own gap, its followers' gaps, the observation). Callers only read them.
+    @property
+    def direction(self) -> np.ndarray:
+        heading, direction = self._direction_memo
+        if heading is not self.heading:
+            heading = self.heading
+            direction = np.array([np.cos(heading), np.sin(heading)])
+            self._direction_memo = (heading, direction)
+        return direction
+
+    @property
+    def velocity(self) -> np.ndarray:
+        speed, heading, velocity = self._velocity_memo
+        if speed is not self.speed or heading is not self.heading:
+            speed, heading = self.speed, self.heading
+            velocity = speed * self.direction
+            self._velocity_memo = (speed, heading, velocity)
+        return velocity
 
     def act(self, action=None):
         if self.crashed:
@@ -557,6 +585,24 @@ class FastIDMMixin:
             action["acceleration"] = min(action["acceleration"], target_idm_acceleration)
         action["acceleration"] = _clip(action["acceleration"], -self.ACC_MAX, self.ACC_MAX)
         Vehicle.act(self, action)
+
+    def step(self, dt: float) -> None:
+        # IDMVehicle.step (timer, then Vehicle.step) on floats: the same operations in the same
+        # order, without the two-element arrays. np.tan / np.arctan stay numpy's (libm's differ
+        # from them in the last bit here); math.cos / math.sin give numpy's values (tested).
+        self.timer += dt
+        self.clip_actions()
+        beta = np.arctan(1 / 2 * np.tan(self.action["steering"]))
+        speed, angle, position = self.speed, self.heading + beta, self.position
+        position[0] += speed * math.cos(angle) * dt
+        position[1] += speed * math.sin(angle) * dt
+        if self.impact is not None:
+            self.position += self.impact
+            self.crashed = True
+            self.impact = None
+        self.heading += speed * math.sin(beta) / (self.LENGTH / 2) * dt
+        self.speed += self.action["acceleration"] * dt
+        self.on_state_update()
 
     def follow_road(self) -> None:
         lane = self.road.network.get_lane(self.target_lane_index)
