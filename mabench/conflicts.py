@@ -163,18 +163,16 @@ def predict_conflicts(
             behind = rel @ tangent < 0.0
             aligned = np.cos(nb[:, 5] - np.arctan2(tangent[1], tangent[0])) > 0.5  # < 60 deg
             keep &= ~(behind & aligned)
-    if not keep.any():
-        return _empty(n)
-
-    idx = np.flatnonzero(keep)
     t = np.arange(int(round(horizon / dt)) + 1) * dt  # (M,)
     # Most neighbours never come near the path (about 94 % on the paper's cells): drop those
     # whose whole swept segment stays farther than d_min (+ _SLACK) from every waypoint. The
     # segment contains every predicted sample, so no dropped row had a close pair, and the
     # rows kept are computed exactly as before (row by row), bit for bit.
-    idx = idx[_may_come_close(nb[idx, 1:3], t[-1] * nb[idx, 3:5], path, d_min + _SLACK)]
-    if len(idx) == 0:
+    keep[keep] = _may_come_close(nb[keep, 1:3], t[-1] * nb[keep, 3:5], path, d_min + _SLACK)
+    if not keep.any():
         return _empty(n)
+
+    idx = np.flatnonzero(keep)
     s_path = arc_length(path)  # (K,)
     # Constant-velocity prediction, (m, M, 2).
     pred = nb[idx, None, 1:3] + t[None, :, None] * nb[idx, None, 3:5]

@@ -597,7 +597,7 @@ class FastIDMMixin:
         position[0] += speed * math.cos(angle) * dt
         position[1] += speed * math.sin(angle) * dt
         if self.impact is not None:
-            self.position += self.impact
+            position += self.impact
             self.crashed = True
             self.impact = None
         self.heading += speed * math.sin(beta) / (self.LENGTH / 2) * dt
