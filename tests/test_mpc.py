@@ -188,6 +188,46 @@ class _FailingSolver:
         return {"success": False, "return_status": "Maximum_Iterations_Exceeded"}
 
 
+@pytest.mark.parametrize("method", ["ipopt", "sqp"])
+def test_buffered_solver_equals_the_plain_call_to_the_bit(method):
+    """The controller solves through ``Function.buffer()``; it must give exactly what
+    ``solver(**kwargs)`` gives (warm and cold starts), report its own stats, and hand out
+    results that the next call does not overwrite."""
+    from mabench.agents.mpc.controller import BufferedSolver
+
+    plain = MPCController(method=method)
+    buffered = MPCController(method=method)
+    plain._solver = lambda: plain.problem.solver  # the kwargs path
+    route = route_from(0.0, 0.0, 0.0, radius=25.0)
+    state = np.array([0.0, 0.4, 0.05, 6.0])
+    for k in range(12):
+        v_ref = 10.0 if k < 6 else 2.0
+        a, b = plain.track(state, route, v_ref), buffered.track(state, route, v_ref)
+        assert np.array_equal(a, b)
+        assert np.array_equal(plain._z, buffered._z) and np.array_equal(plain._lam_g, buffered._lam_g)
+        assert plain.last_status == buffered.last_status
+        state = simulate(state, b)
+    assert isinstance(buffered._call, BufferedSolver)
+    # cold start (no multipliers given): the buffer takes the solver's default inputs
+    solver = buffered.problem.solver
+    call = BufferedSolver(solver)
+    args = dict(x0=np.zeros(buffered.problem.n_z), p=buffered.last_params, lbx=buffered.problem.lbx,
+                ubx=buffered.problem.ubx, lbg=buffered.problem.lbg, ubg=buffered.problem.ubg)
+    ref = solver(**args)
+    out = call(**args)
+    x_first = out["x"].copy()
+    for name in ref:
+        assert np.array_equal(np.asarray(ref[name]).ravel(), out[name]), name
+    assert call.stats()["iter_count"] == solver.stats()["iter_count"]
+    # the controller keeps copies: another solve leaves its warm start untouched
+    z = buffered._z.copy()
+    call(**{**args, "p": plain.last_params})
+    assert np.array_equal(buffered._z, z) and not np.shares_memory(buffered._z, call.outputs["x"])
+    assert np.array_equal(x_first, np.asarray(ref["x"]).ravel())
+    with pytest.raises(KeyError, match="unknown solver inputs"):
+        call(x_init=np.zeros(3))
+
+
 @pytest.mark.parametrize("raise_error", [False, True])
 def test_solver_failure_falls_back_without_raising(raise_error):
     agent = MPCAgent()

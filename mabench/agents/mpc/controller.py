@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 
+import casadi as ca
 import numpy as np
 
 from mabench.conflicts import arc_length
@@ -17,9 +18,57 @@ from mabench.conflicts import arc_length
 from .model import A_MAX, DELTA_MAX, N, TS, V_MAX, V_MIN, f_d_numpy
 from .problem import MPCProblem, build_problem, pack_params
 
-__all__ = ["MPCController", "project_on_path", "sample_reference"]
+__all__ = ["MPCController", "BufferedSolver", "project_on_path", "sample_reference"]
 
 BRAKE = np.array([-A_MAX, 0.0])
+
+
+class BufferedSolver:
+    """One CasADi ``nlpsol`` evaluated through its ``Function.buffer()``: inputs and outputs
+    live in NumPy arrays that CasADi reads and writes in place.
+
+    ``solver(**kwargs)`` converts every NumPy argument to a ``DM`` and every result back,
+    about 20 us each, 0.25 ms per MPC solve on the reference machine (18 % of a warm-started
+    IPOPT call). The buffer skips all of it; the numbers are the same to the bit (a test
+    checks it). Each instance checks out its own solver memory, so its ``stats()`` are its
+    own calls' statistics even when several controllers share one built problem.
+    """
+
+    def __init__(self, solver) -> None:
+        self.solver = solver
+        self._buffer, self._eval = solver.buffer()
+        self.names_in = [solver.name_in(i) for i in range(solver.n_in())]
+        self.inputs = {}
+        for i, name in enumerate(self.names_in):
+            if not solver.sparsity_in(i).is_dense():
+                raise ValueError(f"BufferedSolver needs dense inputs; {name!r} is sparse")
+            self.inputs[name] = np.zeros(solver.nnz_in(i))
+            self._buffer.set_arg(i, memoryview(self.inputs[name]))
+        self._defaults = {name: float(solver.default_in(i)) for i, name in enumerate(self.names_in)}
+        self.outputs = {}
+        for i in range(solver.n_out()):
+            name = solver.name_out(i)
+            self.outputs[name] = np.zeros(solver.nnz_out(i))
+            self._buffer.set_res(i, memoryview(self.outputs[name]))
+
+    def __call__(self, **kwargs) -> dict[str, np.ndarray]:
+        """As ``solver(**kwargs)``; inputs not given take the solver's defaults. Returns the
+        output arrays themselves (overwritten by the next call: copy what you keep)."""
+        unknown = set(kwargs) - set(self.inputs)
+        if unknown:
+            raise KeyError(f"unknown solver inputs {sorted(unknown)}; expected some of {self.names_in}")
+        for name, arr in self.inputs.items():
+            value = kwargs.get(name)
+            if value is None:
+                arr.fill(self._defaults[name])
+            else:
+                arr[:] = np.asarray(value, dtype=float).reshape(-1)
+        self._eval()
+        return self.outputs
+
+    def stats(self) -> dict:
+        """Statistics of this buffer's last call (``Function.stats`` of its memory)."""
+        return self._buffer.stats()
 
 
 def project_on_path(path: np.ndarray, point: np.ndarray, s_path: np.ndarray | None = None) -> float:
@@ -113,7 +162,18 @@ class MPCController:
         self.warm_start = bool(warm_start)
         self.problem: MPCProblem = build_problem(method, shooting, hessian, int(max_iter), float(tol), self.warm_start, bool(jit))
         self.solver_failures = 0
+        self._call = None  # BufferedSolver of self.problem.solver, made on first use
         self.reset()
+
+    def _solver(self):
+        """The callable that solves: a :class:`BufferedSolver` around the problem's CasADi
+        solver (rebuilt if ``problem`` was swapped), or the object itself if it is not a
+        CasADi ``Function`` (a stand-in, as in the tests)."""
+        solver = self.problem.solver
+        call = self._call
+        if call is None or call.solver is not solver:
+            call = self._call = BufferedSolver(solver) if isinstance(solver, ca.Function) else None
+        return call if call is not None else solver
 
     def reset(self) -> None:
         """Forget the warm start, the plan and the previous input (new episode)."""
@@ -174,21 +234,22 @@ class MPCController:
             args.update(lam_x0=lam_x0, lam_g0=lam_g0)
         self.last_reference = np.asarray(reference, dtype=float)
         try:
-            sol = pb.solver(**args)
-            stats = pb.solver.stats()
+            solver = self._solver()
+            sol = solver(**args)
+            stats = solver.stats()
             ok = bool(stats.get("success", False))
             self.last_status = str(stats.get("return_status", ""))
         except Exception as exc:  # a CasADi/IPOPT error must not end the episode
             ok, sol = False, None
             self.last_status = f"exception: {exc}"
         if ok:
-            z = np.asarray(sol["x"]).ravel()
+            z = np.array(sol["x"], dtype=float).ravel()  # a copy: the buffer is reused
             if not np.all(np.isfinite(z)):
                 ok = False
         if ok:
             self._z = z
-            self._lam_x = np.asarray(sol["lam_x"]).ravel()
-            self._lam_g = np.asarray(sol["lam_g"]).ravel()
+            self._lam_x = np.array(sol["lam_x"], dtype=float).ravel()
+            self._lam_g = np.array(sol["lam_g"], dtype=float).ravel()
             us = pb.inputs(z)
             self.last_plan = pb.states(z, p)
             self._plan_u = us[1:]
