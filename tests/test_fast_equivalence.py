@@ -156,6 +156,30 @@ def test_closest_lane_ties_pick_first_lane():
         assert network.get_closest_lane_index(p, 0.0) == RoadNetwork.get_closest_lane_index(network, p, 0.0)
 
 
+def test_known_coordinates_are_the_lane_coordinates_and_go_stale_when_the_position_moves():
+    env = mabench.make("intersection-hard")
+    env.reset(seed=1)
+    network = env.world.road.network
+    rng = np.random.default_rng(1)
+    hits = 0
+    for vehicle in env.world.road.vehicles:
+        position = vehicle.position
+        index = network.get_closest_lane_index(position, vehicle.heading)
+        lane = network.get_lane(index)
+        known = network.known_coordinates(lane, position)
+        assert known is not None and known == lane.local_coordinates(position)  # the very numbers
+        hits += 1
+        far_lane = network.get_lane(("o2", "ir2", 0)) if index[:2] != ("o2", "ir2") else network.get_lane(("o0", "ir0", 0))
+        known_far = network.known_coordinates(far_lane, position)
+        assert known_far is None or known_far == far_lane.local_coordinates(position)
+        saved = position.copy()
+        position[0] += float(rng.uniform(0.01, 1.0))  # moved in place: the memo must not answer
+        assert network.known_coordinates(lane, position) is None
+        position[:] = saved
+        assert network.known_coordinates(lane, position.copy()) is None  # another array
+    assert hits > 0
+
+
 @pytest.mark.parametrize("crashed", [False, True])
 def test_kinematic_prediction_matches_deepcopy(crashed):
     env = mabench.make("intersection-hard")

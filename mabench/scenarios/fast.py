@@ -32,7 +32,9 @@ replaces (highway-env 1.12.1)                 why it was slow / what the overrid
                                               vehicle, every sub-step: numpy on-lane filter and
                                               per-lane lists memoised while vehicles decide
 ``IDMVehicle.act`` / ``acceleration``,        ``np.clip`` on single floats (microseconds each),
-``ControlledVehicle.steering_control`` /      repeated lane coordinates: comparisons, memo;
+``ControlledVehicle.steering_control`` /      repeated lane coordinates: comparisons, memo
+                                              (seeded with the coordinates the closest-lane
+                                              search of the last update computed);
 ``follow_road``, ``lane_distance_to``,        two-element arrays for one position update:
 ``IDMVehicle.step``                           the same operations on floats
 ============================================ ==================================================
@@ -48,7 +50,7 @@ import math
 
 import numpy as np
 from highway_env import utils
-from highway_env.road.lane import CircularLane, SineLane, StraightLane
+from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import LaneIndex, Road, RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
@@ -75,6 +77,7 @@ class FastRoadNetwork(RoadNetwork):
     _lanes: tuple | None = None  # (indexes, lanes, boxes, margins, straight-lane headings)
     _cells: dict | None = None  # (i, j) -> [(lower bound, k, lane heading or None), ...]
     _filter: tuple | None = None  # on-lane filter arrays, see maybe_on_lanes
+    _coords: dict | None = None  # id(position) -> (x, y, {id(lane): (s, r)}), see known_coordinates
 
     def add_lane(self, _from: str, _to: str, lane) -> None:
         """As ``RoadNetwork.add_lane``; also forgets the cached lane tables."""
@@ -133,20 +136,48 @@ class FastRoadNetwork(RoadNetwork):
         if not (math.isfinite(x) and math.isfinite(y)):
             return super().get_closest_lane_index(position, heading)
         best, best_k = math.inf, -1
+        coords = {}
         for lb, k, lane_heading in self._cell(math.floor(x / CELL), math.floor(y / CELL)):
             if lb > best + SLACK:
                 break
             if lane_heading is not None and heading is not None:
                 if lb + abs(utils.wrap_to_pi(heading - lane_heading)) > best + SLACK:
                     continue
-            d = lanes[k].distance_with_heading(position, heading)
+            lane = lanes[k]
+            if _PLAIN_DISTANCE.get(type(lane)) or _plain_distance(type(lane)):
+                # AbstractLane.distance_with_heading (heading_weight 1) / .distance, verbatim,
+                # keeping the lane coordinates it computes (known_coordinates).
+                s_l, r_l = coords[id(lane)] = lane.local_coordinates(position)
+                d = abs(r_l) + max(s_l - lane.length, 0) + max(0 - s_l, 0)
+                if heading is not None:
+                    d = d + 1.0 * np.abs(lane.local_angle(heading, s_l))
+            else:
+                d = lane.distance_with_heading(position, heading)
             if d != d:  # NaN: np.argmin's NaN rule, leave it to the full scan
                 return super().get_closest_lane_index(position, heading)
             if d < best or (d == best and k < best_k):
                 best, best_k = d, k
         if best_k < 0:
             return super().get_closest_lane_index(position, heading)
+        memo = self._coords
+        if memo is None or len(memo) > 4096:  # bounded: ids of temporaries are reused anyway
+            memo = self._coords = {}
+        memo[id(position)] = (x, y, coords)
         return indexes[best_k]
+
+    def known_coordinates(self, lane, position) -> tuple[float, float] | None:
+        """``lane.local_coordinates(position)`` if the last closest-lane search at this very
+        position (same array, same values) computed it, else None. Lanes do not change, so
+        it is the same pair that a new call would return. This is what the IDM asks next:
+        a vehicle's update ends in a closest-lane search at its new position, and its next
+        decision starts from its coordinates on that lane."""
+        memo = self._coords
+        if memo is None:
+            return None
+        entry = memo.get(id(position))
+        if entry is None or entry[0] != position[0] or entry[1] != position[1]:
+            return None
+        return entry[2].get(id(lane))
 
     def maybe_on_lanes(self, pos: np.ndarray, margin: float) -> tuple[dict, np.ndarray]:
         """For every lane and position, whether ``lane.on_lane(position, margin=margin)`` may
@@ -206,6 +237,19 @@ class FastRoadNetwork(RoadNetwork):
         )
         ok |= kind[:, None] == 2
         return rows, ok
+
+
+_PLAIN_DISTANCE: dict[type, bool] = {}
+
+
+def _plain_distance(lane_type: type) -> bool:
+    """Whether ``lane_type`` keeps ``AbstractLane.distance_with_heading`` and ``.distance``
+    (then :meth:`FastRoadNetwork.get_closest_lane_index` evaluates them inline)."""
+    plain = _PLAIN_DISTANCE[lane_type] = (
+        lane_type.distance_with_heading is AbstractLane.distance_with_heading
+        and lane_type.distance is AbstractLane.distance
+    )
+    return plain
 
 
 def _centreline_box(lane) -> tuple[list[float], float]:
@@ -336,7 +380,12 @@ def local_coordinates(road, lane, obj) -> tuple[float, float]:
     key = (id(lane), id(obj))
     value = cache.get(key)
     if value is None:
-        value = cache[key] = lane.local_coordinates(obj.position)
+        network = road.network
+        if type(network) is FastRoadNetwork:
+            value = network.known_coordinates(lane, obj.position)
+        if value is None:
+            value = lane.local_coordinates(obj.position)
+        cache[key] = value
     return value
 
 
