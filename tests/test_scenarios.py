@@ -250,3 +250,47 @@ def test_render_rgb_array():
     gold = (frame[..., 0] > 240) & (frame[..., 1] > 200) & (frame[..., 2] < 30)
     assert red.sum() > 20 and gold.sum() > 50
     assert mabench.make("merge-easy").render() is None
+
+
+@pytest.mark.parametrize("sid", ["intersection-hard", "merge-hard"])
+def test_reset_cache_restores_the_same_episode_to_the_bit(sid):
+    """With the leaderboard's reset cache on, a second reset with the same seed (here in
+    another env instance, as for the next agent of a paired episode) is a restore; the episode
+    must be the one a plain reset gives, step for step, and share nothing with the first."""
+    from mabench.scenarios import base
+
+    def rollout(env, seed, steps=40):
+        obs, _ = env.reset(seed=seed)
+        agent = LaneFollow(speed=12.0)
+        agent.reset("ego", seed)
+        trace = [obs["ego"]]
+        for _ in range(steps):
+            if not env.agents:
+                break
+            obs, rewards, terms, truncs, infos = env.step({"ego": agent.act(obs["ego"])})
+            trace.append((obs.get("ego"), rewards.get("ego"), infos["ego"].get("outcome"),
+                          [(tuple(v.position), v.heading, v.speed) for v in env.world.road.vehicles]))
+        return trace
+
+    def same(a, b):
+        if isinstance(a, dict):
+            return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+        if isinstance(a, (tuple, list)):
+            return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+        if isinstance(a, np.ndarray):
+            return np.array_equal(a, b)
+        return a == b
+
+    try:
+        base.set_reset_cache(4)
+        first, second = mabench.make(sid), mabench.make(sid)
+        trace_first = rollout(first, 5)  # computes and caches the reset
+        assert len(base._RESET_CACHE) == 1
+        trace_second = rollout(second, 5)  # restores it
+        assert second.world is not first.world and second.observation_space("ego") is not None
+        trace_again = rollout(first, 5)  # restores into the instance that made it
+    finally:
+        base.set_reset_cache(0)
+    trace_plain = rollout(mabench.make(sid), 5)
+    assert same(trace_plain, trace_first) and same(trace_plain, trace_second) and same(trace_plain, trace_again)
+    assert len(trace_plain) > 10

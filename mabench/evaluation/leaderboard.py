@@ -83,7 +83,14 @@ def run_task(agent: SuiteAgent, cell: str, seed: int, checkpoint: str | None = N
     return {"agent": agent.label, "scenario": cell, **record, **({"checkpoint": checkpoint} if checkpoint else {})}
 
 
+#: reset states each worker keeps: the agents of a (cell, seed) run together (see ``execute``)
+RESET_CACHE = 4
+
+
 def _init_local() -> None:
+    from mabench.scenarios.base import set_reset_cache
+
+    set_reset_cache(RESET_CACHE)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch
@@ -97,8 +104,13 @@ def _run_local_task(task):
     return run_task(*task)
 
 
-def execute(tasks, workers: int = 1, backend: str = "local", address: str | None = None, on_record=None, progress: bool = True):
-    """Run tasks, calling ``on_record`` for each finished episode (in completion order)."""
+def execute(tasks, workers: int = 1, backend: str = "local", address: str | None = None, on_record=None, progress: bool = True,
+            group: int = 1):
+    """Run tasks, calling ``on_record`` for each finished episode (in completion order).
+
+    ``group``: tasks are handed to workers in chunks of this many consecutive tasks (a
+    suite's agents per (cell, seed)), so that each worker resets a paired episode once.
+    """
     from tqdm import tqdm
 
     bar = tqdm(total=len(tasks), unit="ep", desc="leaderboard", disable=not progress, file=sys.stderr, mininterval=1.0)
@@ -113,18 +125,18 @@ def execute(tasks, workers: int = 1, backend: str = "local", address: str | None
                 import multiprocessing as mp
 
                 with mp.get_context("fork").Pool(workers, initializer=_init_local) as pool:
-                    for record in pool.imap_unordered(_run_local_task, tasks, chunksize=4):
+                    for record in pool.imap_unordered(_run_local_task, tasks, chunksize=max(int(group), 1)):
                         on_record(record)
                         bar.update(1)
         elif backend == "ray":
-            _execute_ray(tasks, workers, address, on_record, bar)
+            _execute_ray(tasks, workers, address, on_record, bar, group)
         else:
             raise MabenchError(f"--backend must be 'local' or 'ray', got {backend!r}")
     finally:
         bar.close()
 
 
-def _execute_ray(tasks, workers, address, on_record, bar) -> None:
+def _execute_ray(tasks, workers, address, on_record, bar, group: int = 1) -> None:
     try:
         import ray
     except ImportError:
@@ -134,7 +146,7 @@ def _execute_ray(tasks, workers, address, on_record, bar) -> None:
         ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
                  log_to_driver=False, ignore_reinit_error=True)
     remote = ray.remote(num_cpus=1)(_ray_batch)
-    batch = 8
+    batch = 2 * max(int(group), 1)  # whole (cell, seed) groups per Ray task
     pending = [remote.remote(tasks[i:i + batch]) for i in range(0, len(tasks), batch)]
     try:
         while pending:
@@ -208,7 +220,7 @@ def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "loca
 
         interrupted = False
         try:
-            execute(tasks, workers, backend, address, on_record, progress)
+            execute(tasks, workers, backend, address, on_record, progress, group=len(suite.agents))
         except KeyboardInterrupt:
             interrupted = True
     wall = previous_wall + time.perf_counter() - t0

@@ -47,8 +47,10 @@ class Suite:
 
     def tasks(self) -> list[tuple[SuiteAgent, str, int]]:
         """Every (agent, cell, seed) of the suite, seed-major: a partial run holds the first
-        paired seeds of every cell, not every seed of the first cells."""
-        return [(a, c, self.base_seed + i) for i in range(self.episodes) for a in self.agents for c in self.cells]
+        paired seeds of every cell, not every seed of the first cells. The agents of one
+        (cell, seed) are adjacent, so a worker that runs them together resets that episode
+        once (``mabench.scenarios.base.set_reset_cache``)."""
+        return [(a, c, self.base_seed + i) for i in range(self.episodes) for c in self.cells for a in self.agents]
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)

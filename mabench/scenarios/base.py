@@ -35,6 +35,7 @@ are ``[acceleration m/s^2, steering rad]``; finite out-of-bound values are clipp
 """
 from __future__ import annotations
 
+import pickle
 import types
 from typing import Any, ClassVar
 
@@ -66,6 +67,29 @@ REWARD_SMOOTH = -0.3  # x |delta a| / a_max
 REWARD_CENTER = 0.3  # x (1 - |lateral offset| / (lane width / 2)), floored at -1
 LANE_WIDTH = 4.0  # [m] highway-env's default lane width
 AGENT_COLORS = [(220, 40, 40), (240, 150, 0), (170, 60, 200), (0, 170, 120), (230, 90, 160), (120, 120, 0)]
+
+# --- reset cache ------------------------------------------------------------------------------------
+# Attributes that reset() never changes (kept as they are on a restore: the API requires the
+# very same space objects every call).
+_STATIC_ATTRS = frozenset({"density", "scenario_id", "render_mode", "config", "metadata", "possible_agents",
+                           "_obs_spaces", "_act_spaces"})
+_RESET_CACHE: dict[tuple, bytes] = {}
+_reset_cache_size = 0
+
+
+def set_reset_cache(size: int) -> None:
+    """Keep (per process) the state right after the last ``size`` seeded resets, and restore
+    it when the same scenario (class, id, config) is reset with the same seed again, instead
+    of rebuilding the road and warming up the traffic. 0 (the default) turns it off.
+
+    A restore is the pickled state of the first reset: the same road, vehicles, routes,
+    random generator state and observations, so the episode is the same to the bit (a test
+    checks it). The leaderboard turns it on: it resets every (cell, seed) once per agent.
+    Scenarios whose state cannot be pickled are simply not cached.
+    """
+    global _reset_cache_size
+    _reset_cache_size = max(int(size), 0)
+    _RESET_CACHE.clear()
 
 
 class World:
@@ -160,6 +184,28 @@ class Scenario(ParallelEnv):
 
     # --- episode loop ---------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
+        key = None
+        if _reset_cache_size and seed is not None and self.render_mode is None:
+            key = (type(self).__module__, type(self).__qualname__, self.scenario_id, repr(self.config), int(seed))
+            blob = _RESET_CACHE.get(key)
+            if blob is not None:
+                state, observations, infos = pickle.loads(blob)
+                self.__dict__.update(state)
+                return observations, infos
+        observations, infos = self._reset(seed)
+        if key is not None:
+            state = {k: v for k, v in self.__dict__.items() if k not in _STATIC_ATTRS}
+            try:
+                blob = pickle.dumps((state, observations, infos), protocol=pickle.HIGHEST_PROTOCOL)
+            except Exception:  # noqa: BLE001 -- an unpicklable scenario state: just not cached
+                blob = None
+            if blob is not None:
+                while len(_RESET_CACHE) >= _reset_cache_size:
+                    _RESET_CACHE.pop(next(iter(_RESET_CACHE)))
+                _RESET_CACHE[key] = blob
+        return observations, infos
+
+    def _reset(self, seed: int | None):
         if seed is not None or self._np_random is None:
             self._np_random, _ = seeding.np_random(seed)
         world_class = self.fast_world_class if self.config.fast and self.fast_world_class else self.world_class

@@ -79,6 +79,14 @@ class FastRoadNetwork(RoadNetwork):
     _filter: tuple | None = None  # on-lane filter arrays, see maybe_on_lanes
     _coords: dict | None = None  # id(position) -> (x, y, {id(lane): (s, r)}), see known_coordinates
 
+    def __getstate__(self) -> dict:
+        """Pickled without the lookup tables, which are rebuilt on first use (and then share
+        the process's cell cache again)."""
+        state = self.__dict__.copy()
+        for name in ("_lanes", "_cells", "_filter", "_coords"):
+            state.pop(name, None)
+        return state
+
     def add_lane(self, _from: str, _to: str, lane) -> None:
         """As ``RoadNetwork.add_lane``; also forgets the cached lane tables."""
         super().add_lane(_from, _to, lane)
