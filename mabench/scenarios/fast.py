@@ -321,7 +321,7 @@ class FastRoad(Road):
         diff = pos[None, :, :] - pos[:n, None, :]
         dist = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)  # (n, n + m)
         near = dist <= reach[:, None] + radius[None, :]
-        near[:, :n] &= np.triu(np.ones((n, n), dtype=bool), 1)  # vehicle pairs i < j
+        near[:, :n] &= _upper(n)  # vehicle pairs i < j
         for i, j in zip(*np.nonzero(near)):
             vehicles[i].handle_collisions(everything[j], dt)
 
@@ -339,7 +339,7 @@ class FastRoad(Road):
                 cache["filter"] = filtered
         rows, ok = filtered
         row = rows.get(id(lane))
-        candidates = np.flatnonzero(ok[row]).tolist() if row is not None else range(len(everything))
+        candidates = ok[row].nonzero()[0].tolist() if row is not None else range(len(everything))
         out = []
         for k in candidates:
             v = everything[k]
@@ -377,6 +377,18 @@ class FastRoad(Road):
                 s_rear = s_v
                 v_rear = v
         return v_front, v_rear
+
+
+_UPPER: dict[int, np.ndarray] = {}
+
+
+def _upper(n: int) -> np.ndarray:
+    """``np.triu(np.ones((n, n), dtype=bool), 1)``, made once per size (read-only)."""
+    mask = _UPPER.get(n)
+    if mask is None:
+        mask = _UPPER[n] = np.triu(np.ones((n, n), dtype=bool), 1)
+        mask.flags.writeable = False
+    return mask
 
 
 def local_coordinates(road, lane, obj) -> tuple[float, float]:
@@ -435,7 +447,7 @@ class FastRegulatedRoad(RegulatedRoad, FastRoad):
         length = np.array([v.LENGTH for v in vehicles])
         diff = pos[None, :, :, :] - pos[:, None, :, :]
         close = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2) <= length[:, None, None] + SLACK
-        candidates = close.any(axis=2) & np.triu(np.ones((n, n), dtype=bool), 1)
+        candidates = close.any(axis=2) & _upper(n)
         for i, j in zip(*np.nonzero(candidates)):
             v1, v2 = vehicles[i], vehicles[j]
             if _conflict(v1, v2, predictions[i], predictions[j], close[i, j]):
