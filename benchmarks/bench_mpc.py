@@ -121,6 +121,7 @@ def time_anchor(solve_rebuilt, episodes, n: int):
 def ipopt_floor(episodes, calls: int = 300):
     """Where IPOPT's time goes: re-solve one recorded problem from its own converged solution
     with max_iter 0 / 1 / default, and read CasADi's function-evaluation time from stats()."""
+    from mabench.agents.mpc.controller import BufferedSolver
     from mabench.agents.mpc.problem import build_problem
 
     agent = MPCAgent()
@@ -132,7 +133,8 @@ def ipopt_floor(episodes, calls: int = 300):
     args = dict(x0=c._z, lam_x0=c._lam_x, lam_g0=c._lam_g, p=c.last_params, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg)
     lines = []
     for max_iter in (0, 1, 100):
-        solver = build_problem(max_iter=max_iter).solver if max_iter != 100 else pb.solver
+        # through the buffer, as the controller calls it (no NumPy <-> DM conversions)
+        solver = BufferedSolver(build_problem(max_iter=max_iter).solver if max_iter != 100 else pb.solver)
         ts = []
         for _ in range(calls):
             t0 = time.perf_counter()
