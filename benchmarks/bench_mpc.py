@@ -135,13 +135,15 @@ def ipopt_floor(episodes, calls: int = 300):
     for max_iter in (0, 1, 100):
         # through the buffer, as the controller calls it (no NumPy <-> DM conversions)
         solver = BufferedSolver(build_problem(max_iter=max_iter).solver if max_iter != 100 else pb.solver)
+        solver(**args)
+        before = solver.stats()  # a buffer's memory accumulates its timers: take differences
         ts = []
         for _ in range(calls):
             t0 = time.perf_counter()
             solver(**args)
             ts.append(time.perf_counter() - t0)
         st = solver.stats()
-        evals = sum(v for k, v in st.items() if k.startswith("t_wall_nlp_"))
+        evals = sum(v - before[k] for k, v in st.items() if k.startswith("t_wall_nlp_")) / calls
         lines.append(f"  max_iter {max_iter:3d}: {st['iter_count']} iterations, median {np.median(ts) * 1e3:.3f} ms, "
                      f"of which NLP function evaluations {evals * 1e3:.3f} ms")
     return lines
