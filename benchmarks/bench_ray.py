@@ -23,7 +23,7 @@ from mabench.evaluation import leaderboard as lb  # noqa: E402
 from mabench.evaluation.suites import get_suite  # noqa: E402
 
 
-def run(tasks, backend: str, workers: int) -> tuple[float, float, dict]:
+def run(tasks, backend: str, workers: int, group: int = 1) -> tuple[float, float, dict]:
     records = []
     startup = 0.0
     if backend == "ray":
@@ -34,7 +34,7 @@ def run(tasks, backend: str, workers: int) -> tuple[float, float, dict]:
         startup = time.perf_counter() - t0
     try:
         t0 = time.perf_counter()
-        lb.execute(tasks, workers, backend, None, records.append, progress=False)
+        lb.execute(tasks, workers, backend, None, records.append, progress=False, group=group)  # as run_suite
         wall = time.perf_counter() - t0
     finally:
         if backend == "ray":
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     results, reference = {}, None
     for backend in args.backends:
         for w in args.workers:
-            wall, startup, outcomes = run(tasks, backend, w)
+            wall, startup, outcomes = run(tasks, backend, w, group=len(suite.agents))
             results[(backend, w)] = len(tasks) / wall
             same = reference is None or outcomes == reference
             reference = reference or outcomes
