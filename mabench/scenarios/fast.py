@@ -46,6 +46,7 @@ closest-lane search, ~9% in mabench's own observation.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -152,7 +153,7 @@ class FastRoadNetwork(RoadNetwork):
                 if lb + abs(utils.wrap_to_pi(heading - lane_heading)) > best + SLACK:
                     continue
             lane = lanes[k]
-            if _PLAIN_DISTANCE.get(type(lane)) or _plain_distance(type(lane)):
+            if _plain_distance(type(lane)):
                 # AbstractLane.distance_with_heading (heading_weight 1) / .distance, verbatim,
                 # keeping the lane coordinates it computes (known_coordinates).
                 s_l, r_l = coords[id(lane)] = lane.local_coordinates(position)
@@ -247,17 +248,14 @@ class FastRoadNetwork(RoadNetwork):
         return rows, ok
 
 
-_PLAIN_DISTANCE: dict[type, bool] = {}
-
-
+@functools.cache
 def _plain_distance(lane_type: type) -> bool:
     """Whether ``lane_type`` keeps ``AbstractLane.distance_with_heading`` and ``.distance``
     (then :meth:`FastRoadNetwork.get_closest_lane_index` evaluates them inline)."""
-    plain = _PLAIN_DISTANCE[lane_type] = (
+    return (
         lane_type.distance_with_heading is AbstractLane.distance_with_heading
         and lane_type.distance is AbstractLane.distance
     )
-    return plain
 
 
 def _centreline_box(lane) -> tuple[list[float], float]:

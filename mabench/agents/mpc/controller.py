@@ -54,7 +54,7 @@ class BufferedSolver:
     def __call__(self, **kwargs) -> dict[str, np.ndarray]:
         """As ``solver(**kwargs)``; inputs not given take the solver's defaults. Returns the
         output arrays themselves (overwritten by the next call: copy what you keep)."""
-        unknown = set(kwargs) - set(self.inputs)
+        unknown = kwargs.keys() - self.inputs.keys()
         if unknown:
             raise KeyError(f"unknown solver inputs {sorted(unknown)}; expected some of {self.names_in}")
         for name, arr in self.inputs.items():
