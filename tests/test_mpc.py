@@ -217,7 +217,7 @@ def test_buffered_solver_equals_the_plain_call_to_the_bit(method):
     out = call(**args)
     x_first = out["x"].copy()
     for name in ref:
-        assert np.array_equal(np.asarray(ref[name]).ravel(), out[name]), name
+        assert np.array_equal(np.asarray(ref[name]).ravel(), out[name], equal_nan=True), name
     assert call.stats()["iter_count"] == solver.stats()["iter_count"]
     # the controller keeps copies: another solve leaves its warm start untouched
     z = buffered._z.copy()
@@ -353,3 +353,32 @@ def test_factory_validates_options():
 def test_problem_is_built_once():
     assert build_problem() is build_problem()
     assert MPCController().problem is MPCController().problem
+
+
+def test_skipped_outputs_change_nothing_the_controller_reads(monkeypatch):
+    """IPOPT is built without the parameter multipliers (``calc_lam_p = False``): the
+    outputs the controller uses (x, lam_x, lam_g) and the status are the same to the bit as
+    with CasADi's defaults, warm start after warm start."""
+    from mabench.agents.mpc import problem as P
+
+    fast = MPCController()
+    defaults = P.ipopt_options
+
+    def with_casadi_defaults(*args):
+        opts = defaults(*args)
+        assert opts.pop("calc_lam_p") is False
+        return opts
+
+    monkeypatch.setattr(P, "ipopt_options", with_casadi_defaults)
+    full = MPCController()
+    full.problem = P.build_problem.__wrapped__("ipopt", "multiple", "exact", 100, 1e-6, True, False)
+    route = route_from(0.0, 0.0, 0.0, radius=25.0)
+    state = np.array([0.0, 0.4, 0.05, 6.0])
+    for k in range(12):
+        v_ref = 10.0 if k < 6 else 2.0
+        a, b = fast.track(state, route, v_ref), full.track(state, route, v_ref)
+        assert np.array_equal(a, b)
+        assert np.array_equal(fast._z, full._z) and np.array_equal(fast._lam_x, full._lam_x)
+        assert np.array_equal(fast._lam_g, full._lam_g) and fast.last_status == full.last_status
+        state = simulate(state, b)
+    assert np.isnan(fast._call.outputs["lam_p"]).all() and np.isfinite(full._call.outputs["lam_p"]).all()

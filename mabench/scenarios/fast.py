@@ -200,51 +200,35 @@ class FastRoadNetwork(RoadNetwork):
         """
         if self._filter is None:
             _, lanes, _, _, _ = self._lane_table()
-            rows, kind, origin, u, w, half, lo, hi, radius = {}, [], [], [], [], [], [], [], []
-            for k, lane in enumerate(lanes):
-                rows[id(lane)] = k
-                if type(lane) is StraightLane:
-                    kind.append(0)
-                    origin.append(lane.start)
-                    u.append(lane.direction)
-                    w.append(lane.direction_lateral)
-                    lo.append(-lane.VEHICLE_LENGTH)
-                    hi.append(lane.length + lane.VEHICLE_LENGTH)
-                    radius.append(0.0)
-                    half.append(lane.width / 2)
-                elif type(lane) is CircularLane:
-                    kind.append(1)
-                    origin.append(lane.center)
-                    u.append((0.0, 0.0))
-                    w.append((0.0, 0.0))
-                    lo.append(-math.inf)
-                    hi.append(math.inf)
-                    radius.append(lane.radius)
-                    half.append(lane.width / 2)
-                else:
-                    kind.append(2)
-                    origin.append((0.0, 0.0))
-                    u.append((0.0, 0.0))
-                    w.append((0.0, 0.0))
-                    lo.append(-math.inf)
-                    hi.append(math.inf)
-                    radius.append(0.0)
-                    half.append(math.inf)
-            arrays = [np.array(a, dtype=float) for a in (kind, origin, u, w, half, lo, hi, radius)]
-            self._filter = (rows, *arrays)
-        rows, kind, origin, u, w, half, lo, hi, radius = self._filter
-        d = pos[None, :, :] - origin[:, None, :]  # (L, M, 2)
-        d0, d1 = d[..., 0], d[..., 1]
-        lon = d0 * u[:, None, 0] + d1 * u[:, None, 1]
-        lat = d0 * w[:, None, 0] + d1 * w[:, None, 1]
-        rho = np.sqrt(d0 * d0 + d1 * d1)
-        lat = np.where(kind[:, None] == 1, rho - radius[:, None], lat)
-        ok = (
-            (np.abs(lat) <= half[:, None] + (margin + SLACK))
-            & (lon >= lo[:, None] - SLACK)
-            & (lon <= hi[:, None] + SLACK)
-        )
-        ok |= kind[:, None] == 2
+            rows = {id(lane): k for k, lane in enumerate(lanes)}
+            straight = [k for k, lane in enumerate(lanes) if type(lane) is StraightLane]
+            circular = [k for k, lane in enumerate(lanes) if type(lane) is CircularLane]
+            s_lanes, c_lanes = [lanes[k] for k in straight], [lanes[k] for k in circular]
+            # Straight lanes: [longitudinal | lateral] = position @ axes - offset, one product.
+            axes = np.array([lane.direction for lane in s_lanes] + [lane.direction_lateral for lane in s_lanes],
+                            dtype=float).reshape(-1, 2).T  # (2, 2S)
+            starts = np.array([lane.start for lane in s_lanes] * 2, dtype=float).reshape(-1, 2)
+            offset = np.einsum("ij,ji->i", starts, axes)  # (2S,) start . axis
+            lo = np.array([-lane.VEHICLE_LENGTH for lane in s_lanes], dtype=float) - SLACK
+            hi = np.array([lane.length + lane.VEHICLE_LENGTH for lane in s_lanes], dtype=float) + SLACK
+            half_s = np.array([lane.width / 2 for lane in s_lanes], dtype=float)
+            centre = np.array([lane.center for lane in c_lanes], dtype=float).reshape(-1, 2)
+            radius = np.array([lane.radius for lane in c_lanes], dtype=float)
+            half_c = np.array([lane.width / 2 for lane in c_lanes], dtype=float)
+            self._filter = (rows, len(lanes), np.array(straight, dtype=int), axes, offset, lo, hi, half_s,
+                            np.array(circular, dtype=int), centre, radius, half_c)
+        rows, n_lanes, straight, axes, offset, lo, hi, half_s, circular, centre, radius, half_c = self._filter
+        ok = np.ones((n_lanes, len(pos)), dtype=bool)  # other lane types: always may
+        reach = margin + SLACK
+        if len(straight):
+            n = len(straight)
+            coords = pos @ axes - offset  # (M, 2S): longitudinal, then lateral, per lane
+            lon = coords[:, :n]
+            ok[straight] = ((np.abs(coords[:, n:]) <= half_s + reach) & (lon >= lo) & (lon <= hi)).T
+        if len(circular):
+            d = pos[None, :, :] - centre[:, None, :]  # (C, M, 2)
+            rho = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+            ok[circular] = np.abs(rho - radius[:, None]) <= (half_c + reach)[:, None]
         return rows, ok
 
 

@@ -142,6 +142,10 @@ def ipopt_options(max_iter: int, tol: float, hessian: str, warm_start: bool) -> 
         "ipopt.sb": "yes",
         "print_time": False,
         "error_on_fail": False,  # a failure is reported in stats() and handled by the controller
+        # The parameter multipliers, which the controller never reads (it uses x, lam_x and
+        # lam_g): not computing them saves ~3 % of a warm-started solve and changes no other
+        # output (tests/test_mpc.py compares them bit for bit).
+        "calc_lam_p": False,
         "ipopt.max_iter": max_iter,
         "ipopt.tol": tol,
         "ipopt.hessian_approximation": hessian,
