@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import signal
 import sys
 import time
 from collections import defaultdict
@@ -87,6 +88,14 @@ def run_task(agent: SuiteAgent, cell: str, seed: int, checkpoint: str | None = N
 RESET_CACHE = 4
 
 
+def _init_pool_worker() -> None:
+    """Pool worker set-up: as :func:`_init_local`, and Ctrl-C is left to the main process
+    (which keeps the finished episodes and stops the pool): a terminal's SIGINT reaches the
+    whole process group, and workers would otherwise each print a KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _init_local()
+
+
 def _init_local() -> None:
     from mabench.scenarios.base import set_reset_cache
 
@@ -124,7 +133,7 @@ def execute(tasks, workers: int = 1, backend: str = "local", address: str | None
             else:
                 import multiprocessing as mp
 
-                with mp.get_context("fork").Pool(workers, initializer=_init_local) as pool:
+                with mp.get_context("fork").Pool(workers, initializer=_init_pool_worker) as pool:
                     for record in pool.imap_unordered(_run_local_task, tasks, chunksize=max(int(group), 1)):
                         on_record(record)
                         bar.update(1)

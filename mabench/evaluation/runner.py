@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import signal
 import sys
 import tempfile
 import time
@@ -114,6 +115,7 @@ _WORKER: _Worker | None = None
 
 def _init_worker(spec: RunSpec) -> None:
     global _WORKER
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's (it keeps finished episodes)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch
