@@ -146,6 +146,29 @@ def test_closest_lane_matches_full_scan(scenario_id):
             assert network.get_closest_lane_index(p, heading) == RoadNetwork.get_closest_lane_index(network, p, heading)
 
 
+
+@pytest.mark.parametrize("scenario_id", ["intersection-hard", "merge-hard"])
+def test_on_lane_filter_never_drops_a_vehicle_on_the_lane(scenario_id):
+    """``maybe_on_lanes`` may only say False where ``lane.on_lane(.., margin=1)`` fails, also
+    just inside the lane's edges and ends; and it is a real filter (most pairs are False)."""
+    env = mabench.make(scenario_id)
+    env.reset(seed=0)
+    network = env.world.road.network
+    lanes = network.lanes_list()
+    rng = np.random.default_rng(2)
+    # points on, near and just inside the lateral and longitudinal limits of every lane
+    pts = []
+    for lane in lanes:
+        for s in np.linspace(-lane.VEHICLE_LENGTH, lane.length + lane.VEHICLE_LENGTH - 1e-9, 15):
+            for r in (0.0, lane.width / 2 + 1.0 - 1e-9, -(lane.width / 2 + 1.0 - 1e-9), lane.width / 2 + 1.5):
+                pts.append(lane.position(s, r))
+    pts = np.concatenate([np.array(pts), rng.uniform(-150, 500, (500, 2))])
+    rows, ok = network.maybe_on_lanes(pts, margin=1.0)
+    on = np.array([[lane.on_lane(p, margin=1) for p in pts] for lane in lanes])
+    order = [rows[id(lane)] for lane in lanes]
+    assert np.all(ok[order] | ~on), "the filter dropped a point that is on the lane"
+    assert on.any() and (~ok).mean() > 0.5
+
 def test_closest_lane_ties_pick_first_lane():
     network = fast.FastRoadNetwork()
     network.add_lane("a", "b", StraightLane([0, 0], [100, 0]))

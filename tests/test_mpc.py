@@ -188,6 +188,20 @@ class _FailingSolver:
         return {"success": False, "return_status": "Maximum_Iterations_Exceeded"}
 
 
+def assert_same_closed_loop(first: MPCController, second: MPCController) -> None:
+    """Drive both controllers through the same 12-step track-then-brake loop on a curve: the
+    same inputs, warm starts (primal and dual) and statuses, to the bit, at every step."""
+    route = route_from(0.0, 0.0, 0.0, radius=25.0)
+    state = np.array([0.0, 0.4, 0.05, 6.0])
+    for k in range(12):
+        v_ref = 10.0 if k < 6 else 2.0
+        a, b = first.track(state, route, v_ref), second.track(state, route, v_ref)
+        assert np.array_equal(a, b)
+        assert np.array_equal(first._z, second._z) and np.array_equal(first._lam_x, second._lam_x)
+        assert np.array_equal(first._lam_g, second._lam_g) and first.last_status == second.last_status
+        state = simulate(state, b)
+
+
 @pytest.mark.parametrize("method", ["ipopt", "sqp"])
 def test_buffered_solver_equals_the_plain_call_to_the_bit(method):
     """The controller solves through ``Function.buffer()``; it must give exactly what
@@ -198,15 +212,7 @@ def test_buffered_solver_equals_the_plain_call_to_the_bit(method):
     plain = MPCController(method=method)
     buffered = MPCController(method=method)
     plain._solver = lambda: plain.problem.solver  # the kwargs path
-    route = route_from(0.0, 0.0, 0.0, radius=25.0)
-    state = np.array([0.0, 0.4, 0.05, 6.0])
-    for k in range(12):
-        v_ref = 10.0 if k < 6 else 2.0
-        a, b = plain.track(state, route, v_ref), buffered.track(state, route, v_ref)
-        assert np.array_equal(a, b)
-        assert np.array_equal(plain._z, buffered._z) and np.array_equal(plain._lam_g, buffered._lam_g)
-        assert plain.last_status == buffered.last_status
-        state = simulate(state, b)
+    assert_same_closed_loop(plain, buffered)
     assert isinstance(buffered._call, BufferedSolver)
     # cold start (no multipliers given): the buffer takes the solver's default inputs
     solver = buffered.problem.solver
@@ -372,13 +378,5 @@ def test_skipped_outputs_change_nothing_the_controller_reads(monkeypatch):
     monkeypatch.setattr(P, "ipopt_options", with_casadi_defaults)
     full = MPCController()
     full.problem = P.build_problem.__wrapped__("ipopt", "multiple", "exact", 100, 1e-6, True, False)
-    route = route_from(0.0, 0.0, 0.0, radius=25.0)
-    state = np.array([0.0, 0.4, 0.05, 6.0])
-    for k in range(12):
-        v_ref = 10.0 if k < 6 else 2.0
-        a, b = fast.track(state, route, v_ref), full.track(state, route, v_ref)
-        assert np.array_equal(a, b)
-        assert np.array_equal(fast._z, full._z) and np.array_equal(fast._lam_x, full._lam_x)
-        assert np.array_equal(fast._lam_g, full._lam_g) and fast.last_status == full.last_status
-        state = simulate(state, b)
+    assert_same_closed_loop(fast, full)
     assert np.isnan(fast._call.outputs["lam_p"]).all() and np.isfinite(full._call.outputs["lam_p"]).all()

@@ -204,7 +204,8 @@ class FastRoadNetwork(RoadNetwork):
             straight = [k for k, lane in enumerate(lanes) if type(lane) is StraightLane]
             circular = [k for k, lane in enumerate(lanes) if type(lane) is CircularLane]
             s_lanes, c_lanes = [lanes[k] for k in straight], [lanes[k] for k in circular]
-            # Straight lanes: [longitudinal | lateral] = position @ axes - offset, one product.
+            # Straight lanes: [longitudinal | lateral] = position @ axes - offset, one product
+            # (the subtraction loses ~1e-13 m at these coordinates, far below SLACK).
             axes = np.array([lane.direction for lane in s_lanes] + [lane.direction_lateral for lane in s_lanes],
                             dtype=float).reshape(-1, 2).T  # (2, 2S)
             starts = np.array([lane.start for lane in s_lanes] * 2, dtype=float).reshape(-1, 2)
