@@ -153,3 +153,20 @@ def test_comparisons_put_the_later_agent_first_like_the_paper():
     assert row["a_rate"] == pytest.approx(0.6) and row["b_rate"] == pytest.approx(0.5)
     assert row["relative_change"] == pytest.approx(0.2)
     assert 0 < row["p"] <= row["p_holm"] <= 1
+
+
+def test_in_process_run_leaves_the_callers_reset_cache_as_it_was():
+    """``execute`` with one worker turns the reset cache on in this very process while it runs,
+    and gives back the caller's setting afterwards (also after an error)."""
+    from mabench.scenarios import base
+
+    seen = []
+    previous = base.set_reset_cache(2)
+    try:
+        lb.execute([], workers=1, on_record=seen.append, progress=False)
+        assert base.set_reset_cache(2) == 2
+        with pytest.raises(TypeError):
+            lb.execute([("not", "a task")], workers=1, on_record=seen.append, progress=False)
+        assert base.set_reset_cache(0) == 2 and seen == []
+    finally:
+        base.set_reset_cache(previous)

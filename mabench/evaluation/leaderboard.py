@@ -96,10 +96,12 @@ def _init_pool_worker() -> None:
     _init_local()
 
 
-def _init_local() -> None:
+def _init_local() -> int:
+    """Worker set-up (a pool worker, or this process for one worker); returns the reset-cache
+    size it replaced."""
     from mabench.scenarios.base import set_reset_cache
 
-    set_reset_cache(RESET_CACHE)
+    previous = set_reset_cache(RESET_CACHE)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch
@@ -107,6 +109,7 @@ def _init_local() -> None:
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
         pass
+    return previous
 
 
 def _run_local_task(task):
@@ -126,10 +129,15 @@ def execute(tasks, workers: int = 1, backend: str = "local", address: str | None
     try:
         if backend == "local":
             if workers <= 1:
-                _init_local()
-                for task in tasks:
-                    on_record(run_task(*task))
-                    bar.update(1)
+                from mabench.scenarios.base import set_reset_cache
+
+                previous = _init_local()
+                try:
+                    for task in tasks:
+                        on_record(run_task(*task))
+                        bar.update(1)
+                finally:  # the cache is the leaderboard's: not left on in the caller's process
+                    set_reset_cache(previous)
             else:
                 import multiprocessing as mp
 

@@ -77,7 +77,7 @@ _RESET_CACHE: dict[tuple, bytes] = {}
 _reset_cache_size = 0
 
 
-def set_reset_cache(size: int) -> None:
+def set_reset_cache(size: int) -> int:
     """Keep (per process) the state right after the last ``size`` seeded resets, and restore
     it when the same scenario (class, id, config) is reset with the same seed again, instead
     of rebuilding the road and warming up the traffic. 0 (the default) turns it off.
@@ -85,11 +85,12 @@ def set_reset_cache(size: int) -> None:
     A restore is the pickled state of the first reset: the same road, vehicles, routes,
     random generator state and observations, so the episode is the same to the bit (a test
     checks it). The leaderboard turns it on: it resets every (cell, seed) once per agent.
-    Scenarios whose state cannot be pickled are simply not cached.
+    Scenarios whose state cannot be pickled are simply not cached. Returns the previous size.
     """
     global _reset_cache_size
-    _reset_cache_size = max(int(size), 0)
+    previous, _reset_cache_size = _reset_cache_size, max(int(size), 0)
     _RESET_CACHE.clear()
+    return previous
 
 
 class World:
