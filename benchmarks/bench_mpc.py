@@ -135,12 +135,19 @@ def ipopt_floor(episodes, calls: int = 300):
     for max_iter in (0, 1, 100):
         # through the buffer, as the controller calls it (no NumPy <-> DM conversions)
         solver = BufferedSolver(build_problem(max_iter=max_iter).solver if max_iter != 100 else pb.solver)
-        solver(**args)
+
+        def call():
+            try:
+                solver(**args)
+            except RuntimeError:  # error_on_fail: 0 / 1 iterations end "Maximum_Iterations_Exceeded"
+                pass
+
+        call()
         before = solver.stats()  # a buffer's memory accumulates its timers: take differences
         ts = []
         for _ in range(calls):
             t0 = time.perf_counter()
-            solver(**args)
+            call()
             ts.append(time.perf_counter() - t0)
         st = solver.stats()
         evals = sum(v - before[k] for k, v in st.items() if k.startswith("t_wall_nlp_")) / calls

@@ -199,6 +199,7 @@ def assert_same_closed_loop(first: MPCController, second: MPCController) -> None
         assert np.array_equal(a, b)
         assert np.array_equal(first._z, second._z) and np.array_equal(first._lam_x, second._lam_x)
         assert np.array_equal(first._lam_g, second._lam_g) and first.last_status == second.last_status
+        assert first.solver_failures == second.solver_failures
         state = simulate(state, b)
 
 
@@ -263,11 +264,27 @@ def test_solver_failure_falls_back_without_raising(raise_error):
     assert agent.solver_failures == 2 and agent.controller.last_status == "Solve_Succeeded"
 
 
+def test_failures_raise_from_the_buffer_and_match_the_reported_status():
+    """The controller takes a returning buffered call as a success without reading stats()
+    (the solver is built with ``error_on_fail``). With an iteration limit that makes some
+    solves fail and some succeed, it must count the same failures, in the same steps, with
+    the same statuses and warm starts, as the plain call judged by ``stats()["success"]``."""
+    first, second = MPCController(max_iter=10), MPCController(max_iter=10)
+    first._solver = lambda: first.problem.solver  # the kwargs path; success read from stats()
+    assert_same_closed_loop(first, second)
+    assert 0 < second.solver_failures < 12 and second._call.raises_on_failure
+    with pytest.raises(RuntimeError, match="process failed"):  # a failure does raise
+        MPCController(max_iter=0)._solver()(x0=np.zeros(second.problem.n_z), p=second.last_params,
+                                             lbx=second.problem.lbx, ubx=second.problem.ubx,
+                                             lbg=second.problem.lbg, ubg=second.problem.ubg)
+
+
 def test_max_iter_zero_counts_as_failure():
     agent = MPCAgent(max_iter=0)
     agent.reset("ego")
     a = agent.act(observation([0.0, 0.0, 0.0, 0.0], route_from(0.0, 0.0, 0.0)))
     assert agent.solver_failures == 1
+    assert agent.controller.last_status == "Maximum_Iterations_Exceeded"  # IPOPT's, not the exception's
     assert np.allclose(a, [0.0, 0.0])  # braking at standstill never commands reversing
 
 

@@ -32,10 +32,14 @@ class BufferedSolver:
     IPOPT call). The buffer skips all of it; the numbers are the same to the bit (a test
     checks it). Each instance checks out its own solver memory, so its ``stats()`` are its
     own calls' statistics even when several controllers share one built problem.
+
+    ``raises_on_failure``: the solver was built with ``error_on_fail`` (``problem.build_problem``
+    does), so a call that returns succeeded and a failed one raised.
     """
 
-    def __init__(self, solver) -> None:
+    def __init__(self, solver, raises_on_failure: bool = False) -> None:
         self.solver = solver
+        self.raises_on_failure = bool(raises_on_failure)
         self._buffer, self._eval = solver.buffer()
         self.names_in = [solver.name_in(i) for i in range(solver.n_in())]
         self.inputs = {}
@@ -127,6 +131,18 @@ def sample_reference(route: np.ndarray, position: np.ndarray, v_ref: np.ndarray,
     return ref
 
 
+def _failure_status(solver, exc: Exception) -> str:
+    """The solver's return status when ``exc`` is CasADi's ``error_on_fail`` report of a
+    failed solve ("nlpsol process failed"), else the exception's message."""
+    status = None
+    if solver is not None and "process failed" in str(exc):
+        try:
+            status = solver.stats().get("return_status")
+        except Exception:  # noqa: BLE001 - no statistics to read
+            pass
+    return str(status) if status else f"exception: {exc}"
+
+
 class MPCController:
     """Parametric IPOPT MPC with warm starts (paper Section III-A.2).
 
@@ -172,7 +188,7 @@ class MPCController:
         solver = self.problem.solver
         call = self._call
         if call is None or call.solver is not solver:
-            call = self._call = BufferedSolver(solver) if isinstance(solver, ca.Function) else None
+            call = self._call = BufferedSolver(solver, True) if isinstance(solver, ca.Function) else None
         return call if call is not None else solver
 
     def reset(self) -> None:
@@ -180,7 +196,7 @@ class MPCController:
         self.last_plan: np.ndarray | None = None
         self.last_reference: np.ndarray | None = None
         self.last_params: np.ndarray | None = None  # parameter vector of the last solve
-        self.last_status: str = ""
+        self.last_status = ""
         self.last_solve_time: float = 0.0
         self._u_prev = np.zeros(2)
         self._z: np.ndarray | None = None  # previous optimal decision vector
@@ -233,15 +249,20 @@ class MPCController:
         if lam_x0 is not None:
             args.update(lam_x0=lam_x0, lam_g0=lam_g0)
         self.last_reference = np.asarray(reference, dtype=float)
+        solver = None
         try:
             solver = self._solver()
             sol = solver(**args)
-            stats = solver.stats()
-            ok = bool(stats.get("success", False))
-            self.last_status = str(stats.get("return_status", ""))
-        except Exception as exc:  # a CasADi/IPOPT error must not end the episode
+            if getattr(solver, "raises_on_failure", False):
+                ok = True  # returned: a success; its status is read only if asked for
+                self._status, self._status_of = None, solver
+            else:
+                stats = solver.stats()
+                ok = bool(stats.get("success", False))
+                self.last_status = str(stats.get("return_status", ""))
+        except Exception as exc:  # a failed solve, or a CasADi/IPOPT error: never ends the episode
             ok, sol = False, None
-            self.last_status = f"exception: {exc}"
+            self.last_status = _failure_status(solver, exc)
         if ok:
             z = np.array(sol["x"], dtype=float).ravel()  # a copy: the buffer is reused
             if not np.all(np.isfinite(z)):
@@ -267,6 +288,17 @@ class MPCController:
         self._u_prev = u
         self.last_solve_time = time.perf_counter() - t0
         return u.astype(np.float64, copy=True)
+
+    @property
+    def last_status(self) -> str:
+        if self._status is None:  # the last solve succeeded; its solver has not run since
+            self._status = str(self._status_of.stats().get("return_status", ""))
+            self._status_of = None
+        return self._status
+
+    @last_status.setter
+    def last_status(self, value: str) -> None:
+        self._status, self._status_of = str(value), None
 
     def track(self, state: np.ndarray, route: np.ndarray, v_ref: np.ndarray | float, w_v: float = 1.0) -> np.ndarray:
         """Sample the reference from ``route`` at speeds ``v_ref`` (scalar or (N + 1,)) and solve."""

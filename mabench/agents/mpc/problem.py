@@ -141,7 +141,9 @@ def ipopt_options(max_iter: int, tol: float, hessian: str, warm_start: bool) -> 
         "ipopt.print_level": 0,
         "ipopt.sb": "yes",
         "print_time": False,
-        "error_on_fail": False,  # a failure is reported in stats() and handled by the controller
+        # A failure raises from the call (and is handled by the controller): a success then
+        # needs no stats() read, ~60 us, 3 % of a warm-started solve.
+        "error_on_fail": True,
         # The parameter multipliers, which the controller never reads (it uses x, lam_x and
         # lam_g): not computing them saves ~3 % of a warm-started solve and changes no other
         # output (tests/test_mpc.py compares them bit for bit).
@@ -178,7 +180,7 @@ def sqp_options(max_iter: int, tol: float) -> dict:
         "max_iter": max_iter,
         "tol_pr": tol,
         "tol_du": tol,
-        "error_on_fail": False,
+        "error_on_fail": True,  # as IPOPT's (the QP's failures are the method's to handle)
     }
 
 
