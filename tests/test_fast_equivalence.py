@@ -146,7 +146,6 @@ def test_closest_lane_matches_full_scan(scenario_id):
             assert network.get_closest_lane_index(p, heading) == RoadNetwork.get_closest_lane_index(network, p, heading)
 
 
-
 @pytest.mark.parametrize("scenario_id", ["intersection-hard", "merge-hard"])
 def test_on_lane_filter_never_drops_a_vehicle_on_the_lane(scenario_id):
     """``maybe_on_lanes`` may only say False where ``lane.on_lane(.., margin=1)`` fails, also
@@ -168,6 +167,7 @@ def test_on_lane_filter_never_drops_a_vehicle_on_the_lane(scenario_id):
     order = [rows[id(lane)] for lane in lanes]
     assert np.all(ok[order] | ~on), "the filter dropped a point that is on the lane"
     assert on.any() and (~ok).mean() > 0.5
+
 
 def test_closest_lane_ties_pick_first_lane():
     network = fast.FastRoadNetwork()

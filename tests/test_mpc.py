@@ -279,6 +279,21 @@ def test_failures_raise_from_the_buffer_and_match_the_reported_status():
                                              lbg=second.problem.lbg, ubg=second.problem.ubg)
 
 
+
+def test_a_solver_that_does_not_raise_is_judged_by_its_stats(monkeypatch):
+    """A problem built without ``error_on_fail`` says so, and its failures are still counted."""
+    from mabench.agents.mpc import problem as P
+
+    defaults = P.ipopt_options
+    monkeypatch.setattr(P, "ipopt_options", lambda *args: {**defaults(*args), "error_on_fail": False})
+    quiet = MPCController(max_iter=10)
+    quiet.problem = P.build_problem.__wrapped__("ipopt", "multiple", "exact", 10, 1e-6, True, False)
+    assert not quiet.problem.raises_on_failure
+    reference = MPCController(max_iter=10)
+    assert_same_closed_loop(quiet, reference)
+    assert quiet.solver_failures > 0 and not quiet._call.raises_on_failure
+
+
 def test_max_iter_zero_counts_as_failure():
     agent = MPCAgent(max_iter=0)
     agent.reset("ego")

@@ -33,8 +33,8 @@ class BufferedSolver:
     checks it). Each instance checks out its own solver memory, so its ``stats()`` are its
     own calls' statistics even when several controllers share one built problem.
 
-    ``raises_on_failure``: the solver was built with ``error_on_fail`` (``problem.build_problem``
-    does), so a call that returns succeeded and a failed one raised.
+    ``raises_on_failure``: the solver was built with ``error_on_fail`` (``MPCProblem`` says so),
+    so a call that returns succeeded and a failed one raised.
     """
 
     def __init__(self, solver, raises_on_failure: bool = False) -> None:
@@ -185,10 +185,11 @@ class MPCController:
         """The callable that solves: a :class:`BufferedSolver` around the problem's CasADi
         solver (rebuilt if ``problem`` was swapped), or the object itself if it is not a
         CasADi ``Function`` (a stand-in, as in the tests)."""
-        solver = self.problem.solver
+        pb = self.problem
+        solver = pb.solver
         call = self._call
         if call is None or call.solver is not solver:
-            call = self._call = BufferedSolver(solver, True) if isinstance(solver, ca.Function) else None
+            call = self._call = BufferedSolver(solver, pb.raises_on_failure) if isinstance(solver, ca.Function) else None
         return call if call is not None else solver
 
     def reset(self) -> None:

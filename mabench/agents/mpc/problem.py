@@ -91,6 +91,7 @@ class MPCProblem:
     lbg: np.ndarray
     ubg: np.ndarray
     states_fn: ca.Function  # (z, p) -> (4, N + 1) predicted states
+    raises_on_failure: bool = False  # built with error_on_fail: a call that returns succeeded
 
     def inputs(self, z: np.ndarray) -> np.ndarray:
         return np.asarray(z[: 2 * N]).reshape(N, 2)
@@ -246,4 +247,4 @@ def build_problem(
     solver = ca.nlpsol("mpc", method if method == "ipopt" else "sqpmethod", {"x": z, "p": p, "f": J, "g": g}, opts)
     states_fn = ca.Function("mpc_states", [z, p], [X])
     return MPCProblem(solver, method, shooting, int(z.numel()), int(g.numel()), lbx, ubx,
-                      np.asarray(lbg, float), np.asarray(ubg, float), states_fn)
+                      np.asarray(lbg, float), np.asarray(ubg, float), states_fn, bool(opts.get("error_on_fail", False)))
