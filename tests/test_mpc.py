@@ -412,3 +412,34 @@ def test_skipped_outputs_change_nothing_the_controller_reads(monkeypatch):
     full.problem = P.build_problem.__wrapped__("ipopt", "multiple", "exact", 100, 1e-6, True, False)
     assert_same_closed_loop(fast, full)
     assert np.isnan(fast._call.outputs["lam_p"]).all() and np.isfinite(full._call.outputs["lam_p"]).all()
+
+
+def test_mumps_without_scaling_finds_the_same_solutions(monkeypatch):
+    """MUMPS's automatic scaling and permutation are switched off (speed): against IPOPT's
+    defaults the closed loop gives the same statuses, iteration counts and failures, and
+    inputs and warm starts within 1e-10."""
+    from mabench.agents.mpc import problem as P
+
+    fast = MPCController()
+    defaults = P.ipopt_options
+
+    def with_mumps_defaults(*args):
+        opts = defaults(*args)
+        assert opts.pop("ipopt.mumps_scaling") == 0 and opts.pop("ipopt.mumps_permuting_scaling") == 0
+        return opts
+
+    monkeypatch.setattr(P, "ipopt_options", with_mumps_defaults)
+    scaled = MPCController()
+    scaled.problem = P.build_problem.__wrapped__("ipopt", "multiple", "exact", 100, 1e-6, True, False)
+    route = route_from(0.0, 0.0, 0.0, radius=25.0)
+    state = np.array([0.0, 0.4, 0.05, 6.0])
+    for k in range(12):
+        v_ref = 10.0 if k < 6 else 2.0
+        a, b = fast.track(state, route, v_ref), scaled.track(state, route, v_ref)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
+        for name in ("_z", "_lam_x", "_lam_g"):
+            np.testing.assert_allclose(getattr(fast, name), getattr(scaled, name), rtol=0, atol=1e-10)
+        assert fast.last_status == scaled.last_status == "Solve_Succeeded"
+        assert fast._call.stats()["iter_count"] == scaled._call.stats()["iter_count"]
+        state = simulate(state, b)
+    assert fast.solver_failures == scaled.solver_failures == 0
