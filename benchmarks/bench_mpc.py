@@ -102,6 +102,46 @@ def replay(episodes, **options):
     return np.array(times), agent.solver_failures
 
 
+def with_mumps_defaults() -> "MPCAgent":
+    """An MPCAgent whose IPOPT keeps MUMPS's automatic scaling and permutation (IPOPT's
+    defaults; ours switches them off, ``problem.ipopt_options``)."""
+    from mabench.agents.mpc import problem as P
+
+    ours = P.ipopt_options
+
+    def defaults(*args):
+        opts = ours(*args)
+        del opts["ipopt.mumps_scaling"], opts["ipopt.mumps_permuting_scaling"]
+        return opts
+
+    P.ipopt_options = defaults
+    try:
+        problem = P.build_problem.__wrapped__()  # uncached: a separate solver
+    finally:
+        P.ipopt_options = ours
+    agent = MPCAgent()
+    agent.controller.problem = problem
+    agent.controller._call = None
+    return agent
+
+
+def replay_interleaved(episodes, agents, rounds: int = 3):
+    """Time act() of several agents on the same observations, alternating agent by agent at
+    every step (and the order every round), so that the machine's phases hit all alike."""
+    times = [[] for _ in agents]
+    for r in range(rounds):
+        order = list(range(len(agents)))[:: 1 if r % 2 == 0 else -1]
+        for episode in episodes:
+            for a in agents:
+                a.reset("ego")
+            for o in episode:
+                for i in order:
+                    t0 = time.perf_counter()
+                    agents[i].act(o)
+                    times[i].append(time.perf_counter() - t0)
+    return [np.array(t) for t in times]
+
+
 def time_anchor(solve_rebuilt, episodes, n: int):
     """Time the anchor on the same states, with our reference at the nominal 10 m/s."""
     times = []
@@ -158,7 +198,7 @@ def ipopt_floor(episodes, calls: int = 300):
 
 def fmt(label: str, t: np.ndarray, extra: str = "") -> str:
     ms = t * 1e3
-    return (f"{label:38s} median {np.median(ms):6.2f}  mean {np.mean(ms):6.2f}  "
+    return (f"{label:44s} median {np.median(ms):6.2f}  mean {np.mean(ms):6.2f}  "
             f"p95 {np.percentile(ms, 95):6.2f}  max {ms.max():7.2f} ms  (n={len(ms)}){extra}")
 
 
@@ -194,6 +234,13 @@ def main(argv=None) -> int:
             print(fmt(label, t, f"  failures {f}"))
             if not opts:
                 ours = np.concatenate([live, t])
+
+        print("MUMPS options, interleaved replay (both agents act on every observation in turn, 3 rounds):")
+        ours_t, defaults_t = replay_interleaved(episodes, [MPCAgent(), with_mumps_defaults()])
+        print(fmt("  ours: no MUMPS scaling/permutation", ours_t))
+        print(fmt("  MUMPS's automatic scaling (IPOPT default)", defaults_t))
+        print(f"  ratio of medians (defaults / ours): {np.median(defaults_t) / np.median(ours_t):.3f}, "
+              f"of means: {defaults_t.mean() / ours_t.mean():.3f}")
 
     print("IPOPT floor (the same problem re-solved from its converged solution):")
     print("\n".join(ipopt_floor(episodes)))

@@ -156,11 +156,11 @@ def ipopt_options(max_iter: int, tol: float, hessian: str, warm_start: bool) -> 
         "ipopt.nlp_scaling_method": "none",
         # Adaptive barrier: far fewer iterations when the reference jumps (brake -> release).
         "ipopt.mu_strategy": "adaptive",
-        # MUMPS (IPOPT's linear solver here) spends ~85 % of a warm-started solve. Its automatic
+        # MUMPS (IPOPT's linear solver here) spends 75-85 % of a warm-started solve. Its automatic
         # matrix scaling and permutation add work that this small, well-scaled KKT system
-        # does not need: without them a solve is ~8 % faster, with the same iterations and
-        # no failures, and x moves by < 1e-13 (5,262 recorded solves from all six scenarios,
-        # replayed; tests/test_mpc.py compares closed loops).
+        # does not need: without them a solve is ~7 % faster, with the same iterations and
+        # no failures, and x moves by < 2e-13 (5,262 recorded solves from all six scenarios,
+        # replayed: benchmarks/bench_mumps.py; tests/test_mpc.py compares closed loops).
         "ipopt.mumps_scaling": 0,
         "ipopt.mumps_permuting_scaling": 0,
     }
