@@ -107,21 +107,10 @@ def with_mumps_defaults() -> "MPCAgent":
     defaults; ours switches them off, ``problem.ipopt_options``)."""
     from mabench.agents.mpc import problem as P
 
-    ours = P.ipopt_options
-
-    def defaults(*args):
-        opts = ours(*args)
-        del opts["ipopt.mumps_scaling"], opts["ipopt.mumps_permuting_scaling"]
-        return opts
-
-    P.ipopt_options = defaults
-    try:
-        problem = P.build_problem.__wrapped__()  # uncached: a separate solver
-    finally:
-        P.ipopt_options = ours
+    opts = P.ipopt_options(100, 1e-6, "exact", True)
+    del opts["ipopt.mumps_scaling"], opts["ipopt.mumps_permuting_scaling"]
     agent = MPCAgent()
-    agent.controller.problem = problem
-    agent.controller._call = None
+    agent.controller.problem = P.make_problem(opts)  # a separate solver; the controller re-wraps it
     return agent
 
 

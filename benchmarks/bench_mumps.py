@@ -55,22 +55,12 @@ def record(seeds: int) -> list[dict]:
 
 
 def solver(mumps_defaults: bool) -> C.BufferedSolver:
-    """A separate (uncached) IPOPT solver of the default NLP; ``error_on_fail`` off, so that
-    failures are counted from ``stats()`` rather than raised."""
-    ours = P.ipopt_options
-
-    def options(*args):
-        opts = ours(*args)
-        opts["error_on_fail"] = False
-        if mumps_defaults:
-            del opts["ipopt.mumps_scaling"], opts["ipopt.mumps_permuting_scaling"]
-        return opts
-
-    P.ipopt_options = options
-    try:
-        return C.BufferedSolver(P.build_problem.__wrapped__().solver)
-    finally:
-        P.ipopt_options = ours
+    """A separate IPOPT solver of the default NLP; ``error_on_fail`` off, so that failures are
+    counted from ``stats()`` rather than raised."""
+    opts = {**P.ipopt_options(100, 1e-6, "exact", True), "error_on_fail": False}
+    if mumps_defaults:
+        del opts["ipopt.mumps_scaling"], opts["ipopt.mumps_permuting_scaling"]
+    return C.BufferedSolver(P.make_problem(opts).solver)
 
 
 def main(argv=None) -> int:

@@ -279,15 +279,12 @@ def test_failures_raise_from_the_buffer_and_match_the_reported_status():
                                              lbg=second.problem.lbg, ubg=second.problem.ubg)
 
 
-
-def test_a_solver_that_does_not_raise_is_judged_by_its_stats(monkeypatch):
+def test_a_solver_that_does_not_raise_is_judged_by_its_stats():
     """A problem built without ``error_on_fail`` says so, and its failures are still counted."""
     from mabench.agents.mpc import problem as P
 
-    defaults = P.ipopt_options
-    monkeypatch.setattr(P, "ipopt_options", lambda *args: {**defaults(*args), "error_on_fail": False})
     quiet = MPCController(max_iter=10)
-    quiet.problem = P.build_problem.__wrapped__("ipopt", "multiple", "exact", 10, 1e-6, True, False)
+    quiet.problem = P.make_problem({**P.ipopt_options(10, 1e-6, "exact", True), "error_on_fail": False})
     assert not quiet.problem.raises_on_failure
     reference = MPCController(max_iter=10)
     assert_same_closed_loop(quiet, reference)
@@ -393,44 +390,32 @@ def test_problem_is_built_once():
     assert MPCController().problem is MPCController().problem
 
 
-def test_skipped_outputs_change_nothing_the_controller_reads(monkeypatch):
+def test_skipped_outputs_change_nothing_the_controller_reads():
     """IPOPT is built without the parameter multipliers (``calc_lam_p = False``): the
     outputs the controller uses (x, lam_x, lam_g) and the status are the same to the bit as
     with CasADi's defaults, warm start after warm start."""
     from mabench.agents.mpc import problem as P
 
     fast = MPCController()
-    defaults = P.ipopt_options
-
-    def with_casadi_defaults(*args):
-        opts = defaults(*args)
-        assert opts.pop("calc_lam_p") is False
-        return opts
-
-    monkeypatch.setattr(P, "ipopt_options", with_casadi_defaults)
+    opts = P.ipopt_options(100, 1e-6, "exact", True)
+    assert opts.pop("calc_lam_p") is False
     full = MPCController()
-    full.problem = P.build_problem.__wrapped__("ipopt", "multiple", "exact", 100, 1e-6, True, False)
+    full.problem = P.make_problem(opts)
     assert_same_closed_loop(fast, full)
     assert np.isnan(fast._call.outputs["lam_p"]).all() and np.isfinite(full._call.outputs["lam_p"]).all()
 
 
-def test_mumps_without_scaling_finds_the_same_solutions(monkeypatch):
+def test_mumps_without_scaling_finds_the_same_solutions():
     """MUMPS's automatic scaling and permutation are switched off (speed): against IPOPT's
     defaults the closed loop gives the same statuses, iteration counts and failures, and
     inputs and warm starts within 1e-10."""
     from mabench.agents.mpc import problem as P
 
     fast = MPCController()
-    defaults = P.ipopt_options
-
-    def with_mumps_defaults(*args):
-        opts = defaults(*args)
-        assert opts.pop("ipopt.mumps_scaling") == 0 and opts.pop("ipopt.mumps_permuting_scaling") == 0
-        return opts
-
-    monkeypatch.setattr(P, "ipopt_options", with_mumps_defaults)
+    opts = P.ipopt_options(100, 1e-6, "exact", True)
+    assert opts.pop("ipopt.mumps_scaling") == 0 and opts.pop("ipopt.mumps_permuting_scaling") == 0
     scaled = MPCController()
-    scaled.problem = P.build_problem.__wrapped__("ipopt", "multiple", "exact", 100, 1e-6, True, False)
+    scaled.problem = P.make_problem(opts)
     route = route_from(0.0, 0.0, 0.0, radius=25.0)
     state = np.array([0.0, 0.4, 0.05, 6.0])
     for k in range(12):

@@ -44,7 +44,7 @@ import numpy as np
 
 from .model import A_MAX, DELTA_MAX, N, V_MAX, V_MIN, f_d, rollout
 
-__all__ = ["MPCProblem", "build_problem", "N_P", "pack_params", "SHOOTINGS", "METHODS"]
+__all__ = ["MPCProblem", "build_problem", "make_problem", "N_P", "pack_params", "SHOOTINGS", "METHODS"]
 
 N_P = 4 + 4 * (N + 1) + 1 + 2
 SHOOTINGS = ("multiple", "single")
@@ -215,12 +215,19 @@ def build_problem(
         jit: compile the NLP functions to C with the system compiler (faster evaluation,
             ~1-2 s build); off by default.
     """
+    if hessian not in ("exact", "limited-memory"):
+        raise ValueError(f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
+    opts = ipopt_options(max_iter, tol, hessian, warm_start) if method == "ipopt" else sqp_options(max_iter, tol)
+    return make_problem(opts, method, shooting, jit)
+
+
+def make_problem(opts: dict, method: str = "ipopt", shooting: str = "multiple", jit: bool = False) -> MPCProblem:
+    """Build the MPC solver with the given solver options (not cached): ``build_problem``'s
+    work, and the way to compare an option change, e.g. ``ipopt_options(...)`` edited."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if shooting not in SHOOTINGS:
         raise ValueError(f"shooting must be one of {SHOOTINGS}, got {shooting!r}")
-    if hessian not in ("exact", "limited-memory"):
-        raise ValueError(f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
     p = ca.SX.sym("p", N_P)
     x0 = p[:4]
     U = ca.SX.sym("U", 2, N)
@@ -245,10 +252,7 @@ def build_problem(
         lbx, ubx = lb_u, ub_u
         lbg, ubg = np.full(N, V_MIN), np.full(N, V_MAX)
     J = _cost_terms(X, U, p)
-    if method == "ipopt":
-        opts = ipopt_options(max_iter, tol, hessian, warm_start)
-    else:
-        opts = sqp_options(max_iter, tol)
+    opts = dict(opts)
     if jit:
         opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}})
     solver = ca.nlpsol("mpc", method if method == "ipopt" else "sqpmethod", {"x": z, "p": p, "f": J, "g": g}, opts)
