@@ -102,15 +102,14 @@ def replay(episodes, **options):
     return np.array(times), agent.solver_failures
 
 
-def with_mumps_defaults() -> "MPCAgent":
-    """An MPCAgent whose IPOPT keeps MUMPS's automatic scaling and permutation (IPOPT's
-    defaults; ours switches them off, ``problem.ipopt_options``)."""
+def with_ipopt_options(changes: dict | None = None, drop: tuple = ()) -> "MPCAgent":
+    """An MPCAgent whose IPOPT options are ours (``problem.ipopt_options``) with ``changes``
+    applied and the options named in ``drop`` removed (back to IPOPT's defaults)."""
     from mabench.agents.mpc import problem as P
 
-    opts = P.ipopt_options(100, 1e-6, "exact", True)
-    del opts["ipopt.mumps_scaling"], opts["ipopt.mumps_permuting_scaling"]
+    opts = {k: v for k, v in P.ipopt_options(100, 1e-6, "exact", True).items() if k not in drop}
     agent = MPCAgent()
-    agent.controller.problem = P.make_problem(opts)  # a separate solver; the controller re-wraps it
+    agent.controller.problem = P.make_problem({**opts, **(changes or {})})  # the controller re-wraps it
     return agent
 
 
@@ -224,12 +223,18 @@ def main(argv=None) -> int:
             if not opts:
                 ours = np.concatenate([live, t])
 
-        print("MUMPS options, interleaved replay (both agents act on every observation in turn, 3 rounds):")
-        ours_t, defaults_t = replay_interleaved(episodes, [MPCAgent(), with_mumps_defaults()])
-        print(fmt("  ours: no MUMPS scaling/permutation", ours_t))
-        print(fmt("  MUMPS's automatic scaling (IPOPT default)", defaults_t))
-        print(f"  ratio of medians (defaults / ours): {np.median(defaults_t) / np.median(ours_t):.3f}, "
-              f"of means: {defaults_t.mean() / ours_t.mean():.3f}")
+        from mabench.agents.mpc.problem import CENTRED_WARM_START
+
+        print("IPOPT options, interleaved replay (the agents act on every observation in turn, 3 rounds):")
+        labels = ["  ours", "  centred warm start (before)", "  MUMPS's automatic scaling (IPOPT default)"]
+        agents = [MPCAgent(), with_ipopt_options(CENTRED_WARM_START),
+                  with_ipopt_options(drop=("ipopt.mumps_scaling", "ipopt.mumps_permuting_scaling"))]
+        runs = replay_interleaved(episodes, agents)
+        for label, t in zip(labels, runs):
+            print(fmt(label, t))
+        for label, t in zip(labels[1:], runs[1:]):
+            print(f"  {label.strip()} / ours: ratio of medians {np.median(t) / np.median(runs[0]):.3f}, "
+                  f"of means {t.mean() / runs[0].mean():.3f}")
 
     print("IPOPT floor (the same problem re-solved from its converged solution):")
     print("\n".join(ipopt_floor(episodes)))

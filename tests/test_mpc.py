@@ -428,3 +428,37 @@ def test_mumps_without_scaling_finds_the_same_solutions():
         assert fast._call.stats()["iter_count"] == scaled._call.stats()["iter_count"]
         state = simulate(state, b)
     assert fast.solver_failures == scaled.solver_failures == 0
+
+
+
+def test_near_optimal_warm_start_matches_the_centred_one_in_fewer_iterations():
+    """The warm start moves the shifted solution off its bounds by only 1e-8 and keeps the
+    barrier at 1e-8 (speed). Against the centred settings used before (pushes and mu_init
+    1e-3, adaptive barrier), through a curve: drive, brake to a stop, stand, pull away. Every
+    solve succeeds and the inputs agree within 1e-3. Standing (speed at its bound 0) ours needs
+    fewer iterations at every step, and fewer in total, although more right after the
+    reference speed changes (10 -> 0 -> 8 m/s), where the centred start recovers faster."""
+    from mabench.agents.mpc import problem as P
+
+    ours, centred = MPCAgent(), MPCAgent()
+    centred.controller.problem = P.make_problem({**P.ipopt_options(100, 1e-6, "exact", True), **P.CENTRED_WARM_START})
+    ours.reset("ego")
+    centred.reset("ego")
+    r = 25.0
+    state = np.array([0.0, 0.4, 0.05, 6.0])
+    total = {"ours": 0, "centred": 0}
+    for k in range(55):
+        v_ref = 10.0 if k < 10 else (0.0 if k < 40 else 8.0)
+        ang = np.arctan2(state[0], r - state[1])
+        obs = observation(state, route_from(r * np.sin(ang), r - r * np.cos(ang), ang, radius=r))
+        a, b = ours.act_with_speed(obs, v_ref), centred.act_with_speed(obs, v_ref)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-3)
+        assert ours.controller.last_status == centred.controller.last_status == "Solve_Succeeded"
+        i_ours, i_centred = (x.controller._call.stats()["iter_count"] for x in (ours, centred))
+        total["ours"] += i_ours
+        total["centred"] += i_centred
+        if 32 <= k < 40:  # standing still, waiting
+            assert abs(state[3]) < 0.01 and i_ours < i_centred, (k, i_ours, i_centred)
+        state = simulate(state, b)
+    assert ours.solver_failures == centred.solver_failures == 0
+    assert total["ours"] < total["centred"], total

@@ -25,11 +25,12 @@ Two transcriptions (``shooting``):
 - ``"single"``: decision ``z = [u_0..u_{N-1}]``, states by recursion; speed bounds become
   the linear constraints ``0 <= v_0 + Ts sum a <= 30``. Fewer variables, dense Hessian.
 Benchmarks (``benchmarks/bench_mpc.py``) decide the default, not taste: with IPOPT both take
-about 3 warm-started iterations, multiple shooting is ~20-40 % faster per solve.
+about 2 warm-started iterations, multiple shooting is ~10-40 % faster per solve.
 
 Two NLP methods (``method``):
-- ``"ipopt"`` (default; the paper's solver): interior point, exact Hessian, MUMPS. About
-  0.7 ms of fixed cost per call plus ~0.3 ms per iteration on the reference 2-core machine.
+- ``"ipopt"`` (default; the paper's solver): interior point, exact Hessian, MUMPS. On the
+  reference 2-core machine a call that needs no iteration costs ~0.13 ms, the first iteration
+  ~0.5 ms (MUMPS's set-up and analysis are redone every call), each further one ~0.2 ms.
 - ``"sqp"`` (faster, opt-in): CasADi's ``sqpmethod`` with the active-set QP solver ``qrqp``,
   exact Hessian. Same optimum (tests check it), ~3x faster per step because a warm-started
   SQP needs 2-4 cheap QP iterations and has almost no per-call set-up.
@@ -44,7 +45,7 @@ import numpy as np
 
 from .model import A_MAX, DELTA_MAX, N, V_MAX, V_MIN, f_d, rollout
 
-__all__ = ["MPCProblem", "build_problem", "make_problem", "N_P", "pack_params", "SHOOTINGS", "METHODS"]
+__all__ = ["MPCProblem", "build_problem", "make_problem", "ipopt_options", "CENTRED_WARM_START", "N_P", "pack_params", "SHOOTINGS", "METHODS"]
 
 N_P = 4 + 4 * (N + 1) + 1 + 2
 SHOOTINGS = ("multiple", "single")
@@ -137,7 +138,7 @@ def _cost_terms(X, U, p):
 
 def ipopt_options(max_iter: int, tol: float, hessian: str, warm_start: bool) -> dict:
     """IPOPT options; the warm-start and barrier settings were chosen by measured iteration
-    counts on a track-brake-release closed loop (see ``benchmarks/bench_mpc.py``)."""
+    counts and solve times on recorded solves (``benchmarks/bench_ipopt.py``)."""
     opts = {
         "ipopt.print_level": 0,
         "ipopt.sb": "yes",
@@ -154,26 +155,47 @@ def ipopt_options(max_iter: int, tol: float, hessian: str, warm_start: bool) -> 
         "ipopt.hessian_approximation": hessian,
         # The NLP is small and well scaled (weights ~1-100): gradient-based scaling only adds work.
         "ipopt.nlp_scaling_method": "none",
-        # Adaptive barrier: far fewer iterations when the reference jumps (brake -> release).
+        # Adaptive barrier for cold starts (warm starts override it, below).
         "ipopt.mu_strategy": "adaptive",
         # MUMPS (IPOPT's linear solver here) spends 75-85 % of a warm-started solve. Its automatic
         # matrix scaling and permutation add work that this small, well-scaled KKT system
-        # does not need: without them a solve is ~7 % faster, with the same iterations and
-        # no failures, and x moves by < 2e-13 (5,262 recorded solves from all six scenarios,
-        # replayed: benchmarks/bench_mumps.py; tests/test_mpc.py compares closed loops).
+        # does not need: without them a solve is ~7-10 % faster, with the same iterations and
+        # no failures, and x moves by < 1e-10 (5,262 recorded solves from all six scenarios,
+        # replayed: benchmarks/bench_ipopt.py; tests/test_mpc.py compares closed loops).
         "ipopt.mumps_scaling": 0,
         "ipopt.mumps_permuting_scaling": 0,
     }
     if warm_start:
-        # Start near the given primal and dual values instead of pushing them into the interior.
+        # Start at the given primal and dual values, moved off their bounds by at most 1e-8,
+        # with the barrier parameter already at 1e-8 (monotone: no barrier continuation): the
+        # shifted previous solution is nearly optimal, there is nothing to re-centre. On 5,262
+        # solves recorded in all six scenarios (benchmarks/bench_ipopt.py): 2.01 iterations on
+        # average instead of 2.84 with pushes and mu_init of 1e-3 and the adaptive barrier
+        # (CENTRED_WARM_START), 9 % of the calls need none (cruising at the reference speed),
+        # worst case 30 instead of 29, no failures, median solve 0.90 instead of 1.25 ms; the
+        # first inputs move by < 1e-3. Right after a jump of the reference speed it needs more
+        # iterations than the centred start (tests/test_mpc.py compares both).
         opts.update({
             "ipopt.warm_start_init_point": "yes",
-            "ipopt.warm_start_bound_push": 1e-3,
-            "ipopt.warm_start_slack_bound_push": 1e-3,
-            "ipopt.warm_start_mult_bound_push": 1e-3,
-            "ipopt.mu_init": 1e-3,
+            "ipopt.warm_start_bound_push": 1e-8,
+            "ipopt.warm_start_slack_bound_push": 1e-8,
+            "ipopt.warm_start_mult_bound_push": 1e-8,
+            "ipopt.mu_init": 1e-8,
+            "ipopt.mu_strategy": "monotone",
         })
     return opts
+
+
+#: The warm-start settings used before the near-optimal ones above (kept to compare against,
+#: in tests/test_mpc.py and the benchmarks): the guess pushed 1e-3 into the interior, the
+#: barrier restarted at 1e-3, adaptive barrier update.
+CENTRED_WARM_START = {
+    "ipopt.warm_start_bound_push": 1e-3,
+    "ipopt.warm_start_slack_bound_push": 1e-3,
+    "ipopt.warm_start_mult_bound_push": 1e-3,
+    "ipopt.mu_init": 1e-3,
+    "ipopt.mu_strategy": "adaptive",
+}
 
 
 def sqp_options(max_iter: int, tol: float) -> dict:

@@ -1,13 +1,20 @@
-"""IPOPT solve time with and without MUMPS's automatic scaling and permutation, on recorded solves.
+"""IPOPT option choices, compared on recorded solves: ours against the alternatives.
 
 Drives Pure MPC and MPC-RL through every scenario (``--seeds`` episodes each) and records every
 IPOPT call the controller makes (initial guess, multipliers, parameters, bounds). It then replays
-the recorded calls through two solvers built from the same NLP -- ours (``ipopt.mumps_scaling=0``,
-``ipopt.mumps_permuting_scaling=0``, ``problem.ipopt_options``) and one with MUMPS's defaults --
-alternating solver by solver at every call and the order every round, and prints the median and
-mean solve time, the iterations, the failures and the largest difference in the solution.
+the recorded calls through solvers built from the same NLP (``problem.make_problem``) with
+different IPOPT options, alternating solver by solver at every call and the order every round:
 
-    python benchmarks/bench_mumps.py [--seeds 3] [--rounds 2]
+- ours: ``problem.ipopt_options`` (the default);
+- MUMPS's defaults: with MUMPS's automatic scaling and permutation (ours switches them off);
+- centred warm start: the guess and multipliers pushed 1e-3 into the interior, mu_init 1e-3,
+  adaptive barrier (``problem.CENTRED_WARM_START``; ours pushes by 1e-8 and keeps mu at 1e-8).
+
+For each it prints the median and mean solve time, the iterations (mean, p95, max, share of
+calls that need none), the failures, the calls with the same iteration count as ours, and the
+largest difference from our solution (x, and the first input u_0 alone).
+
+    python benchmarks/bench_ipopt.py [--seeds 3] [--rounds 2]
 """
 from __future__ import annotations
 
@@ -54,13 +61,16 @@ def record(seeds: int) -> list[dict]:
     return calls
 
 
-def solver(mumps_defaults: bool) -> C.BufferedSolver:
-    """A separate IPOPT solver of the default NLP; ``error_on_fail`` off, so that failures are
-    counted from ``stats()`` rather than raised."""
-    opts = {**P.ipopt_options(100, 1e-6, "exact", True), "error_on_fail": False}
-    if mumps_defaults:
-        del opts["ipopt.mumps_scaling"], opts["ipopt.mumps_permuting_scaling"]
-    return C.BufferedSolver(P.make_problem(opts).solver)
+def variants() -> dict[str, dict]:
+    """Name -> IPOPT options; ``error_on_fail`` off, so that failures are counted from
+    ``stats()`` rather than raised."""
+    ours = {**P.ipopt_options(100, 1e-6, "exact", True), "error_on_fail": False}
+    mumps = {k: v for k, v in ours.items() if k not in ("ipopt.mumps_scaling", "ipopt.mumps_permuting_scaling")}
+    return {
+        "ours": ours,
+        "MUMPS's defaults": mumps,
+        "centred warm start (before)": {**ours, **P.CENTRED_WARM_START},
+    }
 
 
 def main(argv=None) -> int:
@@ -71,7 +81,7 @@ def main(argv=None) -> int:
 
     calls = record(args.seeds)
     print(f"recorded {len(calls)} IPOPT calls: Pure MPC and MPC-RL, {args.seeds} episodes each in {len(SCENARIOS)} scenarios")
-    solvers = {"ours (no MUMPS scaling/permutation)": solver(False), "MUMPS's defaults": solver(True)}
+    solvers = {n: C.BufferedSolver(P.make_problem(o).solver) for n, o in variants().items()}
     names = list(solvers)
     times = {n: [] for n in names}
     iters = {n: [] for n in names}
@@ -89,15 +99,18 @@ def main(argv=None) -> int:
                     iters[n].append(st["iter_count"])
                     fails[n] += not st["success"]
                     xs[n].append(out["x"].copy())
+    ours = names[0]
+    t_ours = np.array(times[ours])
     for n in names:
-        t = np.array(times[n]) * 1e3
-        print(f"{n:38s} median {np.median(t):.3f} ms  mean {t.mean():.3f} ms  iterations {np.mean(iters[n]):.2f}  failures {fails[n]}")
-    a, b = names
-    same_iters = sum(i == j for i, j in zip(iters[a], iters[b]))
-    diff = max(float(np.abs(x - y).max()) for x, y in zip(xs[a], xs[b]))
-    ta, tb = np.array(times[a]), np.array(times[b])
-    print(f"defaults / ours: median {np.median(tb) / np.median(ta):.3f}, mean {tb.mean() / ta.mean():.3f}; "
-          f"same iteration count in {same_iters} of {len(calls)} calls; largest |x difference| {diff:.1e}")
+        t, it = np.array(times[n]), np.array(iters[n])
+        print(f"{n:28s} median {np.median(t) * 1e3:.3f} ms  mean {t.mean() * 1e3:.3f} ms  iterations mean {it.mean():.2f} "
+              f"p95 {np.percentile(it, 95):.0f} max {it.max()} none {np.mean(it == 0) * 100:.0f} %  failures {fails[n]}")
+        if n != ours:
+            same = sum(i == j for i, j in zip(iters[n], iters[ours]))
+            dx = max(float(np.abs(x - y).max()) for x, y in zip(xs[n], xs[ours]))
+            du = max(float(np.abs(x[:2] - y[:2]).max()) for x, y in zip(xs[n], xs[ours]))
+            print(f"  {n} / ours: median {np.median(t) / np.median(t_ours):.3f}, mean {t.mean() / t_ours.mean():.3f}; "
+                  f"same iteration count in {same} of {len(calls)} calls; largest |x difference| {dx:.1e}, |u_0| {du:.1e}")
     return 0
 
 
