@@ -462,3 +462,30 @@ def test_near_optimal_warm_start_matches_the_centred_one_in_fewer_iterations():
         state = simulate(state, b)
     assert ours.solver_failures == centred.solver_failures == 0
     assert total["ours"] < total["centred"], total
+
+
+def test_fast_step_computation_finds_the_same_solutions():
+    """IPOPT trusts MUMPS's step (no residual check, no iterative refinement; speed): against
+    IPOPT's default the closed loop gives the same statuses and iteration counts, and inputs
+    within 1e-6."""
+    from mabench.agents.mpc import problem as P
+
+    fast = MPCAgent()
+    checked = MPCAgent()
+    opts = P.ipopt_options(100, 1e-6, "exact", True)
+    assert opts["ipopt.fast_step_computation"] == "yes"
+    checked.controller.problem = P.make_problem({**opts, "ipopt.fast_step_computation": "no"})
+    fast.reset("ego")
+    checked.reset("ego")
+    r = 25.0
+    state = np.array([0.0, 0.4, 0.05, 6.0])
+    for k in range(40):
+        v_ref = 10.0 if k < 10 else (0.0 if k < 30 else 8.0)
+        ang = np.arctan2(state[0], r - state[1])
+        obs = observation(state, route_from(r * np.sin(ang), r - r * np.cos(ang), ang, radius=r))
+        a, b = fast.act_with_speed(obs, v_ref), checked.act_with_speed(obs, v_ref)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
+        assert fast.controller.last_status == checked.controller.last_status == "Solve_Succeeded"
+        assert fast.controller._call.stats()["iter_count"] == checked.controller._call.stats()["iter_count"], k
+        state = simulate(state, b)
+    assert fast.solver_failures == checked.solver_failures == 0

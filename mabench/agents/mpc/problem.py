@@ -164,6 +164,11 @@ def ipopt_options(max_iter: int, tol: float, hessian: str, warm_start: bool) -> 
         # replayed: benchmarks/bench_ipopt.py; tests/test_mpc.py compares closed loops).
         "ipopt.mumps_scaling": 0,
         "ipopt.mumps_permuting_scaling": 0,
+        # Trust MUMPS's solution of the KKT system: no residuals and no iterative refinement
+        # per step. ~8 % faster solves with the same iteration count in every one of 5,262
+        # recorded solves, no failures, x within 1e-4 (benchmarks/bench_ipopt.py;
+        # tests/test_mpc.py compares closed loops).
+        "ipopt.fast_step_computation": "yes",
     }
     if warm_start:
         # Start at the given primal and dual values, moved off their bounds by at most 1e-8,
