@@ -8,7 +8,10 @@ different IPOPT options, alternating solver by solver at every call and the orde
 - ours: ``problem.ipopt_options`` (the default);
 - MUMPS's defaults: with MUMPS's automatic scaling and permutation (ours switches them off);
 - centred warm start: the guess and multipliers pushed 1e-3 into the interior, mu_init 1e-3,
-  adaptive barrier (``problem.CENTRED_WARM_START``; ours pushes by 1e-8 and keeps mu at 1e-8).
+  adaptive barrier (``problem.CENTRED_WARM_START``; ours pushes by 1e-8 and keeps mu at 1e-8);
+- ours with the adaptive barrier update instead of the monotone one;
+- IPOPT's step checks: residuals and iterative refinement of every KKT solve
+  (``fast_step_computation`` no, IPOPT's default; ours trusts MUMPS's step).
 
 For each it prints the median and mean solve time, the iterations (mean, p95, max, share of
 calls that need none), the failures, the calls with the same iteration count as ours, and the
@@ -70,6 +73,8 @@ def variants() -> dict[str, dict]:
         "ours": ours,
         "MUMPS's defaults": mumps,
         "centred warm start (before)": {**ours, **P.CENTRED_WARM_START},
+        "ours, adaptive barrier": {**ours, "ipopt.mu_strategy": "adaptive"},
+        "IPOPT's step checks": {**ours, "ipopt.fast_step_computation": "no"},
     }
 
 
@@ -103,7 +108,7 @@ def main(argv=None) -> int:
     t_ours = np.array(times[ours])
     for n in names:
         t, it = np.array(times[n]), np.array(iters[n])
-        print(f"{n:28s} median {np.median(t) * 1e3:.3f} ms  mean {t.mean() * 1e3:.3f} ms  iterations mean {it.mean():.2f} "
+        print(f"{n:27s} median {np.median(t) * 1e3:.3f} ms  mean {t.mean() * 1e3:.3f} ms  iterations mean {it.mean():.2f} "
               f"p95 {np.percentile(it, 95):.0f} max {it.max()} none {np.mean(it == 0) * 100:.0f} %  failures {fails[n]}")
         if n != ours:
             same = sum(i == j for i, j in zip(iters[n], iters[ours]))

@@ -6,7 +6,8 @@ every ``act`` (collision check + reference + solve) as it drives. It then replay
 observation sequences through solver variants, and times the anchor -- the published
 technique of rebuilding the CasADi graph and IPOPT solver every step
 (``/work/shared/bench/paper_style_mpc.py:solve_rebuilt``) -- on the same states and
-references. Prints median / mean / p95 [ms] and the ratio anchor median / our median.
+references. Prints median / mean / p95 [ms] and the ratio anchor median / our median, and the
+same ratio with both alternating step by step on one run (``time_alternating``).
 
     python benchmarks/bench_mpc.py [--anchor PATH] [--steps 200] [--anchor-steps 100]
 """
@@ -146,6 +147,48 @@ def time_anchor(solve_rebuilt, episodes, n: int):
     return np.array(times)
 
 
+def time_alternating(solve_rebuilt, episodes, every: int = 2):
+    """Our act and the anchor alternating on the same run: an anchor solve after every
+    ``every``-th act, so both meet the same machine phase. The anchor's graph building evicts
+    our solver's memory from the CPU caches, so our act is slower here than in its own loop."""
+    agent = MPCAgent()
+    ours, anchor = [], []
+    for episode in episodes:
+        agent.reset("ego")
+        u = np.zeros((2, N))
+        for i, o in enumerate(episode):
+            t0 = time.perf_counter()
+            agent.act(o)
+            ours.append(time.perf_counter() - t0)
+            if i % every == 0:
+                ref = sample_reference(o["route"], o["state"], np.full(N + 1, 10.0), TS).T
+                t0 = time.perf_counter()
+                u = solve_rebuilt(np.asarray(o["state"], dtype=float), ref, u)
+                anchor.append(time.perf_counter() - t0)
+                u = np.hstack([u[:, 1:], u[:, -1:]])
+    return np.array(ours), np.array(anchor)
+
+
+def time_parts(episodes):
+    """The parts of act outside the solver, timed alone on the same observations: the conflict
+    check (``CollisionAvoidance.update``) and the reference (``sample_reference``)."""
+    agent = MPCAgent()
+    check, reference = [], []
+    for episode in episodes:
+        agent.reset("ego")
+        for o in episode:
+            state = np.asarray(o["state"], dtype=float)
+            route = np.asarray(o["route"], dtype=float)
+            t0 = time.perf_counter()
+            agent.collision.update(state, route, np.asarray(o["neighbours"], dtype=float), v_cruise=agent.v_ref)
+            t1 = time.perf_counter()
+            sample_reference(route, state, np.full(N + 1, agent.v_ref), TS)
+            t2 = time.perf_counter()
+            check.append(t1 - t0)
+            reference.append(t2 - t1)
+    return np.array(check), np.array(reference)
+
+
 def ipopt_floor(episodes, calls: int = 300):
     """Where IPOPT's time goes: re-solve one recorded problem from its own converged solution
     with max_iter 0 / 1 / default, and read CasADi's function-evaluation time from stats()."""
@@ -226,9 +269,12 @@ def main(argv=None) -> int:
         from mabench.agents.mpc.problem import CENTRED_WARM_START
 
         print("IPOPT options, interleaved replay (the agents act on every observation in turn, 3 rounds):")
-        labels = ["  ours", "  centred warm start (before)", "  MUMPS's automatic scaling (IPOPT default)"]
-        agents = [MPCAgent(), with_ipopt_options(CENTRED_WARM_START),
-                  with_ipopt_options(drop=("ipopt.mumps_scaling", "ipopt.mumps_permuting_scaling"))]
+        step_checks = {"ipopt.fast_step_computation": "no"}
+        labels = ["  ours", "  centred warm start", "  with IPOPT's step checks (fast_step no)",
+                  "  MUMPS's automatic scaling (IPOPT default)", "  before (294bb6b): centred + step checks"]
+        agents = [MPCAgent(), with_ipopt_options(CENTRED_WARM_START), with_ipopt_options(step_checks),
+                  with_ipopt_options(drop=("ipopt.mumps_scaling", "ipopt.mumps_permuting_scaling")),
+                  with_ipopt_options({**CENTRED_WARM_START, **step_checks})]
         runs = replay_interleaved(episodes, agents)
         for label, t in zip(labels, runs):
             print(fmt(label, t))
@@ -236,6 +282,10 @@ def main(argv=None) -> int:
             print(f"  {label.strip()} / ours: ratio of medians {np.median(t) / np.median(runs[0]):.3f}, "
                   f"of means {t.mean() / runs[0].mean():.3f}")
 
+    check, reference = time_parts(episodes)
+    print("outside the solver (timed alone on the same observations):")
+    print(fmt("  conflict check (CollisionAvoidance.update)", check))
+    print(fmt("  reference (sample_reference)", reference))
     print("IPOPT floor (the same problem re-solved from its converged solution):")
     print("\n".join(ipopt_floor(episodes)))
 
@@ -246,6 +296,11 @@ def main(argv=None) -> int:
     print(fmt("anchor (rebuild solver every step)", anchor))
     ratio = np.median(anchor) / np.median(ours)
     print(f"ratio anchor median / our median (ipopt, warm, live + replay): {ratio:.1f}x")
+    alt_ours, alt_anchor = time_alternating(load_anchor(args.anchor), episodes)
+    print("alternating (an anchor solve after every second act of ours, same observations):")
+    print(fmt("  ours", alt_ours))
+    print(fmt("  anchor", alt_anchor))
+    print(f"  ratio of medians: {np.median(alt_anchor) / np.median(alt_ours):.1f}x")
     return 0
 
 

@@ -165,8 +165,8 @@ def ipopt_options(max_iter: int, tol: float, hessian: str, warm_start: bool) -> 
         "ipopt.mumps_scaling": 0,
         "ipopt.mumps_permuting_scaling": 0,
         # Trust MUMPS's solution of the KKT system: no residuals and no iterative refinement
-        # per step. ~8 % faster solves with the same iteration count in every one of 5,262
-        # recorded solves, no failures, x within 1e-4 (benchmarks/bench_ipopt.py;
+        # per step. 2-3 % faster solves with the same iteration count in every one of 5,262
+        # recorded solves, no failures, x within 2e-11 (benchmarks/bench_ipopt.py;
         # tests/test_mpc.py compares closed loops).
         "ipopt.fast_step_computation": "yes",
     }
@@ -177,7 +177,7 @@ def ipopt_options(max_iter: int, tol: float, hessian: str, warm_start: bool) -> 
         # solves recorded in all six scenarios (benchmarks/bench_ipopt.py): 2.01 iterations on
         # average instead of 2.84 with pushes and mu_init of 1e-3 and the adaptive barrier
         # (CENTRED_WARM_START), 9 % of the calls need none (cruising at the reference speed),
-        # worst case 30 instead of 29, no failures, median solve 0.90 instead of 1.25 ms; the
+        # worst case 30 instead of 29, no failures, median solve 0.86 instead of 1.16 ms; the
         # first inputs move by < 1e-3. Right after a jump of the reference speed it needs more
         # iterations than the centred start (tests/test_mpc.py compares both).
         opts.update({
