@@ -430,6 +430,21 @@ def test_mumps_without_scaling_finds_the_same_solutions():
     assert fast.solver_failures == scaled.solver_failures == 0
 
 
+def side_by_side_on_a_curve(a, b, steps, v_ref_at):
+    """Drive MPC agents ``a`` and ``b`` on the same observations along a 25 m left curve at the
+    reference speed ``v_ref_at(k)`` (the car applies ``b``'s inputs). Yields (k, speed at the
+    step, a's input, b's input)."""
+    a.reset("ego")
+    b.reset("ego")
+    r = 25.0
+    state = np.array([0.0, 0.4, 0.05, 6.0])
+    for k in range(steps):
+        ang = np.arctan2(state[0], r - state[1])
+        obs = observation(state, route_from(r * np.sin(ang), r - r * np.cos(ang), ang, radius=r))
+        u_a, u_b = a.act_with_speed(obs, v_ref_at(k)), b.act_with_speed(obs, v_ref_at(k))
+        yield k, state[3], u_a, u_b
+        state = simulate(state, u_b)
+
 
 def test_near_optimal_warm_start_matches_the_centred_one_in_fewer_iterations():
     """The warm start moves the shifted solution off its bounds by only 1e-8 and keeps the
@@ -442,24 +457,16 @@ def test_near_optimal_warm_start_matches_the_centred_one_in_fewer_iterations():
 
     ours, centred = MPCAgent(), MPCAgent()
     centred.controller.problem = P.make_problem({**P.ipopt_options(100, 1e-6, "exact", True), **P.CENTRED_WARM_START})
-    ours.reset("ego")
-    centred.reset("ego")
-    r = 25.0
-    state = np.array([0.0, 0.4, 0.05, 6.0])
     total = {"ours": 0, "centred": 0}
-    for k in range(55):
-        v_ref = 10.0 if k < 10 else (0.0 if k < 40 else 8.0)
-        ang = np.arctan2(state[0], r - state[1])
-        obs = observation(state, route_from(r * np.sin(ang), r - r * np.cos(ang), ang, radius=r))
-        a, b = ours.act_with_speed(obs, v_ref), centred.act_with_speed(obs, v_ref)
+    speeds = lambda k: 10.0 if k < 10 else (0.0 if k < 40 else 8.0)  # noqa: E731
+    for k, v, a, b in side_by_side_on_a_curve(ours, centred, 55, speeds):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-3)
         assert ours.controller.last_status == centred.controller.last_status == "Solve_Succeeded"
         i_ours, i_centred = (x.controller._call.stats()["iter_count"] for x in (ours, centred))
         total["ours"] += i_ours
         total["centred"] += i_centred
         if 32 <= k < 40:  # standing still, waiting
-            assert abs(state[3]) < 0.01 and i_ours < i_centred, (k, i_ours, i_centred)
-        state = simulate(state, b)
+            assert abs(v) < 0.01 and i_ours < i_centred, (k, i_ours, i_centred)
     assert ours.solver_failures == centred.solver_failures == 0
     assert total["ours"] < total["centred"], total
 
@@ -470,22 +477,13 @@ def test_fast_step_computation_finds_the_same_solutions():
     within 1e-6."""
     from mabench.agents.mpc import problem as P
 
-    fast = MPCAgent()
-    checked = MPCAgent()
+    fast, checked = MPCAgent(), MPCAgent()
     opts = P.ipopt_options(100, 1e-6, "exact", True)
     assert opts["ipopt.fast_step_computation"] == "yes"
     checked.controller.problem = P.make_problem({**opts, "ipopt.fast_step_computation": "no"})
-    fast.reset("ego")
-    checked.reset("ego")
-    r = 25.0
-    state = np.array([0.0, 0.4, 0.05, 6.0])
-    for k in range(40):
-        v_ref = 10.0 if k < 10 else (0.0 if k < 30 else 8.0)
-        ang = np.arctan2(state[0], r - state[1])
-        obs = observation(state, route_from(r * np.sin(ang), r - r * np.cos(ang), ang, radius=r))
-        a, b = fast.act_with_speed(obs, v_ref), checked.act_with_speed(obs, v_ref)
+    speeds = lambda k: 10.0 if k < 10 else (0.0 if k < 30 else 8.0)  # noqa: E731
+    for k, _, a, b in side_by_side_on_a_curve(fast, checked, 40, speeds):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
         assert fast.controller.last_status == checked.controller.last_status == "Solve_Succeeded"
         assert fast.controller._call.stats()["iter_count"] == checked.controller._call.stats()["iter_count"], k
-        state = simulate(state, b)
     assert fast.solver_failures == checked.solver_failures == 0
