@@ -131,6 +131,16 @@ def replay_interleaved(episodes, agents, rounds: int = 3):
     return [np.array(t) for t in times]
 
 
+def anchor_step(solve_rebuilt, o, u):
+    """One anchor solve on observation ``o`` (our reference at the nominal 10 m/s), warm-started
+    from ``u``; returns the elapsed seconds and the shifted inputs for the next step."""
+    ref = sample_reference(o["route"], o["state"], np.full(N + 1, 10.0), TS).T  # (4, N+1)
+    t0 = time.perf_counter()
+    u = solve_rebuilt(np.asarray(o["state"], dtype=float), ref, u)
+    elapsed = time.perf_counter() - t0
+    return elapsed, np.hstack([u[:, 1:], u[:, -1:]])
+
+
 def time_anchor(solve_rebuilt, episodes, n: int):
     """Time the anchor on the same states, with our reference at the nominal 10 m/s."""
     times = []
@@ -139,11 +149,8 @@ def time_anchor(solve_rebuilt, episodes, n: int):
         for o in episode:
             if len(times) >= n:
                 return np.array(times)
-            ref = sample_reference(o["route"], o["state"], np.full(N + 1, 10.0), TS).T  # (4, N+1)
-            t0 = time.perf_counter()
-            u = solve_rebuilt(np.asarray(o["state"], dtype=float), ref, u)
-            times.append(time.perf_counter() - t0)
-            u = np.hstack([u[:, 1:], u[:, -1:]])
+            elapsed, u = anchor_step(solve_rebuilt, o, u)
+            times.append(elapsed)
     return np.array(times)
 
 
@@ -161,11 +168,8 @@ def time_alternating(solve_rebuilt, episodes, every: int = 2):
             agent.act(o)
             ours.append(time.perf_counter() - t0)
             if i % every == 0:
-                ref = sample_reference(o["route"], o["state"], np.full(N + 1, 10.0), TS).T
-                t0 = time.perf_counter()
-                u = solve_rebuilt(np.asarray(o["state"], dtype=float), ref, u)
-                anchor.append(time.perf_counter() - t0)
-                u = np.hstack([u[:, 1:], u[:, -1:]])
+                elapsed, u = anchor_step(solve_rebuilt, o, u)
+                anchor.append(elapsed)
     return np.array(ours), np.array(anchor)
 
 
