@@ -27,17 +27,21 @@ path cross my route, and do we both get there at about the same time?*
   (a car standing on the route ahead is a conflict as soon as the ego would get there within
   the horizon), which a single crossing point does not describe.
 
-Everything is one broadcast over (neighbours x time samples x waypoints); there is no Python
-loop over vehicles and no shapely geometry (9 neighbours x 51 samples x 50 waypoints: about
-0.2 ms per call, mostly NumPy call overhead). Neighbours whose whole swept segment stays
-farther than ``d_min`` from every waypoint (about 94 % of them on the paper's cells) are
-dropped first by an exact point-to-segment test, which halves the cost; the rest are computed
-row by row as before, so the result is the same to the bit.
+The test runs every control step (the MPC's collision logic and every observation's features),
+so it is compiled with numba (``_conflicts_kernel``): loops over neighbours, time samples and
+waypoints in machine code, no shapely geometry. On the reference 2-core machine it takes
+about 9-14 us per call with 9 neighbours, 51 time samples and 50 waypoints, where the NumPy
+broadcast over (neighbours x time samples x waypoints) it replaces took 100-140 us, mostly NumPy
+call overhead (``benchmarks/bench_mpc.py`` times it). Neighbours whose whole swept segment stays
+farther than ``d_min`` from every waypoint (about 94 % of them on the paper's cells) are dropped
+first by an exact point-to-segment test; the rest are tested sample by sample, so dropping them
+changes nothing (a test checks it, and another compares the kernel with the NumPy broadcast).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 __all__ = ["Conflicts", "predict_conflicts", "speed_ramp", "arc_length", "travel_time"]
@@ -85,11 +89,10 @@ class Conflicts:
 
 def arc_length(path: np.ndarray) -> np.ndarray:
     """Cumulative arc length [m] of a (K, >=2) polyline, starting at 0; shape (K,)."""
-    seg = np.hypot(np.diff(path[:, 0]), np.diff(path[:, 1]))
-    out = np.empty(len(path))
-    out[0] = 0.0
-    np.cumsum(seg, out=out[1:])
-    return out
+    path = np.asarray(path, dtype=float)
+    if len(path) == 0:
+        return np.empty(0)
+    return _arc_length(np.ascontiguousarray(path[:, :2]))
 
 
 def _empty(n: int) -> Conflicts:
@@ -146,90 +149,142 @@ def predict_conflicts(
     Returns:
         Conflicts with one entry per row of ``neighbours``.
     """
-    path = np.asarray(ego_path, dtype=float)[:, :2]
-    nb = np.asarray(neighbours, dtype=float).reshape(-1, 6)
+    path = np.ascontiguousarray(np.asarray(ego_path, dtype=float)[:, :2])
+    nb = np.ascontiguousarray(np.asarray(neighbours, dtype=float).reshape(-1, 6))
     n = nb.shape[0]
     if n == 0 or len(path) == 0:
         return _empty(n)
-
-    origin = path[0]
-    rel = nb[:, 1:3] - origin  # (n, 2)
-    keep = (nb[:, 0] > 0.5) & (np.einsum("ij,ij->i", rel, rel) <= radius * radius)
-    if ignore_followers and len(path) > 1:
-        tangent = path[min(1, len(path) - 1)] - origin
-        norm = np.hypot(*tangent)
-        if norm > 1e-9:
-            tangent = tangent / norm
-            behind = rel @ tangent < 0.0
-            aligned = np.cos(nb[:, 5] - np.arctan2(tangent[1], tangent[0])) > 0.5  # < 60 deg
-            keep &= ~(behind & aligned)
-    t = np.arange(int(round(horizon / dt)) + 1) * dt  # (M,)
-    # Most neighbours never come near the path (about 94 % on the paper's cells): drop those
-    # whose whole swept segment stays farther than d_min (+ _SLACK) from every waypoint. The
-    # segment contains every predicted sample, so no dropped row had a close pair, and the
-    # rows kept are computed exactly as before (row by row), bit for bit.
-    keep[keep] = _may_come_close(nb[keep, 1:3], t[-1] * nb[keep, 3:5], path, d_min + _SLACK)
-    if not keep.any():
-        return _empty(n)
-
-    idx = np.flatnonzero(keep)
-    s_path = arc_length(path)  # (K,)
-    # Constant-velocity prediction, (m, M, 2).
-    pred = nb[idx, None, 1:3] + t[None, :, None] * nb[idx, None, 3:5]
-    # Squared distances to every waypoint, (m, M, K); expanded form avoids a 4-D temporary.
-    d2 = (
-        np.einsum("mtc,mtc->mt", pred, pred)[:, :, None]
-        - 2.0 * pred @ path.T
-        + np.einsum("kc,kc->k", path, path)[None, None, :]
-    )
-    close = d2 < d_min * d_min  # (m, M, K) close pairs
-    zone = close.any(axis=1)  # (m, K) ego waypoints inside the neighbour's swept corridor
-    found = zone.any(axis=1)
-    k_in = zone.argmax(axis=1)  # zone entry (first waypoint), 0 where not found
-    near_t = close.any(axis=2)  # (m, M)
-    j_in = near_t.argmax(axis=1)
-
     v0 = max(float(ego_speed), float(min_speed))
-    t_ego_k = travel_time(s_path, v0, ego_accel, ego_cruise)  # (K,)
-    sync = np.abs(t_ego_k[None, :] - t[:, None]) < time_gap  # (M, K)
-    conflict = (close & sync[None]).any(axis=(1, 2))
-
-    out = _empty(n)
-    out.has_crossing[idx] = found
-    out.s[idx] = np.where(found, s_path[k_in], np.inf)
-    out.t_ego[idx] = np.where(found, t_ego_k[k_in], np.inf)
-    out.t_other[idx] = np.where(found, t[j_in], np.inf)
-    out.is_conflict[idx] = conflict
-    out.on_path[idx] = near_t[:, 0]
-    out.points[idx[found]] = path[k_in[found]]
-    return out
+    return Conflicts(*_conflicts_kernel(
+        path, nb, int(round(horizon / dt)) + 1, float(dt), float(time_gap), float(radius), float(d_min),
+        v0, float(ego_accel), float(ego_cruise), bool(ignore_followers), _PREFILTER))
 
 
 #: [m] a neighbour is dropped only if its swept segment clears ``d_min`` by this much: far above
-#: the rounding error of the squared distances below (~1e-10 m^2 at coordinates of ~500 m).
+#: the rounding error of the distances (~1e-13 m at coordinates of ~500 m).
 _SLACK = 1e-6
+#: Drop the neighbours that never come near the path before the full test (tests switch it off
+#: to check that it changes nothing).
+_PREFILTER = True
 
 
-def _may_come_close(start: np.ndarray, sweep: np.ndarray, path: np.ndarray, reach: float) -> np.ndarray:
-    """(m,) bool: whether segment ``start -> start + sweep`` (rows of (m, 2)) passes within
-    ``reach`` of some waypoint of ``path`` (K, 2) (exact point-segment distances)."""
-    w = path[None, :, :] - start[:, None, :]  # (m, K, 2)
-    len2 = np.einsum("mc,mc->m", sweep, sweep)  # (m,)
-    proj = np.einsum("mkc,mc->mk", w, sweep) / np.where(len2 > 0.0, len2, 1.0)[:, None]
-    u = np.clip(proj, 0.0, 1.0)  # (m, K) position of the closest point along the segment
-    r = w - u[:, :, None] * sweep[:, None, :]
-    return (np.einsum("mkc,mkc->mk", r, r) < reach * reach).any(axis=1)
+@numba.njit(cache=True)
+def _conflicts_kernel(path, nb, m, dt, time_gap, radius, d_min, v0, ego_accel, ego_cruise,
+                      ignore_followers, prefilter):
+    """``predict_conflicts``'s work (its doc), compiled: the fields of ``Conflicts`` in order.
+
+    ``path`` (K, 2) and ``nb`` (n, 6) are C-contiguous float64 with K, n >= 1; ``m`` time
+    samples ``j * dt``; ``v0`` is the floored ego speed.
+    """
+    n, k_len = nb.shape[0], path.shape[0]
+    has_crossing = np.zeros(n, dtype=np.bool_)
+    s_out = np.full(n, np.inf)
+    t_ego_out = np.full(n, np.inf)
+    t_other_out = np.full(n, np.inf)
+    is_conflict = np.zeros(n, dtype=np.bool_)
+    points = np.full((n, 2), np.nan)
+    on_path = np.zeros(n, dtype=np.bool_)
+
+    ox, oy = path[0, 0], path[0, 1]
+    # Followers: behind the ego (negative projection on the path's initial tangent) and heading
+    # within 60 degrees of it.
+    check_followers = False
+    tx = ty = tangent_heading = 0.0
+    if ignore_followers and k_len > 1:
+        tx, ty = path[1, 0] - ox, path[1, 1] - oy
+        norm = np.hypot(tx, ty)
+        if norm > 1e-9:
+            tx, ty = tx / norm, ty / norm
+            tangent_heading = np.arctan2(ty, tx)
+            check_followers = True
+    s_path = _arc_length(path)
+    t_ego_k = _travel_time(s_path, v0, ego_accel, ego_cruise)
+    t_end = (m - 1) * dt
+    d2_min = d_min * d_min
+    reach = d_min + _SLACK
+    zone = np.zeros(k_len, dtype=np.bool_)
+    for i in range(n):
+        x, y, vx, vy = nb[i, 1], nb[i, 2], nb[i, 3], nb[i, 4]
+        rx, ry = x - ox, y - oy
+        if not (nb[i, 0] > 0.5 and rx * rx + ry * ry <= radius * radius):
+            continue
+        if check_followers and rx * tx + ry * ty < 0.0 and np.cos(nb[i, 5] - tangent_heading) > 0.5:
+            continue
+        if prefilter and not _may_come_close(x, y, t_end * vx, t_end * vy, path, reach):
+            continue
+        # Constant-velocity samples j against every waypoint k: close pairs (|p_j - w_k| < d_min).
+        zone[:] = False
+        j_in = -1
+        conflict = False
+        for j in range(m):
+            t = j * dt
+            px, py = x + t * vx, y + t * vy
+            near = False
+            for k in range(k_len):
+                dx, dy = px - path[k, 0], py - path[k, 1]
+                if dx * dx + dy * dy < d2_min:
+                    zone[k] = near = True
+                    if abs(t_ego_k[k] - t) < time_gap:
+                        conflict = True
+            if near and j_in < 0:
+                j_in = j
+            if j == 0:
+                on_path[i] = near
+        is_conflict[i] = conflict
+        for k in range(k_len):
+            if zone[k]:  # zone entry: the first waypoint inside the corridor
+                has_crossing[i] = True
+                s_out[i], t_ego_out[i], t_other_out[i] = s_path[k], t_ego_k[k], j_in * dt
+                points[i, 0], points[i, 1] = path[k, 0], path[k, 1]
+                break
+    return has_crossing, s_out, t_ego_out, t_other_out, is_conflict, points, on_path
+
+
+@numba.njit(cache=True)
+def _may_come_close(x, y, sx, sy, path, reach):
+    """Whether segment ``(x, y) -> (x + sx, y + sy)`` passes within ``reach`` of some waypoint
+    of ``path`` (K, 2) (exact point-segment distances)."""
+    len2 = sx * sx + sy * sy
+    reach2 = reach * reach
+    for k in range(path.shape[0]):
+        wx, wy = path[k, 0] - x, path[k, 1] - y
+        u = (wx * sx + wy * sy) / len2 if len2 > 0.0 else 0.0
+        u = min(max(u, 0.0), 1.0)  # position of the closest point along the segment
+        rx, ry = wx - u * sx, wy - u * sy
+        if rx * rx + ry * ry < reach2:
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def _arc_length(path):
+    out = np.empty(path.shape[0])
+    out[0] = 0.0
+    for k in range(1, path.shape[0]):
+        out[k] = out[k - 1] + np.hypot(path[k, 0] - path[k - 1, 0], path[k, 1] - path[k - 1, 1])
+    return out
+
+
+@numba.njit(cache=True)
+def _travel_time(s, v0, accel, cruise):
+    out = np.empty(s.shape[0])
+    if accel <= 0.0 or cruise <= v0:
+        for k in range(s.shape[0]):
+            out[k] = s[k] / v0
+        return out
+    s_acc = (cruise * cruise - v0 * v0) / (2.0 * accel)
+    for k in range(s.shape[0]):
+        t_acc = (-v0 + np.sqrt(v0 * v0 + 2.0 * accel * min(s[k], s_acc))) / accel
+        out[k] = t_acc + max(s[k] - s_acc, 0.0) / cruise
+    return out
 
 
 def travel_time(s, v0: float, accel: float = 0.0, cruise: float = 0.0):
     """Time [s] to cover arc length ``s`` [m] from speed ``v0`` (> 0), accelerating at
     ``accel`` up to ``cruise`` (constant speed if ``accel <= 0`` or ``cruise <= v0``)."""
     s = np.asarray(s, dtype=float)
-    if accel <= 0.0 or cruise <= v0:
-        return s / v0
-    s_acc = (cruise * cruise - v0 * v0) / (2.0 * accel)
-    t_acc = (-v0 + np.sqrt(v0 * v0 + 2.0 * accel * np.minimum(s, s_acc))) / accel
-    return t_acc + np.maximum(s - s_acc, 0.0) / cruise
+    out = _travel_time(np.ascontiguousarray(s.reshape(-1)), float(v0), float(accel), float(cruise))
+    return out.reshape(s.shape) if s.ndim else float(out[0])
 
 
 def speed_ramp(

@@ -17,6 +17,9 @@ from .model import A_MAX, N, TS
 
 __all__ = ["MPCAgent", "make_mpc"]
 
+#: (N + 1,) the most the speed can change k steps ahead [m/s]: k Ts a_max.
+_SPEED_REACH = np.arange(N + 1) * TS * A_MAX
+
 
 class MPCAgent:
     """IPOPT MPC tracking the route at ``v_ref``, yielding at predicted conflicts.
@@ -118,8 +121,7 @@ class MPCAgent:
         # The nominal profile goes from the current speed to v_ref no faster than the input
         # bound allows: a reference the car cannot follow (e.g. 20 -> 10 m/s in one step at the
         # merge's start) makes IPOPT exhaust its iterations. Equal to v_ref once reached.
-        k = np.arange(N + 1) * TS * A_MAX
-        v_nominal = np.clip(v_ref, state[3] - k, state[3] + k)
+        v_nominal = np.minimum(np.maximum(v_ref, state[3] - _SPEED_REACH), state[3] + _SPEED_REACH)  # = np.clip
         if self.collision_avoidance:
             self.collision.update(state, route, np.asarray(observation["neighbours"], dtype=float), v_cruise=v_ref)
             v_profile, w_v = self.collision.reference_speed(v_nominal, state[3], N + 1, TS)

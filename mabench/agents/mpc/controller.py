@@ -11,9 +11,10 @@ from __future__ import annotations
 import time
 
 import casadi as ca
+import numba
 import numpy as np
 
-from mabench.conflicts import arc_length
+from mabench.conflicts import _arc_length, arc_length
 
 from .model import A_MAX, DELTA_MAX, N, TS, V_MAX, V_MIN, f_d_numpy
 from .problem import MPCProblem, build_problem, pack_params
@@ -21,6 +22,7 @@ from .problem import MPCProblem, build_problem, pack_params
 __all__ = ["MPCController", "BufferedSolver", "project_on_path", "sample_reference"]
 
 BRAKE = np.array([-A_MAX, 0.0])
+U_LOW, U_HIGH = np.array([-A_MAX, -DELTA_MAX]), np.array([A_MAX, DELTA_MAX])  # input bounds
 
 
 class BufferedSolver:
@@ -77,18 +79,11 @@ class BufferedSolver:
 
 def project_on_path(path: np.ndarray, point: np.ndarray, s_path: np.ndarray | None = None) -> float:
     """Arc length [m] of the orthogonal projection of ``point`` (2,) on polyline ``path`` (K, >=2)."""
-    xy = path[:, :2]
+    xy = np.ascontiguousarray(np.asarray(path, dtype=float)[:, :2])
     if s_path is None:
         s_path = arc_length(xy)
-    if len(xy) < 2:
-        return 0.0
-    a, d = xy[:-1], np.diff(xy, axis=0)  # segment starts and directions, (K-1, 2)
-    len2 = np.einsum("ij,ij->i", d, d)
-    w = point[:2] - a
-    t = np.clip(np.einsum("ij,ij->i", w, d) / np.maximum(len2, 1e-12), 0.0, 1.0)
-    r = w - t[:, None] * d
-    i = int(np.argmin(np.einsum("ij,ij->i", r, r)))
-    return float(s_path[i] + t[i] * np.sqrt(len2[i]))
+    point = np.asarray(point, dtype=float)
+    return _project(xy, float(point[0]), float(point[1]), np.ascontiguousarray(s_path, dtype=float))
 
 
 def sample_reference(route: np.ndarray, position: np.ndarray, v_ref: np.ndarray, ts: float = TS) -> np.ndarray:
@@ -105,30 +100,102 @@ def sample_reference(route: np.ndarray, position: np.ndarray, v_ref: np.ndarray,
         v_ref: (n,) reference speeds [m/s], >= 0.
         ts: time between reference points [s].
     """
-    route = np.asarray(route, dtype=float)
-    s_path = arc_length(route)
-    s0 = project_on_path(route, np.asarray(position, dtype=float), s_path)
-    v_ref = np.maximum(np.asarray(v_ref, dtype=float), 0.0)
-    s = s0 + ts * np.concatenate([[0.0], np.cumsum(v_ref[:-1])])
-    heading = np.unwrap(route[:, 2])
-    if len(route) == 1:
-        ref = np.empty((len(s), 4))
-        ref[:, 0] = route[0, 0] + (s - s0) * np.cos(heading[0])
-        ref[:, 1] = route[0, 1] + (s - s0) * np.sin(heading[0])
-        ref[:, 2], ref[:, 3] = heading[0], v_ref
+    route = np.ascontiguousarray(route, dtype=float)
+    position = np.asarray(position, dtype=float)
+    v_ref = np.ascontiguousarray(v_ref, dtype=float).reshape(-1)
+    return _sample_reference(route, float(position[0]), float(position[1]), v_ref, float(ts))
+
+
+@numba.njit(cache=True)
+def _project(xy, px, py, s_path):
+    """``project_on_path``'s work: the first closest segment, then the arc length on it."""
+    if xy.shape[0] < 2:
+        return 0.0
+    best, best_r2, best_t, best_len2 = 0, np.inf, 0.0, 0.0
+    for i in range(xy.shape[0] - 1):
+        dx, dy = xy[i + 1, 0] - xy[i, 0], xy[i + 1, 1] - xy[i, 1]
+        len2 = dx * dx + dy * dy
+        wx, wy = px - xy[i, 0], py - xy[i, 1]
+        t = min(max((wx * dx + wy * dy) / max(len2, 1e-12), 0.0), 1.0)
+        rx, ry = wx - t * dx, wy - t * dy
+        r2 = rx * rx + ry * ry
+        if r2 < best_r2:
+            best, best_r2, best_t, best_len2 = i, r2, t, len2
+    return s_path[best] + best_t * np.sqrt(best_len2)
+
+
+@numba.njit(cache=True)
+def _sample_reference(route, px, py, v_ref, ts):
+    """``sample_reference``'s work (its doc), compiled; ``route`` (K, 3) C-contiguous.
+
+    Plain loops that give NumPy's results to the bit (``np.unwrap``, ``np.interp``; a test
+    compares them): NumPy's own functions take numba ~8 s to compile.
+    """
+    n, k_len = v_ref.shape[0], route.shape[0]
+    xy = np.ascontiguousarray(route[:, :2])
+    s_path = _arc_length(xy)
+    s0 = _project(xy, px, py, s_path)
+    ref = np.empty((n, 4))
+    s = np.empty(n)
+    acc = 0.0
+    for k in range(n):  # s_k = s0 + ts * sum_{i<k} v_i, the speeds floored at 0
+        s[k] = s0 + ts * acc
+        ref[k, 3] = max(v_ref[k], 0.0)
+        acc += ref[k, 3]
+    # The route's headings unwrapped (np.unwrap), dropping repeated points (padding at the
+    # route's end) so that interpolation is well defined.
+    sk, xk, yk, hk = np.empty(k_len), np.empty(k_len), np.empty(k_len), np.empty(k_len)
+    sk[0], xk[0], yk[0], hk[0] = s_path[0], xy[0, 0], xy[0, 1], route[0, 2]
+    m, correction = 1, 0.0
+    for k in range(1, k_len):
+        dd = route[k, 2] - route[k - 1, 2]
+        ddmod = (dd + np.pi) % (2.0 * np.pi) - np.pi
+        if ddmod == -np.pi and dd > 0.0:
+            ddmod = np.pi
+        if abs(dd) >= np.pi:
+            correction += ddmod - dd
+        if s_path[k] - s_path[k - 1] > 1e-9:
+            sk[m], xk[m], yk[m], hk[m] = s_path[k], xy[k, 0], xy[k, 1], route[k, 2] + correction
+            m += 1
+    if k_len == 1:
+        for k in range(n):
+            ref[k, 0] = route[0, 0] + (s[k] - s0) * np.cos(hk[0])
+            ref[k, 1] = route[0, 1] + (s[k] - s0) * np.sin(hk[0])
+            ref[k, 2] = hk[0]
         return ref
-    # Drop repeated points (padding at the route's end) so interpolation is well defined.
-    keep = np.concatenate([[True], np.diff(s_path) > 1e-9])
-    s_path, xy, heading = s_path[keep], route[keep, :2], heading[keep]
-    end = s_path[-1]
-    sc = np.minimum(s, end)
-    beyond = np.maximum(s - end, 0.0)
-    ref = np.empty((len(s), 4))
-    ref[:, 0] = np.interp(sc, s_path, xy[:, 0]) + beyond * np.cos(heading[-1])
-    ref[:, 1] = np.interp(sc, s_path, xy[:, 1]) + beyond * np.sin(heading[-1])
-    ref[:, 2] = np.interp(sc, s_path, heading)
-    ref[:, 3] = v_ref
+    end = sk[m - 1]
+    cos_end, sin_end = np.cos(hk[m - 1]), np.sin(hk[m - 1])
+    j = 0
+    for k in range(n):
+        x = min(s[k], end)
+        beyond = max(s[k] - end, 0.0)
+        if x >= end:
+            ref[k, 0], ref[k, 1], ref[k, 2] = xk[m - 1], yk[m - 1], hk[m - 1]
+        elif x < sk[0]:
+            ref[k, 0], ref[k, 1], ref[k, 2] = xk[0], yk[0], hk[0]
+        else:  # np.interp on [sk[j], sk[j + 1]); x never decreases
+            while sk[j + 1] <= x:
+                j += 1
+            ref[k, 0] = _lerp(x, sk[j], sk[j + 1], xk[j], xk[j + 1])
+            ref[k, 1] = _lerp(x, sk[j], sk[j + 1], yk[j], yk[j + 1])
+            ref[k, 2] = _lerp(x, sk[j], sk[j + 1], hk[j], hk[j + 1])
+        ref[k, 0] += beyond * cos_end
+        ref[k, 1] += beyond * sin_end
     return ref
+
+
+@numba.njit(cache=True)
+def _lerp(x, x0, x1, f0, f1):
+    """``np.interp``'s value at ``x0 <= x < x1``: the same operations, the same result."""
+    if x == x0:
+        return f0
+    slope = (f1 - f0) / (x1 - x0)
+    res = slope * (x - x0) + f0
+    if np.isnan(res):
+        res = slope * (x - x1) + f1
+        if np.isnan(res) and f0 == f1:
+            res = f0
+    return res
 
 
 def _failure_status(solver, exc: Exception) -> str:
@@ -207,28 +274,29 @@ class MPCController:
 
     # -- warm start -------------------------------------------------------------------------
     def _shifted_guess(self, x0: np.ndarray):
-        """Primal/dual initial guess: previous solution shifted one step, or a cold start."""
+        """Primal/dual initial guess: previous solution shifted one step, or a cold start.
+
+        Shifted: every block (inputs, states, their multipliers, the dynamics' multipliers)
+        moves one step earlier and its last step is repeated, except the last state, which is
+        the model's prediction from the last state and input.
+        """
         pb = self.problem
         if not self.warm_start or self._z is None:
             us = np.zeros((N, 2))
             return pb.initial_guess(x0, us), None, None
-        z = self._z
-        us = pb.inputs(z)
-        us = np.vstack([us[1:], us[-1:]])
-        lam_x = self._lam_x.copy()
-        lam_x[: 2 * N] = np.concatenate([lam_x[2 : 2 * N], lam_x[2 * N - 2 : 2 * N]])
+        z, lam_x, lam_g = self._z, self._lam_x, self._lam_g
+        nu = 2 * N
+        z0, lam_x0, lam_g0 = np.empty_like(z), np.empty_like(lam_x), np.empty_like(lam_g)
+        for src, dst in ((z, z0), (lam_x, lam_x0)):
+            dst[: nu - 2], dst[nu - 2 : nu] = src[2:nu], src[nu - 2 : nu]
         if pb.shooting == "multiple":
-            xs = np.asarray(z[2 * N :]).reshape(N, 4)
-            xs = np.vstack([xs[1:], f_d_numpy(xs[-1], us[-1])])
-            z0 = np.concatenate([us.reshape(-1), xs.reshape(-1)])
-            lx = lam_x[2 * N :].reshape(N, 4)
-            lam_x[2 * N :] = np.vstack([lx[1:], lx[-1:]]).reshape(-1)
-            lg = self._lam_g.reshape(N, 4)
-            lam_g = np.vstack([lg[1:], lg[-1:]]).reshape(-1)
+            z0[nu:-4] = z[nu + 4 :]
+            z0[-4:] = f_d_numpy(z[-4:], z[nu - 2 : nu])
+            lam_x0[nu:-4], lam_x0[-4:] = lam_x[nu + 4 :], lam_x[-4:]
+            lam_g0[:-4], lam_g0[-4:] = lam_g[4:], lam_g[-4:]
         else:
-            z0 = us.reshape(-1)
-            lam_g = np.concatenate([self._lam_g[1:], self._lam_g[-1:]])
-        return z0, lam_x, lam_g
+            lam_g0[:-1], lam_g0[-1] = lam_g[1:], lam_g[-1]
+        return z0, lam_x0, lam_g0
 
     # -- solve ------------------------------------------------------------------------------
     def solve(self, state: np.ndarray, reference: np.ndarray, w_v: float = 1.0) -> np.ndarray:
@@ -285,7 +353,7 @@ class MPCController:
                 u = BRAKE
             # Never command a speed below 0 (the simulator would reverse).
             u = np.array([max(u[0], -x0[3] / TS), u[1]])
-        u = np.clip(np.asarray(u, dtype=float), [-A_MAX, -DELTA_MAX], [A_MAX, DELTA_MAX])
+        u = np.minimum(np.maximum(np.asarray(u, dtype=float), U_LOW), U_HIGH)  # np.clip's result
         self._u_prev = u
         self.last_solve_time = time.perf_counter() - t0
         return u.astype(np.float64, copy=True)
