@@ -1,6 +1,4 @@
 """Exact unit tests of mabench.conflicts (predicted crossings and the stopping ramp)."""
-import time
-
 import numpy as np
 import pytest
 
@@ -148,19 +146,69 @@ def test_accelerating_ego_prediction():
     assert predict_conflicts(straight_route(), 0.0, nb, ego_accel=4.0, ego_cruise=10.0).is_conflict[0]
 
 
-def test_speed_is_vectorised_and_fast():
-    rng = np.random.default_rng(0)
-    nb = np.zeros((9, 6))
-    nb[:, 0] = 1
-    nb[:, 1:3] = rng.uniform(-40, 40, (9, 2))
-    nb[:, 3:5] = rng.uniform(-10, 10, (9, 2))
-    route = straight_route()
-    predict_conflicts(route, 10.0, nb)
-    n = 300
-    t0 = time.perf_counter()
-    for _ in range(n):
-        predict_conflicts(route, 10.0, nb, horizon=5.0)
-    assert (time.perf_counter() - t0) / n < 2e-3  # ~0.1 ms on the reference machine
+def broadcast_oracle(path, ego_speed, nb, horizon=3.0, dt=0.1, time_gap=0.8, radius=100.0, d_min=3.5,
+                     ego_accel=0.0, ego_cruise=0.0):
+    """The module doc's definition as one NumPy broadcast over (neighbours x time x waypoints),
+    every neighbour kept (the implementation this package had before its compiled kernel)."""
+    path = np.asarray(path, dtype=float)[:, :2]
+    n = len(nb)
+    rel = nb[:, 1:3] - path[0]
+    keep = (nb[:, 0] > 0.5) & (np.sum(rel * rel, axis=1) <= radius * radius)
+    tangent = (path[1] - path[0]) / np.hypot(*(path[1] - path[0]))
+    keep &= ~((rel @ tangent < 0.0) & (np.cos(nb[:, 5] - np.arctan2(tangent[1], tangent[0])) > 0.5))
+    t = np.arange(int(round(horizon / dt)) + 1) * dt
+    s_path = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+    t_ego = travel_time(s_path, max(ego_speed, 1.0), ego_accel, ego_cruise)
+    pred = nb[:, None, 1:3] + t[None, :, None] * nb[:, None, 3:5]  # (n, M, 2)
+    close = np.sum((pred[:, :, None, :] - path[None, None]) ** 2, axis=-1) < d_min * d_min  # (n, M, K)
+    close &= keep[:, None, None]
+    zone, near_t = close.any(axis=1), close.any(axis=2)
+    found, k_in, j_in = zone.any(axis=1), zone.argmax(axis=1), near_t.argmax(axis=1)
+    sync = np.abs(t_ego[None, :] - t[:, None]) < time_gap
+    inf = np.full(n, np.inf)
+    return {
+        "has_crossing": found, "s": np.where(found, s_path[k_in], inf), "t_ego": np.where(found, t_ego[k_in], inf),
+        "t_other": np.where(found, t[j_in], inf), "is_conflict": (close & sync[None]).any(axis=(1, 2)),
+        "points": np.where(found[:, None], path[k_in], np.nan), "on_path": near_t[:, 0],
+    }
+
+
+def random_traffic(rng, route, cases=200):
+    """(neighbours, ego speed, horizon) cases around ``route``: random cars, one standing by the
+    route, one driving along it and one crossing it at the route's waypoints."""
+    out = []
+    for _ in range(cases):
+        nb = np.zeros((9, 6))
+        nb[:, 0] = rng.random(9) < 0.8
+        nb[:, 1:3] = rng.uniform(-40.0, 60.0, (9, 2))
+        nb[:, 3:5] = rng.uniform(-12.0, 12.0, (9, 2))
+        k = rng.integers(0, len(route), 2)
+        nb[0, 1:5] = [*(route[k[0], :2] + rng.normal(0.0, 2.0, 2)), 0.0, 0.0]  # standing by the route
+        nb[1, 1:3] = route[k[1], :2] - 3.0 * nb[1, 3:5]  # at a waypoint in 3 s
+        nb[:, 5] = np.arctan2(nb[:, 4], nb[:, 3])
+        out.append((nb, float(rng.uniform(0.0, 12.0)), float(rng.choice([3.0, 5.0]))))
+    return out
+
+
+def curved_route():
+    s = np.linspace(0.0, np.pi / 2, 50)
+    return np.stack([30 * np.sin(s), 30 * (1 - np.cos(s)), s], axis=1)
+
+
+@pytest.mark.parametrize("route", [straight_route(), curved_route()], ids=["straight", "curved"])
+def test_compiled_kernel_matches_the_numpy_broadcast(route):
+    rng = np.random.default_rng(11)
+    cases = random_traffic(rng, route)
+    n_close = n_conflict = 0
+    for nb, v, h in cases:
+        for kw in ({}, {"ego_accel": 4.0, "ego_cruise": 10.0}):
+            got = predict_conflicts(route, v, nb, horizon=h, **kw)
+            want = broadcast_oracle(route, v, nb, horizon=h, **kw)
+            for field, value in want.items():
+                np.testing.assert_array_equal(getattr(got, field), value, err_msg=field)
+            n_close += int(got.has_crossing.sum())
+            n_conflict += int(got.is_conflict.sum())
+    assert n_close > 300 and n_conflict > 100  # the cases do cross, and do conflict
 
 
 @pytest.mark.parametrize("v_now,s_cross", [(10.0, 30.0), (10.0, 18.0), (6.0, 12.0), (14.0, 60.0), (3.0, 8.0)])
@@ -197,20 +245,10 @@ def test_dropping_far_neighbours_changes_nothing(monkeypatch):
     # path; on random traffic around a curved route the result must equal the unpruned one.
     import mabench.conflicts as conflicts
 
-    rng = np.random.default_rng(3)
-    s = np.linspace(0.0, np.pi / 2, 50)
-    route = np.stack([30 * np.sin(s), 30 * (1 - np.cos(s)), s], axis=1)
-    cases = []
-    for _ in range(200):
-        nb = np.zeros((9, 6))
-        nb[:, 0] = rng.random(9) < 0.8
-        nb[:, 1:3] = rng.uniform(-40.0, 60.0, (9, 2))
-        nb[:, 3:5] = rng.uniform(-12.0, 12.0, (9, 2))
-        nb[:, 5] = np.arctan2(nb[:, 4], nb[:, 3])
-        nb[0, 1:5] = [10.0, 3.0, 0.0, 0.0]  # a standing car right by the route
-        cases.append((nb, float(rng.uniform(0.0, 12.0)), float(rng.choice([3.0, 5.0]))))
+    route = curved_route()
+    cases = random_traffic(np.random.default_rng(3), route)
     pruned = [predict_conflicts(route, v, nb, horizon=h) for nb, v, h in cases]
-    monkeypatch.setattr(conflicts, "_may_come_close", lambda start, *a: np.ones(len(start), dtype=bool))
+    monkeypatch.setattr(conflicts, "_PREFILTER", False)
     full = [predict_conflicts(route, v, nb, horizon=h) for nb, v, h in cases]
     assert sum(int(c.has_crossing.sum()) for c in full) > 50  # the cases do cross
     for a, b in zip(pruned, full):

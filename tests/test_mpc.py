@@ -93,6 +93,44 @@ def test_reference_sampling():
     assert np.allclose(far[:, 0], np.arange(N + 1)) and np.allclose(far[:, 1], 0.0)
 
 
+def numpy_reference(route, position, v_ref, ts=0.1):
+    """``sample_reference`` in NumPy (np.unwrap, np.interp; the implementation before the compiled one)."""
+    s_path = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(route[:, :2], axis=0).T))])
+    s0 = project_on_path(route, position, s_path)
+    v_ref = np.maximum(v_ref, 0.0)
+    s = s0 + ts * np.concatenate([[0.0], np.cumsum(v_ref[:-1])])
+    heading = np.unwrap(route[:, 2])
+    ref = np.empty((len(s), 4))
+    ref[:, 3] = v_ref
+    if len(route) == 1:
+        ref[:, 0] = route[0, 0] + (s - s0) * np.cos(heading[0])
+        ref[:, 1] = route[0, 1] + (s - s0) * np.sin(heading[0])
+        ref[:, 2] = heading[0]
+        return ref
+    keep = np.concatenate([[True], np.diff(s_path) > 1e-9])
+    s_path, xy, heading = s_path[keep], route[keep, :2], heading[keep]
+    sc, beyond = np.minimum(s, s_path[-1]), np.maximum(s - s_path[-1], 0.0)
+    ref[:, 0] = np.interp(sc, s_path, xy[:, 0]) + beyond * np.cos(heading[-1])
+    ref[:, 1] = np.interp(sc, s_path, xy[:, 1]) + beyond * np.sin(heading[-1])
+    ref[:, 2] = np.interp(sc, s_path, heading)
+    return ref
+
+
+def test_compiled_reference_matches_numpy():
+    rng = np.random.default_rng(5)
+    turn = route_from(3.0, -2.0, 2.8, radius=12.0)  # a left turn whose heading passes +pi
+    turn[:, 2] = np.arctan2(np.sin(turn[:, 2]), np.cos(turn[:, 2]))  # wrapped, as observations are
+    assert np.abs(np.diff(turn[:, 2])).max() > np.pi  # the route does wrap
+    padded = np.vstack([turn[:30], np.repeat(turn[29:30], 20, axis=0)])  # repeated end point
+    routes = [route_from(0.0, 0.0, 0.3), route_from(5.0, 1.0, -1.0, radius=-20.0), turn, padded, turn[:3], turn[:1]]
+    for route in routes:
+        for _ in range(60):
+            position = route[rng.integers(len(route)), :2] + rng.normal(0.0, 1.5, 2)
+            v = [np.full(N + 1, 10.0), np.zeros(N + 1), np.linspace(12.0, 0.0, N + 1), rng.uniform(-1.0, 30.0, N + 1)]
+            for v_ref in v:
+                np.testing.assert_array_equal(sample_reference(route, position, v_ref), numpy_reference(route, position, v_ref))
+
+
 @pytest.mark.parametrize("track", ["straight", "curved"])
 def test_tracks_route_closed_loop(agent, track):
     start = [0.0, 0.4, 0.05, 8.0] if track == "straight" else [0.0, 0.3, 0.0, 8.0]
