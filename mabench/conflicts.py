@@ -41,8 +41,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
+
+from mabench._jit import njit
 
 __all__ = ["Conflicts", "predict_conflicts", "speed_ramp", "arc_length", "travel_time"]
 
@@ -168,7 +169,7 @@ _SLACK = 1e-6
 _PREFILTER = True
 
 
-@numba.njit(cache=True)
+@njit
 def _conflicts_kernel(path, nb, m, dt, time_gap, radius, d_min, v0, ego_accel, ego_cruise,
                       ignore_followers, prefilter):
     """``predict_conflicts``'s work (its doc), compiled: the fields of ``Conflicts`` in order.
@@ -240,7 +241,7 @@ def _conflicts_kernel(path, nb, m, dt, time_gap, radius, d_min, v0, ego_accel, e
     return has_crossing, s_out, t_ego_out, t_other_out, is_conflict, points, on_path
 
 
-@numba.njit(cache=True)
+@njit
 def _may_come_close(x, y, sx, sy, path, reach):
     """Whether segment ``(x, y) -> (x + sx, y + sy)`` passes within ``reach`` of some waypoint
     of ``path`` (K, 2) (exact point-segment distances)."""
@@ -256,7 +257,7 @@ def _may_come_close(x, y, sx, sy, path, reach):
     return False
 
 
-@numba.njit(cache=True)
+@njit
 def _arc_length(path):
     out = np.empty(path.shape[0])
     out[0] = 0.0
@@ -265,7 +266,7 @@ def _arc_length(path):
     return out
 
 
-@numba.njit(cache=True)
+@njit
 def _travel_time(s, v0, accel, cruise):
     out = np.empty(s.shape[0])
     if accel <= 0.0 or cruise <= v0:

@@ -254,3 +254,16 @@ def test_dropping_far_neighbours_changes_nothing(monkeypatch):
     for a, b in zip(pruned, full):
         for field in ("has_crossing", "s", "t_ego", "t_other", "is_conflict", "points", "on_path"):
             np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+
+
+def test_kernels_compile_without_a_writable_cache(monkeypatch):
+    # Where numba finds no writable cache directory it refuses cache=True at decoration time;
+    # mabench's kernels then compile in each process instead of failing at import.
+    import numba.core.caching
+
+    from mabench._jit import njit
+
+    monkeypatch.setattr(numba.core.caching.CacheImpl, "_locator_classes", [])
+    with pytest.warns(RuntimeWarning, match="NUMBA_CACHE_DIR"):
+        twice = njit(lambda x: 2.0 * x)
+    assert twice(1.5) == 3.0

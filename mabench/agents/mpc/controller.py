@@ -11,9 +11,9 @@ from __future__ import annotations
 import time
 
 import casadi as ca
-import numba
 import numpy as np
 
+from mabench._jit import njit
 from mabench.conflicts import _arc_length, arc_length
 
 from .model import A_MAX, DELTA_MAX, N, TS, V_MAX, V_MIN, f_d_numpy
@@ -106,7 +106,7 @@ def sample_reference(route: np.ndarray, position: np.ndarray, v_ref: np.ndarray,
     return _sample_reference(route, float(position[0]), float(position[1]), v_ref, float(ts))
 
 
-@numba.njit(cache=True)
+@njit
 def _project(xy, px, py, s_path):
     """``project_on_path``'s work: the first closest segment, then the arc length on it."""
     if xy.shape[0] < 2:
@@ -124,7 +124,7 @@ def _project(xy, px, py, s_path):
     return s_path[best] + best_t * np.sqrt(best_len2)
 
 
-@numba.njit(cache=True)
+@njit
 def _sample_reference(route, px, py, v_ref, ts):
     """``sample_reference``'s work (its doc), compiled; ``route`` (K, 3) C-contiguous.
 
@@ -184,7 +184,7 @@ def _sample_reference(route, px, py, v_ref, ts):
     return ref
 
 
-@numba.njit(cache=True)
+@njit
 def _lerp(x, x0, x1, f0, f1):
     """``np.interp``'s value at ``x0 <= x < x1``: the same operations, the same result."""
     if x == x0:
