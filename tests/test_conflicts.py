@@ -158,7 +158,12 @@ def broadcast_oracle(path, ego_speed, nb, horizon=3.0, dt=0.1, time_gap=0.8, rad
     keep &= ~((rel @ tangent < 0.0) & (np.cos(nb[:, 5] - np.arctan2(tangent[1], tangent[0])) > 0.5))
     t = np.arange(int(round(horizon / dt)) + 1) * dt
     s_path = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
-    t_ego = travel_time(s_path, max(ego_speed, 1.0), ego_accel, ego_cruise)
+    v0 = max(ego_speed, 1.0)
+    t_ego = s_path / v0
+    if ego_accel > 0.0 and ego_cruise > v0:  # accelerating at ego_accel up to ego_cruise
+        s_acc = (ego_cruise**2 - v0**2) / (2.0 * ego_accel)
+        t_acc = (-v0 + np.sqrt(v0 * v0 + 2.0 * ego_accel * np.minimum(s_path, s_acc))) / ego_accel
+        t_ego = t_acc + np.maximum(s_path - s_acc, 0.0) / ego_cruise
     pred = nb[:, None, 1:3] + t[None, :, None] * nb[:, None, 3:5]  # (n, M, 2)
     close = np.sum((pred[:, :, None, :] - path[None, None]) ** 2, axis=-1) < d_min * d_min  # (n, M, K)
     close &= keep[:, None, None]

@@ -94,9 +94,18 @@ def test_reference_sampling():
 
 
 def numpy_reference(route, position, v_ref, ts=0.1):
-    """``sample_reference`` in NumPy (np.unwrap, np.interp; the implementation before the compiled one)."""
+    """``sample_reference`` in NumPy (projection, np.unwrap, np.interp: the implementation before the
+    compiled one)."""
     s_path = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(route[:, :2], axis=0).T))])
-    s0 = project_on_path(route, position, s_path)
+    s0 = 0.0
+    if len(route) > 1:  # the first closest segment, then the arc length on it
+        a, d = route[:-1, :2], np.diff(route[:, :2], axis=0)
+        len2 = np.einsum("ij,ij->i", d, d)
+        w = position[:2] - a
+        t = np.clip(np.einsum("ij,ij->i", w, d) / np.maximum(len2, 1e-12), 0.0, 1.0)
+        r = w - t[:, None] * d
+        i = int(np.argmin(np.einsum("ij,ij->i", r, r)))
+        s0 = s_path[i] + t[i] * np.sqrt(len2[i])
     v_ref = np.maximum(v_ref, 0.0)
     s = s0 + ts * np.concatenate([[0.0], np.cumsum(v_ref[:-1])])
     heading = np.unwrap(route[:, 2])
