@@ -152,10 +152,13 @@ def test_route_waypoints_on_centrelines_and_evenly_spaced(sid):
         route = obs["ego"]["route"]
         spacing = np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1)
         assert np.allclose(spacing, 1.0, atol=0.01)
-        for x, y, h in route:
+        for x, y, h, limit in route:
+            lanes = [l for l in network.lanes_list() if l.on_lane(np.array([x, y]), margin=0.5)]
+            # the waypoint's speed limit is the one its lane declares (10 m/s / 20 m/s on the two roads)
+            assert limit in {l.speed_limit for l in lanes} and limit == (10.0 if sid.startswith("intersection") else 20.0)
             if sid.startswith("merge") and 230 <= x <= 310:
                 continue  # the documented ramp-to-lane blend along b->c
-            lat = min(abs(l.local_coordinates(np.array([x, y]))[1]) for l in network.lanes_list() if l.on_lane(np.array([x, y]), margin=0.5))
+            lat = min(abs(l.local_coordinates(np.array([x, y]))[1]) for l in lanes)
             assert lat < 0.02
         obs, *_ = env.step({"ego": LaneFollow(10).act(obs["ego"])})
         if not env.agents:
@@ -168,7 +171,8 @@ def test_observation_fields_and_ranges():
     for _ in range(40):
         for agent, o in obs.items():
             assert o["features"].shape == (86,) and o["features"].dtype == np.float32
-            assert o["state"].shape == (4,) and o["neighbours"].shape == (9, 6) and o["route"].shape == (50, 3)
+            assert o["state"].shape == (4,) and o["neighbours"].shape == (9, 6) and o["route"].shape == (50, 4)
+            assert o["navigation"].shape == (9,) and o["navigation"].dtype == np.float32
             assert env.observation_space(agent).contains(o)
             assert -np.pi <= o["state"][2] <= np.pi
             assert set(np.unique(o["neighbours"][:, 0])) <= {0.0, 1.0}

@@ -18,6 +18,7 @@ Subclass :class:`Scenario` and set:
 - ``_populate()``: build the road and traffic on ``self.world`` and return one
   ``(vehicle, route)`` pair per agent, the ego first;
 - ``_has_succeeded(agent, vehicle)``: the task-specific success test;
+- optionally ``_has_exited_wrong(agent, vehicle)`` (default: never);
 - optionally ``_after_step()`` (traffic spawning, clean-up).
 
 Then register it in your package's ``pyproject.toml``::
@@ -29,7 +30,9 @@ and ``mabench.make("roundabout-easy")`` works. ``mabench.testing.check_scenario`
 conformance checks mabench runs on its own scenarios.
 
 Per step, for each live agent, in this order: ``collision`` (crashed into a vehicle or
-obstacle), ``success``, ``offroad`` (on no lane at all), ``timeout`` (episode limit). Actions
+obstacle), ``success``, ``wrong_exit`` (left by an exit that is not the agent's own:
+``_has_exited_wrong``, the intersection's), ``offroad`` (on no lane at all), ``timeout``
+(episode limit). Actions
 are ``[acceleration m/s^2, steering rad]``; finite out-of-bound values are clipped to
 ``ACTION_LOW``/``ACTION_HIGH``; NaN, inf or a wrong shape raise :class:`MabenchError`.
 """
@@ -50,16 +53,18 @@ from mabench.conflicts import predict_conflicts
 from mabench.errors import MabenchError, UnknownNameError
 from mabench.scenarios import observation as obs_lib
 from mabench.scenarios.config import ScenarioConfig
-from mabench.scenarios.route import Route
+from mabench.scenarios.route import ROUTE_SPACING, Route
 
 ACTION_LOW = np.array([-5.0, -np.pi / 3])  #: [m/s^2, rad]
 ACTION_HIGH = np.array([5.0, np.pi / 3])
-OUTCOMES = ("success", "collision", "offroad", "timeout")
+OUTCOMES = ("success", "collision", "wrong_exit", "offroad", "timeout")
+TERMINAL_OUTCOMES = ("success", "collision", "wrong_exit", "offroad")  #: terminations (timeout truncates)
 
 # Reward (paper Section III-B, Table I): terminal values replace the step reward.
 REWARD_COLLISION = -50.0
 REWARD_OFFROAD = -10.0
 REWARD_SUCCESS = 20.0
+REWARD_WRONG_EXIT = 0.0  # not in the paper (it scores any exit); no bonus, no penalty
 REWARD_ALIVE = 0.2
 REWARD_SPEED = 1.5  # x min(v / v_max, 1.5)
 REWARD_PROXIMITY = -2.0  # x (1 - 2 d)^2 when d = nearest / 30 m < 0.5
@@ -180,6 +185,10 @@ class Scenario(ParallelEnv):
     def _has_succeeded(self, agent: str, vehicle: Vehicle) -> bool:
         raise NotImplementedError
 
+    def _has_exited_wrong(self, agent: str, vehicle: Vehicle) -> bool:
+        """Whether the agent left by an exit that is not its own (terminal ``wrong_exit``)."""
+        return False
+
     def _after_step(self) -> None:
         """Called once per control step after observations and outcomes (spawning, clean-up)."""
 
@@ -256,7 +265,7 @@ class Scenario(ParallelEnv):
             outcome = outcomes[agent]
             rewards[agent] = self._reward(agent, outcome, controls[agent][0])
             self.returns[agent] += rewards[agent]
-            terminations[agent] = outcome in ("success", "collision", "offroad")
+            terminations[agent] = outcome in TERMINAL_OUTCOMES
             truncations[agent] = outcome == "timeout"
             if outcome is not None:
                 self.outcomes[agent] = outcome
@@ -296,6 +305,8 @@ class Scenario(ParallelEnv):
             return "collision"
         if self._has_succeeded(agent, vehicle):
             return "success"
+        if self._has_exited_wrong(agent, vehicle):
+            return "wrong_exit"
         if self._is_offroad(vehicle):
             return "offroad"
         if self.t >= self.config.episode_steps:
@@ -343,6 +354,13 @@ class Scenario(ParallelEnv):
         s, lateral = route.project(pos)
         waypoints = route.waypoints(s)
         conflicts = predict_conflicts(waypoints, speed, neighbours)
+        ahead = [int(round(d / ROUTE_SPACING)) for d in obs_lib.LOOKAHEAD]
+        if ahead[-1] < len(waypoints):
+            pts, limit = waypoints[ahead, :2], waypoints[ahead[-1], 3]
+        else:  # a custom, shorter route field: ask the route itself
+            ext = route.waypoints(s, ahead[-1] + 1)
+            pts, limit = ext[ahead, :2], ext[-1, 3]
+        nav = obs_lib.navigation(pos, heading, lateral, route.heading_at(s), pts, limit)
         progress = min(s / route.goal_s, 1.0) if route.goal_s > 0 else 1.0
         self._progress[agent] = (progress, lateral, nearest)
         own = np.array([pos[0], pos[1], *vehicle.velocity, heading])
@@ -355,6 +373,7 @@ class Scenario(ParallelEnv):
             "state": np.array([pos[0], pos[1], heading, speed]),
             "neighbours": neighbours,
             "route": waypoints,
+            "navigation": nav,
         }
 
     def _reward(self, agent: str, outcome: str | None, acceleration: float) -> float:
@@ -364,6 +383,8 @@ class Scenario(ParallelEnv):
             return REWARD_OFFROAD
         if outcome == "success":
             return REWARD_SUCCESS
+        if outcome == "wrong_exit":
+            return REWARD_WRONG_EXIT
         _, lateral, nearest = self._progress[agent]
         v = self.vehicles[agent].speed
         d = min(nearest / obs_lib.NEAREST_RANGE, 1.0)

@@ -12,6 +12,7 @@ traffic        highway-env IDM vehicles from all four approaches, random routes;
 timing         10 Hz control, 30 Hz physics, 130 control steps (13 s)
 success        on the agent's own exit lane, at least 25 m past its start
                (highway-env's ``has_arrived`` accepts any exit: not used)
+wrong_exit     the same on any other exit lane (terminal; the paper's success counts it)
 ============== ==================================================================
 
 The traffic set-up is highway-env's own ``IntersectionEnv._make_road`` / ``_make_vehicles`` /
@@ -78,7 +79,8 @@ def intersection_route(network, origin: int, destination: int) -> Route:
     pieces = [lane_points(lane) for lane in lanes]
     pieces.append(lane_points(exit_lane, exit_lane.length, exit_lane.length + ROUTE_EXTENSION))
     goal = lanes[0].length + lanes[1].length + EXIT_DISTANCE
-    return Route.from_pieces(pieces, goal_s=goal)
+    limits = [lane.speed_limit for lane in lanes] + [exit_lane.speed_limit]
+    return Route.from_pieces(pieces, goal_s=goal, speed_limits=limits)
 
 
 class IntersectionScenario(Scenario):
@@ -134,6 +136,14 @@ class IntersectionScenario(Scenario):
         d = self._destinations[agent]
         return (
             vehicle.lane_index[:2] == (f"il{d}", f"o{d}")
+            and vehicle.lane.local_coordinates(vehicle.position)[0] >= EXIT_DISTANCE
+        )
+
+    def _has_exited_wrong(self, agent: str, vehicle: Vehicle) -> bool:
+        # highway-env's has_arrived for any exit but the agent's own: 25 m into il<d> -> o<d>.
+        start, end = vehicle.lane_index[:2]
+        return (
+            start.startswith("il") and end == f"o{start[2:]}" and end != f"o{self._destinations[agent]}"
             and vehicle.lane.local_coordinates(vehicle.position)[0] >= EXIT_DISTANCE
         )
 

@@ -72,7 +72,8 @@ def ramp_route(network) -> Route:
     blend = (1 - w) * np.array([ramp_bc.position(si, 0) for si in s]) + w * np.array([right_bc.position(si, 0) for si in s])
     pieces = [lane_points(lane) for lane in ramp] + [blend, lane_points(right_cd)]
     pieces.append(lane_points(right_cd, right_cd.length, right_cd.length + ROUTE_EXTENSION))
-    route = Route.from_pieces(pieces)
+    limits = [ramp[0].speed_limit, ramp[1].speed_limit, right_bc.speed_limit, right_cd.speed_limit, right_cd.speed_limit]
+    route = Route.from_pieces(pieces, speed_limits=limits)
     route.goal_s = float(route.s[np.argmax(route.xy[:, 0] > SUCCESS_X)])
     return route
 
@@ -81,7 +82,8 @@ def highway_route(network, lane_id: int) -> Route:
     lanes = [network.get_lane((a, b, lane_id)) for a, b in (("a", "b"), ("b", "c"), ("c", "d"))]
     pieces = [lane_points(lane) for lane in lanes]
     pieces.append(lane_points(lanes[-1], lanes[-1].length, lanes[-1].length + ROUTE_EXTENSION))
-    route = Route.from_pieces(pieces)
+    limits = [lane.speed_limit for lane in lanes] + [lanes[-1].speed_limit]
+    route = Route.from_pieces(pieces, speed_limits=limits)
     route.goal_s = float(route.s[np.argmax(route.xy[:, 0] > SUCCESS_X)])
     return route
 

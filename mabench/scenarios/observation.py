@@ -6,8 +6,16 @@ Fields (SI units, global frame unless normalised):
 ``features``   (86,) f32    the paper's vector (Section III-B.1), normalised to ~[-1, 1]
 ``state``      (4,) f64     own [x, y, heading, speed]           [m, m, rad, m/s]
 ``neighbours`` (9, 6) f64   9 nearest others' [presence, x, y, vx, vy, heading]
-``route``      (50, 3) f64  waypoints [x, y, heading], 1 m apart, from the own projection
+``route``      (50, 4) f64  waypoints [x, y, heading, speed_limit], 1 m apart, from the
+                            own projection          [m, m, rad, m/s]
+``navigation`` (9,) f32     the route seen from the agent itself, normalised (below)
 ============== ============ ==========================================================
+
+``navigation`` layout (``NAVIGATION_NAMES``), each clipped to [-1, 1]: lateral offset from
+the route / 4 m (left > 0), heading error (own heading - route heading) / pi, then the route
+points 5, 10 and 20 m ahead (arc length) in the agent's own frame (x forward, y left), each
+divided by its look-ahead distance (so a straight route dead ahead reads (1, 0)), then the
+speed limit 20 m ahead / 30 m/s. Computed from the same route the ``route`` field holds.
 
 ``features`` layout: 10 vehicle rows (this agent first, then the 9 nearest) x
 ``[presence, x/100, y/100, vx/20, vy/20, heading/pi, sin h, cos h]`` (80 values), then six
@@ -33,6 +41,13 @@ VELOCITY_RANGE = 20.0  #: [m/s] vx, vy normalisation
 NEAREST_RANGE = 30.0  #: [m] nearest-vehicle distance normalisation (also the reward's d)
 CONFLICT_RANGE = 45.0  #: [m] conflict distance normalisation: 3 s at v_max = 15 m/s
 
+LATERAL_RANGE = 4.0  #: [m] lateral offset normalisation (one lane width)
+LOOKAHEAD = (5.0, 10.0, 20.0)  #: [m] route points in ``navigation``
+SPEED_LIMIT_RANGE = 30.0  #: [m/s] speed-limit normalisation (the MPC's speed bound)
+NAVIGATION_NAMES = ("lateral", "heading_error", "ahead5_x", "ahead5_y", "ahead10_x", "ahead10_y",
+                    "ahead20_x", "ahead20_y", "speed_limit_ahead")
+NAVIGATION_DIM = len(NAVIGATION_NAMES)  #: 9
+
 #: names of the six context features, in order
 CONTEXT_NAMES = ("speed", "progress", "nearest_distance", "conflict_distance", "visible", "time_remaining")
 
@@ -48,9 +63,28 @@ def observation_space() -> spaces.Dict:
             "features": spaces.Box(f_low, f_high, dtype=np.float32),
             "state": spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64),
             "neighbours": spaces.Box(-np.inf, np.inf, shape=(N_NEIGHBOURS, 6), dtype=np.float64),
-            "route": spaces.Box(-np.inf, np.inf, shape=(ROUTE_POINTS, 3), dtype=np.float64),
+            "route": spaces.Box(-np.inf, np.inf, shape=(ROUTE_POINTS, 4), dtype=np.float64),
+            "navigation": spaces.Box(-1.0, 1.0, shape=(NAVIGATION_DIM,), dtype=np.float32),
         }
     )
+
+
+def navigation(position: np.ndarray, heading: float, lateral: float, route_heading: float,
+               ahead: np.ndarray, limit_ahead: float) -> np.ndarray:
+    """The (9,) ``navigation`` vector (layout in the module doc).
+
+    :param position: own (2,) [m]; :param heading: own heading [rad]
+    :param lateral: signed offset from the route [m], left > 0
+    :param route_heading: route heading at the own projection [rad]
+    :param ahead: (3, 2) route points ``LOOKAHEAD`` metres ahead, global frame [m]
+    :param limit_ahead: speed limit at the last look-ahead point [m/s]
+    """
+    c, s = np.cos(heading), np.sin(heading)
+    d = np.asarray(ahead, dtype=float) - np.asarray(position, dtype=float)[:2]
+    local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1) / np.asarray(LOOKAHEAD)[:, None]
+    out = np.concatenate([[lateral / LATERAL_RANGE, float(wrap(heading - route_heading)) / np.pi],
+                          local.ravel(), [limit_ahead / SPEED_LIMIT_RANGE]])
+    return np.clip(out, -1.0, 1.0).astype(np.float32)
 
 
 def vehicle_rows(own: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
