@@ -3,16 +3,18 @@
 - ``model``: kinematic bicycle ``f_d`` (CasADi and NumPy), SPEC constants.
 - ``problem``: the NLP of eq. (6), built once as a parametric solver.
 - ``controller``: ``MPCController`` (reference sampling, warm start, fallback).
-- ``collision``: ``CollisionAvoidance`` (TTC-triggered speed ramp with memory).
+- ``published``: ``PublishedAvoidance``, the paper's published collision rule (``mpc``).
+- ``collision``: ``CollisionAvoidance``, mabench's own rule (``avoidance="plus"``, ``mpc_plus``).
 - ``agent``: ``MPCAgent`` and the entry-point factory ``make_mpc``.
 """
-from .agent import MPCAgent, make_mpc
+from .agent import AVOIDANCE_RULES, MPCAgent, make_mpc, make_mpc_plus
+from .published import PublishedAvoidance
 from .collision import CollisionAvoidance
 from .controller import MPCController, project_on_path, sample_reference
 from .model import f_d, f_d_numpy, rollout
 from .problem import MPCProblem, build_problem
 
 __all__ = [
-    "MPCAgent", "make_mpc", "CollisionAvoidance", "MPCController", "MPCProblem",
+    "MPCAgent", "make_mpc", "make_mpc_plus", "AVOIDANCE_RULES", "PublishedAvoidance", "CollisionAvoidance", "MPCController", "MPCProblem",
     "build_problem", "f_d", "f_d_numpy", "rollout", "project_on_path", "sample_reference",
 ]

@@ -11,76 +11,97 @@ from typing import Any
 
 import numpy as np
 
+from mabench.conflicts import arc_length
+
 from .collision import CollisionAvoidance
 from .controller import MPCController
 from .model import A_MAX, N, TS
+from .published import PublishedAvoidance
 
-__all__ = ["MPCAgent", "make_mpc"]
+__all__ = ["MPCAgent", "make_mpc", "make_mpc_plus", "AVOIDANCE_RULES", "route_speed_limits"]
 
 #: (N + 1,) the most the speed can change k steps ahead [m/s]: k Ts a_max.
 _SPEED_REACH = np.arange(N + 1) * TS * A_MAX
 
 
+#: collision rules (``avoidance=``): the paper's published rule, mabench's own, or none
+AVOIDANCE_RULES = ("published", "plus", "none")
+#: options of the ``plus`` rule (``CollisionAvoidance``); refused with another rule
+PLUS_OPTIONS = ("ttc_threshold", "time_gap", "memory_steps", "stop_margin", "radius", "d_min", "ego_accel",
+                "horizon", "commit_distance")
+#: [m/s] nominal speed when the observation's route has no speed-limit column (3 columns)
+FALLBACK_SPEED_LIMIT = 10.0
+
+
 class MPCAgent:
-    """IPOPT MPC tracking the route at ``v_ref``, yielding at predicted conflicts.
+    """IPOPT MPC tracking the route at the route's speed limit, yielding at predicted conflicts.
 
     Args:
-        v_ref: nominal reference speed [m/s].
-        collision_avoidance: apply the TTC-triggered speed ramp (SPEC section 3).
+        v_ref: nominal reference speed [m/s]; None (default): the route's speed limit under
+            each reference point (``route[:, 3]``: 10 m/s on the intersection, 20 m/s on the
+            merge road), so a reference that crosses a limit change follows it.
+        avoidance: collision rule: ``"published"`` (the paper's code, ``published`` module;
+            the default of ``mpc``), ``"plus"`` (mabench's own, ``collision`` module; the
+            default of ``mpc_plus``) or ``"none"``.
         warm_start: warm-start the solver from the shifted previous solution.
         method: NLP method, ``"ipopt"`` (paper) or ``"sqp"`` (faster, same optimum).
         shooting: ``"multiple"`` or ``"single"`` transcription.
         max_iter: solver iteration limit.
         tol: solver tolerance.
         jit: compile the NLP to C (slower start-up).
-        ttc_threshold: conflict when the ego reaches the crossing within this [s].
-        time_gap: ... and the neighbour arrives within this of the ego [s].
-        memory_steps: control steps a conflict stays active after its last detection.
-        stop_margin: stop this far before a conflicting crossing [m].
-        radius: neighbours beyond this are ignored by the conflict check [m].
-        d_min: proximity threshold of the conflict check [m].
-        ego_accel: the ego's predicted acceleration up to ``v_ref`` in the check [m/s^2].
-        horizon: neighbour prediction horizon of the check [s] (5 s, not the SPEC's 3 s:
-            ``collision`` module doc says why).
-        (Defaults and their reasons: ``mabench.agents.mpc.collision``.)
+        ttc_threshold, time_gap, memory_steps, stop_margin, radius, d_min, ego_accel, horizon,
+        commit_distance: parameters of the ``plus`` rule (``CollisionAvoidance``; defaults and
+            their reasons in ``mabench.agents.mpc.collision``); refused with another rule.
+            The published rule has no parameters: its numbers are facts of the published code.
 
     Attributes:
         solver_failures: solves that fell back to a safe control, since construction.
         last_plan: (N + 1, 4) predicted [x, y, theta, v] of the last solve (None before).
-        collision: the ``CollisionAvoidance`` (``active``, ``last_conflicts``, ``crossing``).
+        collision: the rule object (``active``, ``crossing``, ``s_cross``), None for ``"none"``.
     """
 
     def __init__(
         self,
-        v_ref: float = 10.0,
-        collision_avoidance: bool = True,
+        v_ref: float | None = None,
+        avoidance: str = "published",
         warm_start: bool = True,
         method: str = "ipopt",
         shooting: str = "multiple",
         max_iter: int = 100,
         tol: float = 1e-6,
         jit: bool = False,
-        ttc_threshold: float = 3.0,
-        time_gap: float = 0.8,
-        memory_steps: int = 10,
-        stop_margin: float = 7.0,
-        radius: float = 100.0,
-        d_min: float = 3.5,
-        ego_accel: float = 4.0,
-        horizon: float = 5.0,
+        **plus_options: float,
     ) -> None:
-        if v_ref < 0:
-            raise ValueError(f"v_ref must be >= 0 m/s, got {v_ref}")
-        self.v_ref = float(v_ref)
-        self.collision_avoidance = bool(collision_avoidance)
+        if v_ref is not None and not (np.isfinite(v_ref) and v_ref >= 0):
+            raise ValueError(f"v_ref must be a finite speed >= 0 m/s (or None for the route's limit), got {v_ref}")
+        if avoidance not in AVOIDANCE_RULES:
+            import difflib
+
+            close = difflib.get_close_matches(str(avoidance), AVOIDANCE_RULES, n=1)
+            raise ValueError(f"avoidance must be one of {list(AVOIDANCE_RULES)}, got {avoidance!r}"
+                             + (f" (did you mean {close[0]!r}?)" if close else ""))
+        unknown = sorted(set(plus_options) - set(PLUS_OPTIONS))
+        if unknown:
+            raise TypeError(f"unknown MPC option(s) {unknown}")
+        if plus_options and avoidance != "plus":
+            raise ValueError(f"options {sorted(plus_options)} belong to the 'plus' collision rule; "
+                             f"avoidance={avoidance!r} takes none (use avoidance='plus' or the agent mpc_plus)")
+        self.v_ref = None if v_ref is None else float(v_ref)
+        self.avoidance = avoidance
         self.controller = MPCController(warm_start=warm_start, method=method, shooting=shooting,
                                         max_iter=max_iter, tol=tol, jit=jit)
-        self.collision = CollisionAvoidance(ttc_threshold=ttc_threshold, time_gap=time_gap,
-                                            memory_steps=memory_steps, stop_margin=stop_margin,
-                                            radius=radius, d_min=d_min, ego_accel=ego_accel,
-                                            horizon=horizon)
+        if avoidance == "published":
+            self.collision = PublishedAvoidance()
+        elif avoidance == "plus":
+            self.collision = CollisionAvoidance(**plus_options)
+        else:
+            self.collision = None
         self.agent_id: str | None = None
         self.last_v_ref: np.ndarray | None = None  # (N + 1,) reference speeds of the last step
+
+    @property
+    def collision_avoidance(self) -> bool:
+        return self.collision is not None
 
     @property
     def solver_failures(self) -> int:
@@ -97,33 +118,38 @@ class MPCAgent:
         """
         self.agent_id = agent_id
         self.controller.reset()
-        self.collision.reset()
+        if self.collision is not None:
+            self.collision.reset()
         self.last_v_ref = None
 
     def act(self, observation: dict[str, np.ndarray]) -> np.ndarray:
-        """[acceleration m/s^2, steering rad] (float64 (2,)) for the nominal ``v_ref``."""
-        return self.act_with_speed(observation, self.v_ref)
+        """[acceleration m/s^2, steering rad] (float64 (2,)) at the nominal speed."""
+        if self.v_ref is not None:
+            return self.act_with_speed(observation, self.v_ref)
+        return self.act_with_speed(observation, route_speed_limits(observation))
 
-    def act_with_speed(self, observation: dict[str, np.ndarray], v_ref: float) -> np.ndarray:
-        """Like ``act`` with the reference speed ``v_ref`` [m/s] chosen by the caller (MPC-RL).
+    def act_with_speed(self, observation: dict[str, np.ndarray], v_ref) -> np.ndarray:
+        """Like ``act`` with the reference speed ``v_ref`` [m/s] chosen by the caller (MPC-RL):
+        a scalar, or (N + 1,) speeds, one per reference point.
 
         The collision logic can only lower it: the tracked profile is
         ``min(v_ref, ramp)`` while a conflict is active.
         """
         state = np.asarray(observation["state"], dtype=float)
         route = np.asarray(observation["route"], dtype=float)
-        if state.shape != (4,) or route.ndim != 2 or route.shape[1] < 2 or len(route) < 1:
+        if state.shape != (4,) or route.ndim != 2 or route.shape[1] < 3 or len(route) < 1:
             raise ValueError(
                 "Expected observation['state'] of shape (4,) and observation['route'] of shape "
-                f"(K, 3), actually: {state.shape} and {route.shape}"
+                f"(K, 4), actually: {state.shape} and {route.shape}"
             )
-        v_ref = max(float(v_ref), 0.0)
+        v_ref = np.maximum(np.asarray(v_ref, dtype=float), 0.0)
         # The nominal profile goes from the current speed to v_ref no faster than the input
         # bound allows: a reference the car cannot follow (e.g. 20 -> 10 m/s in one step at the
         # merge's start) makes IPOPT exhaust its iterations. Equal to v_ref once reached.
         v_nominal = np.minimum(np.maximum(v_ref, state[3] - _SPEED_REACH), state[3] + _SPEED_REACH)  # = np.clip
-        if self.collision_avoidance:
-            self.collision.update(state, route, np.asarray(observation["neighbours"], dtype=float), v_cruise=v_ref)
+        if self.collision is not None:
+            v_cruise = float(np.max(v_ref))
+            self.collision.update(state, route, np.asarray(observation["neighbours"], dtype=float), v_cruise=v_cruise)
             v_profile, w_v = self.collision.reference_speed(v_nominal, state[3], N + 1, TS)
         else:
             v_profile, w_v = v_nominal, 1.0
@@ -131,12 +157,30 @@ class MPCAgent:
         return self.controller.track(state, route, v_profile, w_v)
 
 
+def route_speed_limits(observation: dict[str, np.ndarray]) -> np.ndarray:
+    """(N + 1,) speed limits [m/s] under the reference points: the route's ``speed_limit``
+    column at the arc length reached after k steps at ``max(v, limit here)``.
+    ``FALLBACK_SPEED_LIMIT`` for a route without the column."""
+    route = np.asarray(observation["route"], dtype=float)
+    if route.ndim != 2 or route.shape[1] < 4 or len(route) < 1:
+        return np.full(N + 1, FALLBACK_SPEED_LIMIT)
+    limits = route[:, 3]
+    if len(route) == 1 or np.all(limits == limits[0]):
+        return np.full(N + 1, limits[0])
+    s_route = arc_length(route[:, :2])
+    v = max(float(np.asarray(observation["state"], dtype=float)[3]), float(limits[0]))
+    k = np.searchsorted(s_route, np.arange(N + 1) * TS * v, side="right") - 1
+    return limits[np.clip(k, 0, len(limits) - 1)]
+
+
 def _valid_options() -> list[str]:
-    return [p for p in inspect.signature(MPCAgent.__init__).parameters if p != "self"]
+    return [p for p in inspect.signature(MPCAgent.__init__).parameters if p not in ("self", "plus_options")] + list(PLUS_OPTIONS)
 
 
 def make_mpc(observation_space: Any = None, action_space: Any = None, **options: Any) -> MPCAgent:
-    """Entry-point factory (``mabench.agents``: ``mpc = "mabench.agents.mpc:make_mpc"``).
+    """Pure MPC (the paper's method): IPOPT route tracking, the published collision rule.
+
+    Tracks the road's speed limit; ``avoidance="published"`` by default.
 
     The spaces are accepted for the protocol (the MPC reads the documented physical fields).
     Unknown options raise ``TypeError`` naming the valid ones.
@@ -152,3 +196,13 @@ def make_mpc(observation_space: Any = None, action_space: Any = None, **options:
             f"Unknown MPC option(s) {unknown}. Valid options: {valid}." + (f" Closest: {hint}." if hint else "")
         )
     return MPCAgent(**options)
+
+
+def make_mpc_plus(observation_space: Any = None, action_space: Any = None, **options: Any) -> MPCAgent:
+    """mabench's own MPC: the same MPC with mabench's stronger collision rule (avoidance=plus).
+
+    See ``mabench.agents.mpc.collision`` for what the rule does and why."""
+    if "avoidance" in options:
+        raise TypeError("mpc_plus is the MPC with avoidance='plus'; for another rule use the agent "
+                        f"'mpc' with --agent-option avoidance=..., got avoidance={options['avoidance']!r}")
+    return make_mpc(observation_space, action_space, avoidance="plus", **options)
