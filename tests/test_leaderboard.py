@@ -7,6 +7,7 @@ import pytest
 from mabench.agents.checkpoint import default_checkpoint
 from mabench.errors import MabenchError, UnknownNameError
 from mabench.evaluation import leaderboard as lb
+from mabench.evaluation import stats
 from mabench.evaluation.suites import SUITES, Suite, SuiteAgent, get_suite
 
 TINY = Suite(
@@ -24,8 +25,11 @@ def counts(board):
 
 def test_builtin_suites():
     paper = get_suite("paper")
-    assert len(paper.tasks()) == 18_000
-    assert {a.name for a in paper.agents} == {"mpc", "ppo", "mpc_rl"} and len(paper.cells) == 6
+    assert len(paper.tasks()) == 4 * 7 * 1000
+    assert [(a.name, a.label) for a in paper.agents] == [
+        ("mpc", "Pure MPC"), ("ppo", "Pure PPO"), ("mpc_rl", "MPC-RL"), ("mpc_plus", "MPC+ (mabench)")]
+    assert paper.cells[:6] == ("intersection-easy", "intersection-moderate", "intersection-hard",
+                               "merge-easy", "merge-moderate", "merge-hard") and paper.cells[6:] == ("merge-paper",)
     ci = get_suite("ci")
     assert ci.cells == paper.cells and ci.agents == paper.agents and ci.episodes < 10
     # paired: every agent sees the same seeds in every cell
@@ -140,7 +144,7 @@ def test_ray_backend_gives_the_same_counts_on_the_ci_suite(tmp_path):
 def test_comparisons_put_the_later_agent_first_like_the_paper():
     # "MPC-RL vs Pure MPC" (the paper's framing): the relative change is MPC-RL's gain.
     paper = get_suite("paper")
-    rates = {"Pure MPC": 0.5, "Pure PPO": 0.1, "MPC-RL": 0.6}
+    rates = {"Pure MPC": 0.5, "Pure PPO": 0.1, "MPC-RL": 0.6, "MPC+ (mabench)": 0.7}
     by_cell = {}
     for a in paper.agents:
         for c in paper.cells:
@@ -148,7 +152,8 @@ def test_comparisons_put_the_later_agent_first_like_the_paper():
             by_cell[(a.label, c)] = {"episodes": 100, "counts": {"success": k, "collision": 100 - k}}
     rows = lb._comparisons(paper, by_cell)
     pairs = {(r["a"], r["b"]) for r in rows}
-    assert pairs == {("Pure PPO", "Pure MPC"), ("MPC-RL", "Pure MPC"), ("MPC-RL", "Pure PPO")}
+    assert pairs == {("Pure PPO", "Pure MPC"), ("MPC-RL", "Pure MPC"), ("MPC-RL", "Pure PPO"),
+                     ("MPC+ (mabench)", "Pure MPC"), ("MPC+ (mabench)", "Pure PPO"), ("MPC+ (mabench)", "MPC-RL")}
     row = next(r for r in rows if (r["a"], r["b"], r["metric"], r["scope"]) == ("MPC-RL", "Pure MPC", "success", "intersection (pooled)"))
     assert row["a_rate"] == pytest.approx(0.6) and row["b_rate"] == pytest.approx(0.5)
     assert row["relative_change"] == pytest.approx(0.2)
@@ -170,3 +175,127 @@ def test_in_process_run_leaves_the_callers_reset_cache_as_it_was():
         assert base.set_reset_cache(0) == 2 and seen == []
     finally:
         base.set_reset_cache(previous)
+
+
+# --- wrong_exit and the reproduction table, on boards built from hand-made records ---------------------
+def records_for(label, cell, outcomes, base_seed=0):
+    """Hand-made episode records: one per outcome, seeds base_seed, base_seed + 1, ..."""
+    return [{"agent": label, "scenario": cell, "seed": base_seed + i, "outcome": o, "steps": 50, "return": 1.0,
+             "act_ms": [50, 1.0, 0.1, 1.0, 1.2]} for i, o in enumerate(outcomes)]
+
+
+def test_wrong_exit_counts_rates_markdown_and_plots(tmp_path):
+    suite = Suite("we", (SuiteAgent("lane_follow", "Follow"),), ("intersection-easy", "merge-easy"), 10, base_seed=0)
+    records = records_for("Follow", "intersection-easy", ["success"] * 5 + ["wrong_exit"] * 3 + ["collision", "timeout"])
+    records += records_for("Follow", "merge-easy", ["success"] * 9 + ["offroad"])
+    board = lb.build(suite, records)
+    lb.validate(board)
+    cell = {c["scenario"]: c for c in board["cells"]}
+    ix = cell["intersection-easy"]
+    assert ix["counts"] == {"success": 5, "collision": 1, "wrong_exit": 3, "offroad": 0, "timeout": 1, "error": 0}
+    assert ix["rates"]["wrong_exit"]["rate"] == pytest.approx(0.3)
+    assert ix["rates"]["wrong_exit"]["ci95"] == pytest.approx(list(stats.wilson(3, 10)))
+    assert ix["rates"]["success"]["rate"] == pytest.approx(0.5)  # the benchmark's success: own exit only
+    assert cell["merge-easy"]["counts"]["wrong_exit"] == 0
+    md = lb.markdown(board)
+    header = next(line for line in md.splitlines() if line.startswith("| cell | agent"))
+    row = next(line for line in md.splitlines() if line.startswith("| intersection-easy | Follow"))
+    columns = [x.strip() for x in header.strip("|").split("|")]
+    assert [x.strip() for x in row.strip("|").split("|")][columns.index("wrong exit")] == "30.0"
+    assert board["reproduction"] is None and "Reproduction" not in md  # no paper method in this suite
+    lb.plots(board, str(tmp_path))
+    assert (tmp_path / "we_outcomes.png").exists()
+    # a 1.0 board (no wrong_exit) is refused by the 2.0 schema
+    old = copy.deepcopy(board)
+    del old["cells"][0]["counts"]["wrong_exit"]
+    with pytest.raises(MabenchError, match="wrong_exit"):
+        lb.validate(old)
+
+
+REPRO = Suite("repro", (SuiteAgent("mpc", "Pure MPC"), SuiteAgent("ppo", "Pure PPO", trained_on="intersection-hard"),
+                        SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"), SuiteAgent("mpc_plus", "MPC+ (mabench)")),
+              ("intersection-easy", "intersection-hard", "merge-easy", "merge-paper"), 100)
+
+
+def repro_board():
+    plan = {  # (label, cell): {outcome: count}, 100 episodes each
+        ("Pure MPC", "intersection-easy"): {"success": 85, "wrong_exit": 5, "collision": 10},  # 90 / 10: paper 89.4 / 10.5 inside
+        ("MPC-RL", "intersection-easy"): {"success": 60, "collision": 40},  # paper 94.8 / 5.2: both outside
+        ("Pure PPO", "intersection-easy"): {"success": 70, "wrong_exit": 13, "collision": 6, "timeout": 11},  # 83 / 6: inside
+        ("Pure MPC", "intersection-hard"): {"success": 50, "wrong_exit": 12, "collision": 38},  # 62 / 38: inside
+        ("MPC-RL", "intersection-hard"): {"success": 67, "collision": 33},
+        ("Pure PPO", "intersection-hard"): {"offroad": 100},
+        ("Pure MPC", "merge-paper"): {"success": 100},  # paper 100 / 100 / 87.8: the last outside
+        ("MPC-RL", "merge-paper"): {"success": 90, "collision": 10},
+        ("Pure PPO", "merge-paper"): {"offroad": 100},
+        ("Pure MPC", "merge-easy"): {"collision": 100},  # mabench's own merge: never in the reproduction table
+        ("MPC-RL", "merge-easy"): {"collision": 100},
+        ("Pure PPO", "merge-easy"): {"collision": 100},
+    }
+    records = []
+    for a in REPRO.agents:
+        for c in REPRO.cells:
+            counts = plan.get((a.label, c), {"success": 100})
+            records += records_for(a.label, c, [o for o, k in counts.items() for _ in range(k)], REPRO.base_seed)
+    return lb.build(REPRO, records), plan
+
+
+def test_reproduction_table_uses_the_papers_scoring_and_marks_values_outside_our_interval():
+    board, plan = repro_board()
+    lb.validate(board)
+    rep = board["reproduction"]
+    rows = rep["rows"]
+    assert len(rows) == 18 and {r["agent"] for r in rows} == {"Pure MPC", "Pure PPO", "MPC-RL"}  # not mabench's own
+    assert [(r["paper_cell"], r["cell"]) for r in rows[::3]] == [
+        ("intersection-easy", "intersection-easy"), ("intersection-moderate", "intersection-moderate"),
+        ("intersection-hard", "intersection-hard"), ("merge-easy", "merge-paper"), ("merge-moderate", "merge-paper"),
+        ("merge-hard", "merge-paper")]
+    n_marks = 0
+    for r in rows:
+        if r["cell"] not in REPRO.cells:  # intersection-moderate: not run, never marked
+            assert r["episodes"] == 0 and r["ours"]["success"]["rate"] is None and not any(r["outside"].values())
+            continue
+        counts = plan.get((r["agent"], r["cell"]), {"success": 100})
+        k_success = counts.get("success", 0) + counts.get("wrong_exit", 0)  # the paper's success: any exit
+        k_collision = counts.get("collision", 0)
+        assert r["episodes"] == 100
+        assert (r["ours"]["success"]["count"], r["ours"]["collision"]["count"]) == (k_success, k_collision)
+        for metric, k in (("success", k_success), ("collision", k_collision)):
+            lo, hi = stats.wilson(k, 100)
+            assert r["ours"][metric]["ci95"] == pytest.approx([lo, hi])
+            paper = lb.PAPER_RESULTS[r["paper_cell"]][r["agent"]][0 if metric == "success" else 1] / 100
+            assert r["paper"][metric] == pytest.approx(paper)
+            assert r["outside"][metric] == (not lo <= paper <= hi)
+            n_marks += r["outside"][metric]
+    by = {(r["paper_cell"], r["agent"]): r for r in rows}
+    assert by[("intersection-easy", "Pure MPC")]["ours"]["success"]["rate"] == pytest.approx(0.90)
+    assert not any(by[("intersection-easy", "Pure MPC")]["outside"].values())
+    assert all(by[("intersection-easy", "MPC-RL")]["outside"].values())
+    assert [by[(c, "Pure MPC")]["outside"]["success"] for c in ("merge-easy", "merge-moderate", "merge-hard")] == [False, False, True]
+    assert by[("merge-hard", "Pure MPC")]["ours"] == by[("merge-easy", "Pure MPC")]["ours"]  # one cell, three rows
+
+    md = lb.reproduction_markdown(board)
+    table = [line for line in md.splitlines() if line.startswith("| intersection") or line.startswith("| merge")]
+    assert len(table) == 18 and sum(line.count(lb.OUTSIDE_MARK) for line in table) == n_marks > 0
+    row = next(line for line in table if line.startswith("| intersection-easy | MPC-RL"))
+    assert row.count(lb.OUTSIDE_MARK) == 2
+    row = next(line for line in table if line.startswith("| intersection-easy | Pure MPC"))
+    assert lb.OUTSIDE_MARK not in row and "| 90.0 [" in row
+    for words in ("BicycleVehicle", "time limit", "5/0.3, medium 10/0.6, hard 15/0.9",
+                  "any exit", "slower traffic", "merge-paper"):
+        assert words in md
+    assert len(rep["differences"]) >= 6 and all("\n" not in d for d in rep["differences"])
+    assert md.rstrip("\n") in lb.markdown(board)  # the board's page carries it
+    assert lb.reproduction_markdown(board, heading=None).startswith("The paper's reported")
+
+
+def test_merge_paper_is_not_pooled_with_the_merges():
+    suite = get_suite("paper")
+    by_cell = {(a.label, c): {"episodes": 100, "counts": {"success": 100 if c == "merge-paper" else 50, "collision": 0}}
+               for a in suite.agents for c in suite.cells}
+    rows = lb._comparisons(suite, by_cell)
+    pooled = [r for r in rows if r["scope"] == "merge (pooled)"]
+    assert pooled and all(r["a_rate"] == pytest.approx(0.5) for r in pooled if r["metric"] == "success")
+    assert any(r["scope"] == "merge-paper" for r in rows)  # compared on its own
+    matrix = lb.build(suite, [])["transfer_matrix"]
+    assert matrix["columns"][-1] == "merge-paper" and all(len(row) == 7 for row in matrix["success"])

@@ -178,3 +178,16 @@ def test_builtin_agents_pass_the_plugin_conformance_check(name, options):
     from mabench.testing import check_agent
 
     check_agent(name, "merge-easy", episodes=1, **options)
+
+
+def test_summary_counts_wrong_exit_and_prints_the_papers_any_exit_success():
+    from mabench.evaluation.runner import RESULT_OUTCOMES, RunSpec, format_table, summarise
+
+    assert RESULT_OUTCOMES == ("success", "collision", "wrong_exit", "offroad", "timeout", "error")
+    records = [{"seed": i, "outcome": o, "steps": 10, "return": 0.0}
+               for i, o in enumerate(["success", "wrong_exit", "wrong_exit", "collision"])]
+    result = summarise(RunSpec("idle", "intersection-easy", 4), records)
+    assert result["schema"] == "mabench.run/2"
+    assert result["counts"]["wrong_exit"] == 2 and result["rates"]["wrong_exit"]["rate"] == 0.5
+    text = format_table(result)
+    assert "wrong_exit      2" in text and "any exit        3   75.0%" in text

@@ -34,6 +34,7 @@ def test_densities_and_timing(sid):
         "intersection-easy": (130, 2, 0.1), "intersection-moderate": (130, 5, 0.3),
         "intersection-hard": (130, 10, 0.6), "intersection-extreme": (130, 15, 0.9),
         "merge-easy": (200, 1), "merge-moderate": (200, 2), "merge-hard": (200, 4),
+        "merge-paper": (600, 6),
     }[sid]
     if sid.startswith("intersection"):
         assert (c.episode_steps, c.initial_vehicle_count, c.spawn_probability) == expected
@@ -298,3 +299,64 @@ def test_reset_cache_restores_the_same_episode_to_the_bit(sid):
     trace_plain = rollout(mabench.make(sid), 5)
     assert same(trace_plain, trace_first) and same(trace_plain, trace_second) and same(trace_plain, trace_again)
     assert len(trace_plain) > 10
+
+
+# --- merge-paper: the published code's merge (SPEC section 2, version 2) ----------------------------
+def highway_cars(env):
+    return [v for v in env.world.road.vehicles if v is not env.vehicles["ego"]]
+
+
+def test_merge_paper_places_the_published_six_cars():
+    from mabench.scenarios.merge import PUBLISHED_TRAFFIC
+
+    env = mabench.make("merge-paper")
+    assert (env.config.traffic, env.config.success_lane_check, env.config.episode_steps) == ("published", False, 600)
+    lanes_seen = set()
+    for seed in range(8):
+        env.reset(seed=seed)
+        ego = env.vehicles["ego"]
+        assert ego.lane_index == ("j", "k", 0) and ego.position[0] == pytest.approx(110.0) and ego.speed == 20.0
+        cars = highway_cars(env)
+        assert len(cars) == 6
+        for car, (x, lane_id, speed) in zip(cars, PUBLISHED_TRAFFIC):
+            assert abs(car.position[0] - x) <= 5.0 and abs(car.speed - speed) <= 1.0
+            assert car.lane_index[:2] == (("a", "b") if car.position[0] <= 230.0 else ("b", "c"))
+            assert car.lane_index[2] in (0, 1) and (lane_id is None or car.lane_index[2] == lane_id)
+            assert car.position[1] == pytest.approx(4.0 * car.lane_index[2])  # on the lane's centreline
+            if lane_id is None:
+                lanes_seen.add(car.lane_index[2])
+    assert lanes_seen == {0, 1}  # the first four are on a random highway lane
+
+
+def test_merge_paper_is_seeded():
+    def layout(seed):
+        env = mabench.make("merge-paper")
+        env.reset(seed=seed)
+        return [(v.lane_index, *v.position, v.speed) for v in env.world.road.vehicles]
+
+    assert layout(4) == layout(4)
+    assert layout(4) != layout(5)
+
+
+def test_merge_paper_success_has_no_lane_check():
+    """x > 370 m is success on merge-paper wherever the car is; mabench's merges also need lane c->d."""
+    for sid, expected in (("merge-paper", True), ("merge-easy", False)):
+        env = mabench.make(sid)
+        env.reset(seed=0)
+        ego = env.vehicles["ego"]
+        ego.position = np.array([380.0, 20.0])  # past the end, on no highway lane
+        assert env._has_succeeded("ego", ego) is expected
+        ego.position = np.array([360.0, 4.0])
+        assert not env._has_succeeded("ego", ego)
+
+
+def test_merge_traffic_option_is_checked():
+    with pytest.raises(UnknownNameError, match="published"):
+        mabench.make("merge-easy", traffic="publshed")
+    with pytest.raises(MabenchError, match="expects a string"):
+        mabench.make("merge-easy", traffic=1)
+    with pytest.raises(MabenchError, match="6 highway vehicles"):
+        mabench.make("merge-paper", highway_vehicles=7)
+    env = mabench.make("merge-paper", highway_vehicles=2)
+    env.reset(seed=0)
+    assert len(highway_cars(env)) == 2

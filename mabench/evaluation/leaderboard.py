@@ -2,8 +2,18 @@
 
 Flow: suite -> tasks (agent, cell, seed) -> episodes (local processes or Ray tasks), streamed
 to ``<out>/<suite>.episodes.jsonl`` as they finish (a killed run resumes from it) -> per-cell
-statistics -> pairwise Fisher tests with Holm correction -> transfer matrix ->
-``<suite>.json`` + ``<suite>.md`` + ``<suite>_outcomes.png`` + ``<suite>_transfer.png``.
+statistics -> pairwise Fisher tests with Holm correction -> transfer matrix -> reproduction
+table -> ``<suite>.json`` + ``<suite>.md`` + ``<suite>_outcomes.png`` + ``<suite>_transfer.png``.
+
+The reproduction table (SPEC section 4; :func:`reproduction`, :func:`reproduction_markdown`)
+sets the paper's 18 reported cells (its 3 methods x intersection and merge, easy / moderate /
+hard) beside ours under the paper's scoring: success = ``success + wrong_exit`` (any exit,
+highway-env's ``has_arrived``), the intersection rows from ``intersection-<density>``, the three
+merge rows all from ``merge-paper`` (the published merge reads no density). The benchmark's own
+tables keep own-exit success.
+
+Schema 2.0 (from 1.0): the ``wrong_exit`` outcome in every cell's counts and rates, and the
+``reproduction`` section.
 """
 from __future__ import annotations
 
@@ -23,9 +33,9 @@ from mabench.errors import MabenchError
 from mabench.evaluation import stats
 from mabench.agents.checkpoint import describe
 from mabench.evaluation.runner import RESULT_OUTCOMES, RunSpec, _Worker, git_commit, versions, write_json_atomic
-from mabench.evaluation.suites import Suite, SuiteAgent
+from mabench.evaluation.suites import REPRODUCTION_CELLS, Suite, SuiteAgent
 
-SCHEMA_VERSION = "1.0"
+SCHEMA_VERSION = "2.0"
 SCHEMA_PATH = os.path.join(os.path.dirname(os.path.dirname(__file__)), "schemas", "leaderboard.schema.json")
 
 #: the paper's Tables IV and V: success / collision [%]
@@ -38,6 +48,19 @@ PAPER_RESULTS = {
     "merge-moderate": {"MPC-RL": (100.0, 0.0), "Pure MPC": (100.0, 0.0), "Pure PPO": (0.0, 0.0)},
     "merge-hard": {"MPC-RL": (83.3, 16.7), "Pure MPC": (87.8, 12.2), "Pure PPO": (0.0, 0.0)},
 }
+#: the paper's 18 cells of the reproduction table: (paper's cell, our cell it is compared with)
+REPRODUCTION_CELL_MAP = (
+    ("intersection-easy", "intersection-easy"),
+    ("intersection-moderate", "intersection-moderate"),
+    ("intersection-hard", "intersection-hard"),
+    ("merge-easy", "merge-paper"),  # the published merge reads no density: one scenario, three rows
+    ("merge-moderate", "merge-paper"),
+    ("merge-hard", "merge-paper"),
+)
+PAPER_METHODS = ("MPC-RL", "Pure MPC", "Pure PPO")  #: suite labels of the paper's methods, in its tables' order
+PAPER_SUCCESS_OUTCOMES = ("success", "wrong_exit")  #: the paper's success: arrival at any exit
+OUTSIDE_MARK = "\u2020"  #: marks a paper value outside our Wilson 95% interval
+PAPER_TRAINING_STEPS = 4_000_000  #: the paper's PPO budget (Table III)
 
 
 # --- episodes ------------------------------------------------------------------------------------
@@ -305,8 +328,9 @@ def _cell_stats(records: list[dict]) -> dict[str, Any]:
 def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
     labels = [a.label for a in suite.agents]
     scopes = [(c, [c]) for c in suite.cells]
-    for family in sorted({c.split("-")[0] for c in suite.cells}):
-        members = [c for c in suite.cells if c.split("-")[0] == family]
+    pooled = [c for c in suite.cells if c not in REPRODUCTION_CELLS]  # merge-paper is not one of the merges
+    for family in sorted({c.split("-")[0] for c in pooled}):
+        members = [c for c in pooled if c.split("-")[0] == family]
         if len(members) > 1:
             scopes.append((f"{family} (pooled)", members))
     rows = []
@@ -353,6 +377,7 @@ def build(suite: Suite, records: list[dict], wall_time: float | None = None, wor
         "collision": [[by_cell[(a.label, c)]["rates"]["collision"]["rate"] for c in suite.cells] for a in suite.agents],
     }
     n_done = sum(len(v) for v in grouped.values())
+    checkpoints = {a.label: checkpoint_info(a) for a in suite.agents}
     return {
         "schema_version": SCHEMA_VERSION,
         "suite": suite.to_json(),
@@ -364,12 +389,128 @@ def build(suite: Suite, records: list[dict], wall_time: float | None = None, wor
                      "cpus": os.cpu_count(), "processor": platform.processor() or None},
         "run": {"wall_time_s": wall_time, "workers": workers, "backend": backend,
                 "episodes_per_s": (n_done / wall_time) if wall_time else None},
-        "checkpoints": {a.label: checkpoint_info(a) for a in suite.agents},
+        "checkpoints": checkpoints,
         "cells": cells,
         "comparisons": _comparisons(suite, by_cell),
         "transfer_matrix": matrix,
+        "reproduction": reproduction(suite, by_cell, checkpoints),
         "paper_reference": {k: {a: {"success": v[0], "collision": v[1]} for a, v in d.items()} for k, d in PAPER_RESULTS.items()},
     }
+
+
+# --- the reproduction table (SPEC section 4) -------------------------------------------------------
+def paper_scored(counts: dict[str, int], episodes: int) -> dict[str, dict[str, Any]]:
+    """Success and collision under the paper's scoring (success = any exit), each with its count,
+    rate and Wilson 95% interval (rate None when ``episodes`` is 0)."""
+    out = {}
+    for metric, outcomes in (("success", PAPER_SUCCESS_OUTCOMES), ("collision", ("collision",))):
+        k = int(sum(counts.get(o, 0) for o in outcomes))
+        out[metric] = {"count": k, "rate": k / episodes if episodes else None, "ci95": list(stats.wilson(k, episodes))}
+    return out
+
+
+def protocol_differences(suite: Suite, checkpoints: dict[str, Any] | None = None) -> list[str]:
+    """Every known difference between the paper's protocol and this table's, one line each."""
+    from mabench.scenarios.intersection import IntersectionScenario
+    from mabench.scenarios.merge import MergeScenario
+
+    published = {"easy": (5, 0.3), "moderate": (10, 0.6), "hard": (15, 0.9)}  # the published code's levels
+    ours = {d: (o["initial_vehicle_count"], o["spawn_probability"]) for d, o in IntersectionScenario.densities.items()}
+    paper_merge = MergeScenario.densities["paper"]
+    limit = paper_merge["episode_steps"]
+    lines = [
+        "Pure PPO's car and inputs: the published PPO drove highway-env's dynamic `BicycleVehicle` and read 80 "
+        "kinematic values; ours drives the kinematic `Vehicle` that every agent drives and reads the 86 `features` "
+        "plus `navigation`.",
+        f"Merge time limit: the published merge had none; `merge-paper` stops at {limit} steps ({limit // 10} s), "
+        "which never binds.",
+        "Merge density: the published merge reads no density, so the paper's three merge rows are one scenario, "
+        "all compared here with the one `merge-paper` cell.",
+        "Intersection densities (initial vehicles / spawn probability): ours are the paper text's ("
+        + ", ".join(f"{d} {ours[d][0]}/{ours[d][1]}" for d in published if d in ours)
+        + "); the published code used "
+        + ", ".join(f"{'medium' if d == 'moderate' else d} {v[0]}/{v[1]}" for d, v in published.items()) + ".",
+        "Success: the paper counts arrival at any exit (highway-env's `has_arrived`); this table does the same "
+        "(success + wrong_exit); the benchmark's own tables count only the agent's own exit.",
+        "Merge traffic: `merge-paper` has the published code's six fast cars, which mostly pass or lead the ego; "
+        "mabench's own `merge-{easy,moderate,hard}` place slower traffic that meets the ego and stay the benchmark's "
+        "merge (not compared here).",
+    ]
+    budgets = [(label, info["steps"]) for label, info in (checkpoints or {}).items()
+               if label in PAPER_METHODS and info and info.get("steps")]
+    if budgets:
+        lines.append(f"Training budget: the paper's {PAPER_TRAINING_STEPS:,} PPO steps; ours "
+                     + ", ".join(f"{label} {steps:,}" for label, steps in budgets) + " (the checkpoints evaluated).")
+    return lines
+
+
+def reproduction(suite: Suite, by_cell: dict[tuple[str, str], dict[str, Any]],
+                 checkpoints: dict[str, Any] | None = None) -> dict[str, Any] | None:
+    """The reproduction table: the paper's 18 cells beside ours under the paper's scoring.
+
+    ``by_cell[(agent label, cell)]`` holds ``episodes`` and ``counts`` (as :func:`build` makes
+    them). One row per (paper cell, paper method), in the paper's order; ``outside`` says
+    whether the paper's value lies outside our Wilson 95% interval (never when we have no
+    episodes). None when the suite has none of the paper's methods or none of the cells.
+    """
+    labels = {a.label for a in suite.agents}
+    methods = [m for m in PAPER_METHODS if m in labels]
+    if not methods or not any(ours in suite.cells for _, ours in REPRODUCTION_CELL_MAP):
+        return None
+    rows = []
+    for paper_cell, ours in REPRODUCTION_CELL_MAP:
+        for method in methods:
+            cell = by_cell.get((method, ours)) if ours in suite.cells else None
+            n = cell["episodes"] if cell else 0
+            measured = paper_scored(cell["counts"] if cell else {}, n)
+            paper = dict(zip(("success", "collision"), (round(v / 100.0, 6) for v in PAPER_RESULTS[paper_cell][method])))
+            outside = {m: bool(n) and not (measured[m]["ci95"][0] <= paper[m] <= measured[m]["ci95"][1]) for m in paper}
+            rows.append({"paper_cell": paper_cell, "cell": ours, "agent": method, "episodes": n,
+                         "paper": paper, "ours": measured, "outside": outside})
+    return {
+        "scoring": "success = success + wrong_exit (any exit, the paper's and highway-env's has_arrived); "
+                   "collision as in the benchmark",
+        "rows": rows,
+        "differences": protocol_differences(suite, checkpoints),
+    }
+
+
+def reproduction_markdown(board: dict[str, Any], heading: str | None = "## Reproduction of the paper's Tables IV and V") -> str:
+    """The reproduction table of a board (``board["reproduction"]``) as Markdown, with the list of
+    protocol differences below it; ``heading`` (a Markdown heading line, or None for none) first.
+    The README's reproduction section is this text."""
+    rep = board.get("reproduction")
+    if not rep:
+        raise MabenchError(f"leaderboard {board.get('suite', {}).get('name')!r} has no reproduction table "
+                           "(it needs the paper's methods and cells)")
+    n = sorted({r["episodes"] for r in rep["rows"] if r["episodes"]})
+    out = [heading, ""] if heading else []
+    out += [
+        "The paper's reported success / collision [%] beside ours under the paper's scoring (success = own exit "
+        "+ wrong exit, as the paper's any-exit success; the benchmark's tables above count only the own exit). "
+        "Ours with Wilson 95% intervals"
+        + (f", {'/'.join(str(x) for x in n)} episodes per cell" if n else "")
+        + f"; {OUTSIDE_MARK} where the paper's value lies outside our interval. The paper's three merge rows "
+        "are all compared with our one `merge-paper` cell.",
+        "",
+        "| paper cell | method | our cell | paper success | our success [95% CI] | paper collision | our collision [95% CI] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+
+    def ours(row, metric):
+        m = row["ours"][metric]
+        if m["rate"] is None:
+            return "n/a"
+        mark = f" {OUTSIDE_MARK}" if row["outside"][metric] else ""
+        return f"{_pct(m['rate'])} [{_pct(m['ci95'][0])}, {_pct(m['ci95'][1])}]{mark}"
+
+    for row in rep["rows"]:
+        out.append(f"| {row['paper_cell']} | {row['agent']} | {row['cell']} | {100 * row['paper']['success']:.1f} | {ours(row, 'success')} "
+                   f"| {100 * row['paper']['collision']:.1f} | {ours(row, 'collision')} |")
+    out += ["", "Known protocol differences:", ""]
+    out += [f"- {line}" for line in rep["differences"]]
+    out.append("")
+    return "\n".join(out)
 
 
 # --- schema ----------------------------------------------------------------------------------------
@@ -458,21 +599,22 @@ def markdown(board: dict[str, Any]) -> str:
         out += ["", "Policies evaluated: " + "; ".join(
             f"{label} `{info['file']}` ({info['steps']:,} training steps on {info.get('scenario')}, sha256 {str(info['sha256'])[:12]})"
             for label, info in ckpts) + "."]
-    out += ["", "Rates in %, with Wilson 95% intervals; the paper's Tables IV-V beside ours (success / collision).", ""]
-    out.append("| cell | agent | trained on | success | collision | off-road | timeout | error | paper (succ / coll) | act median / p95 [ms] |")
+    out += ["", "Rates in %, with Wilson 95% intervals; success is the agent's own exit (a wrong exit is counted apart). "
+            + ("The paper's numbers are in the reproduction table below, under its own scoring." if board.get("reproduction") else ""), ""]
+    out.append("| cell | agent | trained on | success | collision | wrong exit | off-road | timeout | error | act median / p95 [ms] |")
     out.append("|---|---|---|---|---|---|---|---|---|---|")
     for c in board["cells"]:
         r = c["rates"]
-        paper = board["paper_reference"].get(c["scenario"], {}).get(c["agent"])
-        ref = f"{paper['success']:.1f} / {paper['collision']:.1f}" if paper else ""
         st = c["step_time_ms"]
         t = f"{st['median']:.2f} / {st['p95']:.2f}" if st["median"] is not None else ""
         trained = f"{c['trained_on']} ({c['transfer']})" if c["trained_on"] else "-"
         out.append(
             f"| {c['scenario']} | {c['agent']} | {trained} | {_pct(r['success']['rate'])} [{_pct(r['success']['ci95'][0])}, {_pct(r['success']['ci95'][1])}] "
             f"| {_pct(r['collision']['rate'])} [{_pct(r['collision']['ci95'][0])}, {_pct(r['collision']['ci95'][1])}] "
-            f"| {_pct(r['offroad']['rate'])} | {_pct(r['timeout']['rate'])} | {c['counts']['error']} | {ref} | {t} |"
+            f"| {_pct(r['wrong_exit']['rate'])} | {_pct(r['offroad']['rate'])} | {_pct(r['timeout']['rate'])} | {c['counts']['error']} | {t} |"
         )
+    if board.get("reproduction"):
+        out += ["", reproduction_markdown(board).rstrip("\n")]
     out += ["", "## Pairwise comparisons", "",
             "Fisher's exact test (two-sided), Holm-corrected over all comparisons listed; relative change of A vs B as the paper reports it.", "",
             "| scope | A vs B | metric | A | B | relative change | p | p (Holm) |", "|---|---|---|---|---|---|---|---|"]
@@ -484,7 +626,8 @@ def markdown(board: dict[str, Any]) -> str:
             "|---|" + "---|" * len(m["columns"])]
     for row, vals in zip(m["rows"], m["success"]):
         out.append(f"| {row['agent']} ({row['trained_on'] or 'not learned'}) | " + " | ".join(_pct(v) for v in vals) + " |")
-    out += ["", f"Plots: `{s['name']}_outcomes.png` (success and collision with 95% intervals), `{s['name']}_transfer.png`.", ""]
+    out += ["", f"Plots: `{s['name']}_outcomes.png` (success and collision with 95% intervals, and every outcome per cell), "
+            f"`{s['name']}_transfer.png`.", ""]
     return "\n".join(out)
 
 
@@ -498,7 +641,9 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     agents = [a["label"] for a in s["agents"]]
     cells = s["cells"]
     by = {(c["agent"], c["scenario"]): c for c in board["cells"]}
-    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2), constrained_layout=True)
+    fig = plt.figure(figsize=(13, 8.4), constrained_layout=True)
+    grid = fig.add_gridspec(2, 2)
+    axes = [fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1])]
     width = 0.8 / max(len(agents), 1)
     for ax, metric in zip(axes, ("success", "collision")):
         for i, agent in enumerate(agents):
@@ -513,6 +658,24 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
         ax.set_ylim(0, 105)
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend()
+    # every outcome (wrong exit, off-road, timeout, error too), stacked per agent and cell
+    ax = fig.add_subplot(grid[1, :])
+    colors = {"success": "tab:green", "collision": "tab:red", "wrong_exit": "tab:purple", "offroad": "tab:brown",
+              "timeout": "tab:gray", "error": "k"}
+    bars = [(agent, c) for c in cells for agent in agents]
+    x = np.array([j + (i - (len(agents) - 1) / 2) * width for j in range(len(cells)) for i in range(len(agents))])
+    bottom = np.zeros(len(bars))
+    for outcome in RESULT_OUTCOMES:
+        y = np.array([100 * (by[b]["rates"][outcome]["rate"] or 0.0) for b in bars])
+        ax.bar(x, y, width * 0.95, bottom=bottom, label=outcome.replace("_", " "), color=colors.get(outcome))
+        bottom += y
+    for xi, (agent, _c) in zip(x, bars):
+        ax.text(xi, 1, str(agents.index(agent) + 1), ha="center", va="bottom", fontsize=7, color="w")
+    ax.set_xticks(np.arange(len(cells)), cells, rotation=25, ha="right")
+    ax.set_ylabel("outcomes [%]")
+    ax.set_ylim(0, 100)
+    ax.set_title("all outcomes per cell (bars " + ", ".join(f"{i + 1} = {a}" for i, a in enumerate(agents)) + ")", fontsize=9)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     fig.suptitle(f"mabench `{s['name']}`: {s['episodes']} episodes per cell, Wilson 95% intervals")
     _save(fig, os.path.join(out_dir, f"{s['name']}_outcomes.png"))
 

@@ -26,7 +26,8 @@ from mabench.errors import MabenchError
 from mabench.evaluation.stats import timing_summary, wilson
 from mabench.scenarios.base import OUTCOMES
 
-RESULT_OUTCOMES = (*OUTCOMES, "error")
+RESULT_OUTCOMES = (*OUTCOMES, "error")  #: every outcome a record can have, in the scenario's decision order
+RUN_SCHEMA = "mabench.run/2"  #: /2: counts and rates carry ``wrong_exit``
 PACKAGES = ("mabench", "highway-env", "pettingzoo", "gymnasium", "numpy", "casadi", "stable-baselines3", "torch")
 
 
@@ -186,7 +187,7 @@ def summarise(spec: RunSpec, records: list[dict], interrupted: bool = False, wal
     times = [t for r in records for t in r.get("_times", [])]
     successes = [r["steps"] for r in records if r["outcome"] == "success"]
     result = {
-        "schema": "mabench.run/1",
+        "schema": RUN_SCHEMA,
         "agent": spec.agent,
         "scenario": spec.scenario,
         "episodes": n,
@@ -268,6 +269,10 @@ def format_table(result: dict[str, Any]) -> str:
         r = result["rates"][o]
         rate = f"{100 * r['rate']:6.1f}%" if r["rate"] is not None else "   n/a"
         lines.append(f"  {o:<10} {c:>6} {rate}   [{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}]")
+    if result["counts"].get("wrong_exit") and n:
+        k = result["counts"]["success"] + result["counts"]["wrong_exit"]
+        lo, hi = wilson(k, n)
+        lines.append(f"  any exit   {k:>6} {100 * k / n:6.1f}%   [{100 * lo:.1f}, {100 * hi:.1f}]  (the paper's success: success + wrong_exit)")
     st = result["step_time_ms"]
     if st["n"]:
         lines.append(f"  act time   median {st['median']:.2f} ms, p95 {st['p95']:.2f} ms, mean {st['mean']:.2f} ms")

@@ -3,8 +3,10 @@
 Episode i of every cell uses seed ``base_seed + i`` for every agent (a paired design: all
 agents face the same initial traffic). Built-in suites:
 
-- ``paper``: the paper's protocol, Pure MPC / Pure PPO / MPC-RL on the six scenario cells,
-  1,000 episodes each (18,000 episodes).
+- ``paper``: the paper's protocol, Pure MPC / Pure PPO / MPC-RL (the paper's methods) on the
+  six scenario cells plus ``merge-paper`` (the published code's merge, for the reproduction
+  table), and mabench's own ``mpc_plus`` on the same seeds, 1,000 episodes each
+  (4 x 7 x 1,000 = 28,000 episodes).
 - ``ci``: the same agents and cells, 3 episodes each: small enough for CI, regenerated there
   and compared with the committed ``leaderboards/ci.json``.
 """
@@ -18,7 +20,10 @@ from mabench.errors import UnknownNameError
 PAPER_CELLS = (
     "intersection-easy", "intersection-moderate", "intersection-hard",
     "merge-easy", "merge-moderate", "merge-hard",
+    "merge-paper",
 )
+#: cells for the reproduction table only: reported per cell, never pooled with their family
+REPRODUCTION_CELLS = ("merge-paper",)
 EVAL_SEED = 10_000  #: base seed of evaluation episodes (training uses seeds from 0)
 
 
@@ -59,17 +64,24 @@ class Suite:
         return d
 
 
+#: the paper's methods (their labels are the paper's, and key the reproduction table)
 PAPER_AGENTS = (
     SuiteAgent("mpc", "Pure MPC"),
     SuiteAgent("ppo", "Pure PPO", trained_on="intersection-hard"),
     SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"),
 )
+#: mabench's own agents, rows of the same suites on the same seeds
+MABENCH_AGENTS = (
+    SuiteAgent("mpc_plus", "MPC+ (mabench)"),
+)
+SUITE_AGENTS = PAPER_AGENTS + MABENCH_AGENTS
 
 SUITES = {
-    "paper": Suite("paper", PAPER_AGENTS, PAPER_CELLS, 1000,
-                   description="the paper's protocol: 3 agents x 6 cells x 1,000 paired episodes"),
-    "ci": Suite("ci", PAPER_AGENTS, PAPER_CELLS, 3,
-                description="the paper's cells, 3 paired episodes each: regenerated and checked in CI"),
+    "paper": Suite("paper", SUITE_AGENTS, PAPER_CELLS, 1000,
+                   description="the paper's protocol (its 3 methods x its 6 cells + merge-paper, the published merge) "
+                               "and mabench's own MPC+, 1,000 paired episodes per cell"),
+    "ci": Suite("ci", SUITE_AGENTS, PAPER_CELLS, 3,
+                description="the paper suite's agents and cells, 3 paired episodes each: regenerated and checked in CI"),
 }
 
 

@@ -15,9 +15,9 @@ from typing import Any
 from mabench.errors import MabenchError, UnknownNameError
 
 
-def param(default: Any, doc: str, low: float | None = None, high: float | None = None):
-    """A documented config field with an optional closed range [low, high]."""
-    return field(default=default, metadata={"doc": doc, "low": low, "high": high})
+def param(default: Any, doc: str, low: float | None = None, high: float | None = None, choices: tuple | None = None):
+    """A documented config field with an optional closed range [low, high] or set of ``choices``."""
+    return field(default=default, metadata={"doc": doc, "low": low, "high": high, "choices": choices})
 
 
 @dataclass(frozen=True)
@@ -52,11 +52,18 @@ class ScenarioConfig:
                 raise UnknownNameError(f"option for {where}", name, fields)
             f = fields[name]
             kind = f.type if isinstance(f.type, type) else {"int": int, "float": float, "bool": bool, "str": str}.get(str(f.type), object)
-            overrides[name] = _check(where, name, value, kind, f.metadata.get("low"), f.metadata.get("high"))
+            overrides[name] = _check(where, name, value, kind, f.metadata.get("low"), f.metadata.get("high"),
+                                     f.metadata.get("choices"))
         return cls(**overrides)
 
 
-def _check(where: str, name: str, value: Any, kind: type, low, high):
+def _check(where: str, name: str, value: Any, kind: type, low, high, choices=None):
+    if kind is str:
+        if not isinstance(value, str):
+            raise MabenchError(f"{where}: option {name!r} expects a string, got {value!r} ({type(value).__name__})")
+        if choices is not None and value not in choices:
+            raise UnknownNameError(f"value of option {name!r} for {where}", value, choices)
+        return value
     if kind is bool:
         if not isinstance(value, (bool,)) and not (hasattr(value, "dtype") and value.dtype == bool):
             raise MabenchError(f"{where}: option {name!r} expects a bool, got {value!r}")
