@@ -259,11 +259,12 @@ def main(argv=None) -> int:
     ours = live
     if not args.no_variants:
         for label, opts in [
-            ("replay [ipopt, warm] (default)", {}),
+            ("replay [ipopt, warm] (default: published rule)", {}),
+            ("replay [ipopt, warm, plus rule] (mpc_plus)", {"avoidance": "plus"}),
             ("replay [ipopt, cold start]", {"warm_start": False}),
             ("replay [ipopt, single shooting]", {"shooting": "single"}),
             ("replay [sqp/qrqp, warm] (opt-in)", {"method": "sqp"}),
-            ("replay [ipopt, no collision logic]", {"collision_avoidance": False}),
+            ("replay [ipopt, no collision logic]", {"avoidance": "none"}),
         ]:
             t, f = replay(episodes, **opts)
             print(fmt(label, t, f"  failures {f}"))
@@ -300,6 +301,9 @@ def main(argv=None) -> int:
     print(fmt("anchor (rebuild solver every step)", anchor))
     ratio = np.median(anchor) / np.median(ours)
     print(f"ratio anchor median / our median (ipopt, warm, live + replay): {ratio:.1f}x")
+    if not args.no_variants:
+        plus, _ = replay(episodes, avoidance="plus")
+        print(f"ratio anchor median / mpc_plus median (plus rule, replay): {np.median(anchor) / np.median(plus):.1f}x")
     alt_ours, alt_anchor = time_alternating(load_anchor(args.anchor), episodes)
     print("alternating (an anchor solve after every second act of ours, same observations):")
     print(fmt("  ours", alt_ours))

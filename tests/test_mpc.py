@@ -359,7 +359,7 @@ def test_conflict_slows_the_ego_and_lowers_only():
         return nb
 
     crossing.t = 0.0
-    agent = MPCAgent()
+    agent = MPCAgent(avoidance="cautious")
     _, actions, states = closed_loop(agent, [0.0, 0.0, 0.0, 10.0], "straight", steps=24, neighbours=crossing)
     assert agent.collision.active
     assert actions[0, 0] < -1.0  # brakes at the first detection
@@ -369,7 +369,7 @@ def test_conflict_slows_the_ego_and_lowers_only():
     assert states[-1, 3] < 0.2
 
     crossing.t = 0.0
-    plain = MPCAgent(collision_avoidance=False)
+    plain = MPCAgent(avoidance="none")
     _, _, states_plain = closed_loop(plain, [0.0, 0.0, 0.0, 10.0], "straight", steps=25, neighbours=crossing)
     assert states_plain[-1, 0] > 20.0  # would have driven through
 
@@ -382,7 +382,7 @@ def test_conflict_slows_the_ego_and_lowers_only():
 
 
 def test_conflict_memory_lasts_ten_steps_and_reset_clears_it():
-    agent = MPCAgent()
+    agent = MPCAgent(avoidance="cautious")
     agent.reset("ego")
     nb = np.zeros((9, 6))
     nb[0] = [1.0, 20.0, -20.0, 0.0, 10.0, np.pi / 2]
@@ -424,7 +424,7 @@ def test_commit_rule_drives_through_unless_the_car_is_on_the_route():
 
 
 def test_factory_validates_options():
-    a = make_mpc(None, None, v_ref=8.0, collision_avoidance=False)
+    a = make_mpc(None, None, v_ref=8.0, avoidance="none")
     assert isinstance(a, MPCAgent) and a.v_ref == 8.0
     with pytest.raises(TypeError, match="v_ref"):
         make_mpc(None, None, vref=8.0)

@@ -16,6 +16,7 @@ from mabench.conflicts import arc_length
 from .collision import CollisionAvoidance
 from .controller import MPCController
 from .model import A_MAX, N, TS
+from .plus import PlusAvoidance
 from .published import PublishedAvoidance
 
 __all__ = ["MPCAgent", "make_mpc", "make_mpc_plus", "AVOIDANCE_RULES", "route_speed_limits"]
@@ -24,11 +25,22 @@ __all__ = ["MPCAgent", "make_mpc", "make_mpc_plus", "AVOIDANCE_RULES", "route_sp
 _SPEED_REACH = np.arange(N + 1) * TS * A_MAX
 
 
-#: collision rules (``avoidance=``): the paper's published rule, mabench's own, or none
-AVOIDANCE_RULES = ("published", "plus", "none")
-#: options of the ``plus`` rule (``CollisionAvoidance``); refused with another rule
-PLUS_OPTIONS = ("ttc_threshold", "time_gap", "memory_steps", "stop_margin", "radius", "d_min", "ego_accel",
-                "horizon", "commit_distance")
+#: collision rules (``avoidance=``): the paper's published rule, mabench's own, mabench's first
+#: rule (kept for the checkpoints trained with it), or none
+AVOIDANCE_RULES = ("published", "plus", "cautious", "none")
+_RULE_CLASSES = {"published": PublishedAvoidance, "plus": PlusAvoidance, "cautious": CollisionAvoidance}
+
+
+def rule_option_names(avoidance: str) -> list[str]:
+    """The options the collision rule ``avoidance`` takes (its constructor's parameters)."""
+    cls = _RULE_CLASSES.get(avoidance)
+    if cls is None:
+        return []
+    return [p for p in inspect.signature(cls.__init__).parameters if p != "self"]
+
+
+#: every rule option of any rule (for the factory's unknown-option check)
+PLUS_OPTIONS = tuple(dict.fromkeys(rule_option_names("plus") + rule_option_names("cautious")))
 #: [m/s] nominal speed when the observation's route has no speed-limit column (3 columns)
 FALLBACK_SPEED_LIMIT = 10.0
 
@@ -41,17 +53,18 @@ class MPCAgent:
             each reference point (``route[:, 3]``: 10 m/s on the intersection, 20 m/s on the
             merge road), so a reference that crosses a limit change follows it.
         avoidance: collision rule: ``"published"`` (the paper's code, ``published`` module;
-            the default of ``mpc``), ``"plus"`` (mabench's own, ``collision`` module; the
-            default of ``mpc_plus``) or ``"none"``.
+            the default of ``mpc``), ``"plus"`` (mabench's own, ``plus`` module; the default of
+            ``mpc_plus``), ``"cautious"`` (mabench's first rule, ``collision`` module; the rule
+            the v1 MPC-RL checkpoint was trained with) or ``"none"``.
         warm_start: warm-start the solver from the shifted previous solution.
         method: NLP method, ``"ipopt"`` (paper) or ``"sqp"`` (faster, same optimum).
         shooting: ``"multiple"`` or ``"single"`` transcription.
         max_iter: solver iteration limit.
         tol: solver tolerance.
         jit: compile the NLP to C (slower start-up).
-        ttc_threshold, time_gap, memory_steps, stop_margin, radius, d_min, ego_accel, horizon,
-        commit_distance: parameters of the ``plus`` rule (``CollisionAvoidance``; defaults and
-            their reasons in ``mabench.agents.mpc.collision``); refused with another rule.
+        **rule_options: parameters of the chosen rule (``plus``: ``PlusAvoidance``,
+            ``mabench.agents.mpc.plus``; ``cautious``: ``CollisionAvoidance``,
+            ``mabench.agents.mpc.collision``); an option the rule does not take is refused.
             The published rule has no parameters: its numbers are facts of the published code.
 
     Attributes:
@@ -70,7 +83,7 @@ class MPCAgent:
         max_iter: int = 100,
         tol: float = 1e-6,
         jit: bool = False,
-        **plus_options: float,
+        **rule_options: float,
     ) -> None:
         if v_ref is not None and not (np.isfinite(v_ref) and v_ref >= 0):
             raise ValueError(f"v_ref must be a finite speed >= 0 m/s (or None for the route's limit), got {v_ref}")
@@ -80,22 +93,17 @@ class MPCAgent:
             close = difflib.get_close_matches(str(avoidance), AVOIDANCE_RULES, n=1)
             raise ValueError(f"avoidance must be one of {list(AVOIDANCE_RULES)}, got {avoidance!r}"
                              + (f" (did you mean {close[0]!r}?)" if close else ""))
-        unknown = sorted(set(plus_options) - set(PLUS_OPTIONS))
-        if unknown:
-            raise TypeError(f"unknown MPC option(s) {unknown}")
-        if plus_options and avoidance != "plus":
-            raise ValueError(f"options {sorted(plus_options)} belong to the 'plus' collision rule; "
-                             f"avoidance={avoidance!r} takes none (use avoidance='plus' or the agent mpc_plus)")
+        wrong = sorted(set(rule_options) - set(rule_option_names(avoidance)))
+        if wrong:
+            takes = rule_option_names(avoidance)
+            raise ValueError(f"option(s) {wrong} are not options of the collision rule avoidance={avoidance!r}, "
+                             f"which takes {takes if takes else 'none'}")
         self.v_ref = None if v_ref is None else float(v_ref)
         self.avoidance = avoidance
         self.controller = MPCController(warm_start=warm_start, method=method, shooting=shooting,
                                         max_iter=max_iter, tol=tol, jit=jit)
-        if avoidance == "published":
-            self.collision = PublishedAvoidance()
-        elif avoidance == "plus":
-            self.collision = CollisionAvoidance(**plus_options)
-        else:
-            self.collision = None
+        cls = _RULE_CLASSES.get(avoidance)
+        self.collision = cls(**rule_options) if cls is not None else None
         self.agent_id: str | None = None
         self.last_v_ref: np.ndarray | None = None  # (N + 1,) reference speeds of the last step
 
@@ -174,7 +182,7 @@ def route_speed_limits(observation: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def _valid_options() -> list[str]:
-    return [p for p in inspect.signature(MPCAgent.__init__).parameters if p not in ("self", "plus_options")] + list(PLUS_OPTIONS)
+    return [p for p in inspect.signature(MPCAgent.__init__).parameters if p not in ("self", "rule_options")] + list(PLUS_OPTIONS)
 
 
 def make_mpc(observation_space: Any = None, action_space: Any = None, **options: Any) -> MPCAgent:
