@@ -1,32 +1,67 @@
 """Training PPO and MPC-RL policies with stable-baselines3 (paper Table III, SPEC section 3).
 
-The scenario's ParallelEnv is wrapped so each agent observes its 86-dim ``features`` and acts
-in normalised units (``ppo``: [a, delta] in [-1, 1]^2; ``mpc_rl``: alpha in [-1, 1], turned
-into a reference speed that the MPC, collision avoidance on, tracks inside the environment
-step), then turned into an SB3 vector env with SuperSuit (``pettingzoo_env_to_vec_env_v1``
-and ``concat_vec_envs_v1``), so ``controlled_vehicles=k`` trains one shared policy on k
-agents at once.
+Agents (``mabench train --agent ...``):
 
-A run directory holds: ``model.zip`` (resumable SB3 state, pickled: for resuming only),
-``progress.csv`` (one row per update: losses, entropy, mean return, success rate, steps/s),
-``tb/`` (TensorBoard), ``run.json`` (the run's arguments and budget) and the exported
-``policy.safetensors`` + ``policy.json`` (loads without unpickling, see
-:mod:`mabench.agents.checkpoint`).
+=============== ================================ ========================= =================
+agent           policy input                     policy output             collision rule
+=============== ================================ ========================= =================
+``ppo``         ``features`` + ``navigation``    [a, delta] in [-1, 1]^2   (none: end to end)
+``mpc_rl``      ``features`` + ``navigation``    alpha in [-1, 1]          ``"published"``
+``mpc_rl_plus`` ``features`` + ``navigation``    alpha in [-1, 1]          ``"plus"``
+=============== ================================ ========================= =================
+
+MPC-RL turns alpha into ``v_ref = 1.5 * speed_limit * (alpha + 1) / 2`` (speed limit of the
+route's first waypoint, ``observation["route"][0, 3]``) and the MPC, its collision rule on, tracks
+it inside the environment step. The scenario's ParallelEnv is wrapped (:class:`PolicyActionEnv`)
+so each agent observes its policy input and acts in normalised units, then turned into an SB3
+vector env with SuperSuit (``pettingzoo_env_to_vec_env_v1`` and ``concat_vec_envs_v1``), so
+``controlled_vehicles=k`` trains one shared policy on k agents at once.
+
+Episode ends: SuperSuit's SB3 wrapper reports ``done = terminated or truncated`` and marks
+neither the truncation nor (unless every agent of the environment finished) the final
+observation, so SB3 would treat a timeout as a terminal state. :class:`SB3VecEnv` marks every
+finished slot: ``infos[i]["TimeLimit.truncated"]`` is True exactly when the agent was truncated
+(a timeout) and not terminated (success, collision, wrong exit, off-road), and
+``infos[i]["terminal_observation"]`` holds its final observation, so SB3's PPO bootstraps the
+value of a timeout and not of a termination.
+
+A run directory holds ``progress.csv`` (one row per update: losses, entropy, mean return,
+success rate, steps/s; resumed segments keep theirs as ``progress.<steps>.csv``), ``run.json``
+(the run's arguments and its segments: steps, wall time, throughput), ``resume/`` (the resumable
+training state, below), optionally TensorBoard event files (``tensorboard=True``; not needed for
+anything, keep them out of git) and the exported ``policy.safetensors`` + ``policy.json``, the shippable checkpoint
+(loads without unpickling, see :mod:`mabench.agents.checkpoint`).
+
+Resumable state (``resume/state.json`` + the ``resume/state-<steps>.safetensors`` it names; no
+pickle, no ``model.zip``), written at the end of every run (also after Ctrl-C) and every
+``checkpoint_every`` steps at an update boundary:
+
+- restored: the policy and value networks and ``log_std`` (``policy.*`` tensors), Adam's moments
+  and step counts (``optimizer.*`` tensors, its param groups in JSON), ``num_timesteps`` and
+  ``n_updates``, the hyper-parameters, observation fields and collision rule of the run, and the
+  global RNG states of Python, NumPy and torch (JSON) that SB3 draws actions and minibatches from;
+- not restored: the episodes that were running and the environments' own generators (a
+  resumed segment starts new episodes, seeded ``seed + num_timesteps``, so it is reproducible
+  but not the bitwise continuation of an uninterrupted run), and the steps of a rollout that an
+  interrupt cut short (the state is the last update's, with that update's step count; an
+  interrupt in the middle of an update keeps the partly updated networks).
 """
 from __future__ import annotations
 
 import csv
+import glob
 import json
 import os
+import random
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from mabench.agents.learned import MPC_RL_ACTION_SPACE, PPO_ACTION_SPACE, V_MAX
+from mabench.agents.checkpoint import concat_space, policy_input, sha256
+from mabench.agents.learned import MPC_RL_ACTION_SPACE, PPO_ACTION_SPACE, route_speed_limit, v_ref_from_alpha
 from mabench.errors import MabenchError
 from mabench.scenarios.base import ACTION_HIGH
 
@@ -44,28 +79,56 @@ PAPER_HYPERPARAMETERS = {
     "net_arch": [512, 256],
 }
 
+#: what each trainable agent reads, drives and avoids with
+AGENTS: dict[str, dict[str, Any]] = {
+    "ppo": {"observation_fields": ["features", "navigation"], "avoidance": None, "v_ref_scaling": None},
+    "mpc_rl": {"observation_fields": ["features", "navigation"], "avoidance": "published", "v_ref_scaling": "speed_limit"},
+    "mpc_rl_plus": {"observation_fields": ["features", "navigation"], "avoidance": "plus", "v_ref_scaling": "speed_limit"},
+}
+
+STATE_FORMAT = "mabench.train-state/1"
+STATE_DIR = "resume"
+
+
+def _check_agent(agent: str) -> dict[str, Any]:
+    if agent not in AGENTS:
+        raise MabenchError(f"training supports agents {sorted(AGENTS)}, got {agent!r}")
+    return AGENTS[agent]
+
+
+def action_space_of(agent: str):
+    return PPO_ACTION_SPACE if agent == "ppo" else MPC_RL_ACTION_SPACE
+
 
 class PolicyActionEnv(BaseParallelWrapper):
-    """ParallelEnv in the policy's units: observation = ``features``, action normalised.
+    """ParallelEnv in the policy's units: observation = the policy input, action normalised.
 
-    For ``mpc_rl`` each agent has its own MPC (warm start and conflict memory are per car).
+    :param agent: ``"ppo"``, ``"mpc_rl"`` or ``"mpc_rl_plus"``
+    :param observation_fields: fields concatenated into the policy input (default: the agent's)
+    :param avoidance: the MPC's collision rule (MPC-RL; default: the agent's)
+
+    For MPC-RL each agent has its own MPC (warm start and conflict memory are per car).
     """
 
-    def __init__(self, env, agent: str, mpc_options: dict[str, Any] | None = None):
+    def __init__(self, env, agent: str, observation_fields: list[str] | None = None, avoidance: str | None = None,
+                 mpc_options: dict[str, Any] | None = None):
         super().__init__(env)
-        if agent not in ("ppo", "mpc_rl"):
-            raise MabenchError(f"training supports agents 'ppo' and 'mpc_rl', got {agent!r}")
+        spec = _check_agent(agent)
         self.kind = agent
-        self._obs_spaces = {a: env.observation_space(a)["features"] for a in env.possible_agents}
-        space = MPC_RL_ACTION_SPACE if agent == "mpc_rl" else PPO_ACTION_SPACE
-        self._act_spaces = {a: space for a in env.possible_agents}
+        self.fields = list(observation_fields or spec["observation_fields"])
+        self.avoidance = avoidance or spec["avoidance"]
+        self.v_ref_scaling = spec["v_ref_scaling"]
+        try:
+            self._obs_spaces = {a: concat_space(env.observation_space(a), self.fields) for a in env.possible_agents}
+        except KeyError as exc:
+            raise MabenchError(f"the scenario's observation has no field(s) {exc.args[0]}") from None
+        self._act_spaces = {a: action_space_of(agent) for a in env.possible_agents}
         self._mpcs = {}
-        if agent == "mpc_rl":
+        if agent != "ppo":
             from mabench.agents.mpc import make_mpc
 
-            self._mpcs = {a: make_mpc(**(mpc_options or {})) for a in env.possible_agents}
+            self._mpcs = {a: make_mpc(avoidance=self.avoidance, **(mpc_options or {})) for a in env.possible_agents}
         self._last_obs: dict = {}
-        self.v_max = V_MAX
 
     def observation_space(self, agent):
         return self._obs_spaces[agent]
@@ -73,40 +136,54 @@ class PolicyActionEnv(BaseParallelWrapper):
     def action_space(self, agent):
         return self._act_spaces[agent]
 
+    def _policy_obs(self, obs: dict) -> dict:
+        return {a: policy_input(o, self.fields) for a, o in obs.items()}
+
     def reset(self, seed=None, options=None):
         obs, infos = self.env.reset(seed=seed, options=options)
         for agent_id, mpc in self._mpcs.items():
             mpc.reset(agent_id, seed)
         self._last_obs = obs
-        return {a: o["features"] for a, o in obs.items()}, infos
+        return self._policy_obs(obs), infos
 
     def physical_action(self, agent: str, action) -> np.ndarray:
         u = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
         if self.kind == "ppo":
             return u * ACTION_HIGH
-        v_ref = self.v_max * (u[0] + 1.0) / 2.0
-        return self._mpcs[agent].act_with_speed(self._last_obs[agent], v_ref)
+        obs = self._last_obs[agent]
+        v_ref = v_ref_from_alpha(u[0], self.v_ref_scaling, route_speed_limit(obs))
+        return self._mpcs[agent].act_with_speed(obs, v_ref)
 
     def step(self, actions):
         physical = {a: self.physical_action(a, actions[a]) for a in self.env.agents}
         obs, rewards, terms, truncs, infos = self.env.step(physical)
         self._last_obs = obs
-        return {a: o["features"] for a, o in obs.items()}, rewards, terms, truncs, infos
+        return self._policy_obs(obs), rewards, terms, truncs, infos
 
 
 @dataclass
 class TrainConfig:
-    """Arguments of ``mabench train`` (each is a CLI flag)."""
+    """Arguments of ``mabench train`` (each is a CLI flag, except ``scenario_options``)."""
 
-    agent: str = "mpc_rl"  #: "mpc_rl" or "ppo"
+    agent: str = "mpc_rl"  #: "ppo", "mpc_rl" or "mpc_rl_plus"
     scenario: str = "intersection-hard"  #: scenario id to train on
     steps: int = 1_000_000  #: environment steps (agent transitions) in total
     seed: int = 0  #: seed of the policy and the environments
     envs: int = 2  #: parallel environment processes
     controlled_vehicles: int = 1  #: agents per environment sharing the policy
     out: str = "runs/train"  #: run directory
-    checkpoint_every: int = 50_000  #: [steps] between resumable saves
+    checkpoint_every: int = 50_000  #: [steps] between resumable saves (at update boundaries)
     hyperparameters: dict[str, Any] = field(default_factory=lambda: dict(PAPER_HYPERPARAMETERS))
+    observation_fields: list[str] | None = None  #: policy input (None: the agent's, see AGENTS)
+    scenario_options: dict[str, Any] = field(default_factory=dict)  #: overrides passed to mabench.make
+    tensorboard: bool = False  #: also write TensorBoard logs to <out>/tb (the CSV holds the same curves)
+
+    def fields(self) -> list[str]:
+        return list(self.observation_fields or _check_agent(self.agent)["observation_fields"])
+
+
+def _truth(x) -> np.ndarray:
+    return np.asarray(x).astype(bool).reshape(-1)
 
 
 def make_vec_env(cfg: TrainConfig):
@@ -121,8 +198,15 @@ def make_vec_env(cfg: TrainConfig):
     import mabench
     from mabench.scenarios.views import vector_env
 
-    class SeededVecEnv(SB3VecEnvWrapper):
-        """SuperSuit's SB3 wrapper forwards ``seed`` to a vector env that has none."""
+    class SB3VecEnv(SB3VecEnvWrapper):
+        """SuperSuit's SB3 wrapper, with seeding and truncations SB3 understands.
+
+        - ``seed``: SuperSuit forwards it to a vector env that has none; kept for the next reset.
+        - ``step_wait``: every finished slot gets ``TimeLimit.truncated`` (truncated and not
+          terminated) and ``terminal_observation`` (SuperSuit sets the latter only when every
+          agent of the environment is done; otherwise the slot's returned observation is the
+          agent's final one, before the padding of :class:`~mabench.scenarios.views.PadFinished`).
+        """
 
         _pending_seed = None
 
@@ -135,10 +219,25 @@ def make_vec_env(cfg: TrainConfig):
             observations, self.reset_infos = self.venv.reset(seed=seed)
             return observations
 
-    env = PolicyActionEnv(mabench.make(cfg.scenario, controlled_vehicles=cfg.controlled_vehicles), cfg.agent)
+        def step_wait(self):
+            observations, rewards, terminations, truncations, infos = self.venv.step_wait()
+            terms, truncs = _truth(terminations), _truth(truncations)
+            dones = terms | truncs
+            marked = []
+            for i, info in enumerate(infos):
+                info = dict(info)  # SuperSuit may hand the same empty dict to several slots
+                if dones[i]:
+                    info["TimeLimit.truncated"] = bool(truncs[i] and not terms[i])
+                    if info.get("terminal_observation") is None:
+                        info["terminal_observation"] = np.array(observations[i], copy=True)
+                marked.append(info)
+            return observations, rewards, dones, marked
+
+    par = mabench.make(cfg.scenario, controlled_vehicles=cfg.controlled_vehicles, **cfg.scenario_options)
+    env = PolicyActionEnv(par, cfg.agent, cfg.fields())
     vec = vector_env(env)
     num_cpus = cfg.envs if cfg.envs > 1 else 0
-    return SeededVecEnv(ss.concat_vec_envs_v1(vec, cfg.envs, num_cpus=num_cpus, base_class="gymnasium"))
+    return SB3VecEnv(ss.concat_vec_envs_v1(vec, cfg.envs, num_cpus=num_cpus, base_class="gymnasium"))
 
 
 class _Progress:
@@ -148,15 +247,17 @@ class _Progress:
         from stable_baselines3.common.callbacks import BaseCallback
 
         class Callback(BaseCallback):
-            def __init__(self, run_dir, total, start, checkpoint_every):
+            def __init__(self, cfg, total, start, checkpoint_every, state_extra):
                 super().__init__()
-                self.run_dir, self.total, self.start, self.every = run_dir, total, start, checkpoint_every
+                self.cfg, self.run_dir, self.total, self.start, self.every = cfg, cfg.out, total, start, checkpoint_every
+                self.state_extra = state_extra
                 self.outcomes: list[str] = []
                 self.returns: list[float] = []
                 self.last_save = start
                 self.t0 = time.perf_counter()
                 self.rollout_t0 = self.t0
                 self.steps0 = start
+                self.boundary = start  # num_timesteps after the last update (the state a save holds)
 
             def _on_training_start(self):
                 from tqdm import tqdm
@@ -171,9 +272,6 @@ class _Progress:
                     if outcome:
                         self.outcomes.append(outcome)
                         self.returns.append(float(info.get("return", 0.0)))
-                if self.num_timesteps - self.last_save >= self.every:
-                    save_model(self.model, self.run_dir)
-                    self.last_save = self.num_timesteps
                 return True
 
             def _on_rollout_end(self) -> None:
@@ -188,19 +286,156 @@ class _Progress:
                 self.steps0 = self.num_timesteps
 
             def _on_rollout_start(self) -> None:
+                # After an update (or at the start): weights, optimizer and RNGs are consistent
+                # with num_timesteps, so this is where a resumable state is saved.
+                self.boundary = self.num_timesteps
+                if self.num_timesteps - self.last_save >= self.every:
+                    save_state(self.model, self.cfg, segments=self.state_extra(self.num_timesteps))
+                    self.last_save = self.num_timesteps
                 self.rollout_t0 = time.perf_counter()
 
             def _on_training_end(self) -> None:
+                self.boundary = self.num_timesteps
                 self.bar.close()
 
         return Callback(*args, **kwargs)
 
 
-def save_model(model, run_dir: str) -> None:
-    tmp = os.path.join(run_dir, "model.tmp.zip")
-    model.save(tmp)
-    os.replace(tmp, os.path.join(run_dir, "model.zip"))
+# ---------------------------------------------------------------- resumable state (no pickle)
 
+def _jsonable(value):
+    import torch
+
+    if isinstance(value, torch.Tensor):
+        return value.item() if value.numel() == 1 else value.tolist()
+    if isinstance(value, (tuple, list)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (np.integer, np.floating)):
+        return value.item()
+    return value
+
+
+def rng_states() -> dict[str, Any]:
+    """The global RNG states SB3 draws from (Python, NumPy, torch), as JSON values."""
+    import torch
+
+    py = random.getstate()
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    return {
+        "python": [py[0], list(py[1]), py[2]],
+        "numpy": {"kind": kind, "keys": keys.tolist(), "pos": int(pos), "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+        "torch": torch.get_rng_state().tolist(),
+    }
+
+
+def set_rng_states(states: dict[str, Any]) -> None:
+    import torch
+
+    py = states["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    n = states["numpy"]
+    np.random.set_state((n["kind"], np.asarray(n["keys"], dtype=np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"]))
+    torch.set_rng_state(torch.tensor(states["torch"], dtype=torch.uint8))
+
+
+def save_state(model, cfg: TrainConfig, num_timesteps: int | None = None, segments: list | None = None) -> str:
+    """Write the resumable training state to ``<out>/resume/``; returns the JSON path.
+
+    Tensors (safetensors): ``policy.<name>`` (the SB3 policy's state dict: actor, critic,
+    log_std) and ``optimizer.<param index>.<key>`` (Adam's moments and step). JSON: format,
+    counters, the run's configuration, the optimizer's param groups, the RNG states and the
+    tensors file's sha256. The JSON is replaced last (atomically), so a state is never half new.
+    """
+    from safetensors.torch import save_file
+
+    from mabench.evaluation.runner import git_commit, write_json_atomic
+
+    steps = int(model.num_timesteps if num_timesteps is None else num_timesteps)
+    directory = os.path.join(cfg.out, STATE_DIR)
+    os.makedirs(directory, exist_ok=True)
+    tensors = {f"policy.{k}": v.detach().cpu().contiguous().clone() for k, v in model.policy.state_dict().items()}
+    opt = model.policy.optimizer.state_dict()
+    for index, state in opt["state"].items():
+        for key, value in state.items():
+            tensors[f"optimizer.{index}.{key}"] = value.detach().cpu().contiguous().clone()
+    name = f"state-{steps:010d}.safetensors"
+    tmp = os.path.join(directory, name + ".tmp")
+    save_file(tensors, tmp)
+    os.replace(tmp, os.path.join(directory, name))
+    meta = {
+        "format": STATE_FORMAT,
+        "tensors": name,
+        "sha256": sha256(os.path.join(directory, name)),
+        "num_timesteps": steps,
+        "n_updates": int(model._n_updates),
+        "config": {**asdict(cfg), "out": None},
+        "n_steps": int(model.n_steps),
+        "n_envs": int(model.n_envs),
+        "optimizer": {"class": type(model.policy.optimizer).__name__, "param_groups": _jsonable(opt["param_groups"]),
+                      "state_keys": {str(i): sorted(s) for i, s in opt["state"].items()}},
+        "rng": rng_states(),
+        "env_seed_on_resume": int(cfg.seed + steps),
+        "segments": segments or [],
+        "git_commit": git_commit(),
+        "saved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "restores": "policy/value networks, optimizer, num_timesteps, n_updates, hyper-parameters, RNG states "
+                    "(python, numpy, torch); not the running episodes or the environments' generators: "
+                    "a resumed run starts new episodes seeded seed + num_timesteps",
+    }
+    path = os.path.join(directory, "state.json")
+    write_json_atomic(path, meta)
+    for old in glob.glob(os.path.join(directory, "state-*.safetensors")):
+        if os.path.basename(old) != name:
+            os.remove(old)
+    return path
+
+
+def read_state(run_dir: str) -> dict[str, Any]:
+    """The JSON of a run's resumable state (verified: format and the tensors' hash)."""
+    path = os.path.join(run_dir, STATE_DIR, "state.json")
+    if not os.path.exists(path):
+        hint = " (it has a model.zip: SB3's pickled state, which mabench no longer loads)" if os.path.exists(os.path.join(run_dir, "model.zip")) else ""
+        raise MabenchError(f"--resume {run_dir!r}: no resumable state {path!r}{hint}")
+    with open(path) as fh:
+        meta = json.load(fh)
+    if meta.get("format") != STATE_FORMAT:
+        raise MabenchError(f"{path!r}: expected format {STATE_FORMAT!r}, got {meta.get('format')!r}")
+    tensors = os.path.join(run_dir, STATE_DIR, meta["tensors"])
+    if not os.path.exists(tensors) or sha256(tensors) != meta["sha256"]:
+        raise MabenchError(f"{path!r}: its tensors file {tensors!r} is missing or does not match its sha256")
+    return meta
+
+
+def load_state(model, run_dir: str) -> dict[str, Any]:
+    """Restore ``model`` (a freshly built PPO of the same configuration) from ``run_dir``."""
+    from safetensors.torch import load_file
+
+    meta = read_state(run_dir)
+    tensors = load_file(os.path.join(run_dir, STATE_DIR, meta["tensors"]))
+    policy = {k[len("policy."):]: v for k, v in tensors.items() if k.startswith("policy.")}
+    try:
+        model.policy.load_state_dict(policy, strict=True)
+    except RuntimeError as exc:
+        raise MabenchError(f"--resume {run_dir!r}: the saved networks do not fit this configuration: {exc}") from None
+    state: dict[int, dict[str, Any]] = {}
+    for key, value in tensors.items():
+        if key.startswith("optimizer."):
+            _, index, name = key.split(".", 2)
+            state.setdefault(int(index), {})[name] = value
+    groups = meta["optimizer"]["param_groups"]
+    for g in groups:
+        if "betas" in g:
+            g["betas"] = tuple(g["betas"])
+    model.policy.optimizer.load_state_dict({"state": state, "param_groups": groups})
+    model.num_timesteps = int(meta["num_timesteps"])
+    model._n_updates = int(meta["n_updates"])
+    set_rng_states(meta["rng"])
+    return meta
+
+
+# ---------------------------------------------------------------- export
 
 def actor_layers(model) -> list[tuple[np.ndarray, np.ndarray]]:
     """The deterministic actor of an SB3 MlpPolicy: policy_net Linear layers + action_net."""
@@ -211,14 +446,26 @@ def actor_layers(model) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(m.weight.detach().cpu().numpy().copy(), m.bias.detach().cpu().numpy().copy()) for m in linears]
 
 
-def export(model, cfg: TrainConfig, run_dir: str, steps: int, throughput: float | None) -> str:
+def _throughput(segments: list[dict[str, Any]]) -> tuple[float | None, float | None]:
+    """(steps per second over all timed segments, total wall time [s])."""
+    timed = [s for s in segments if s.get("wall_time_s") and s.get("steps_done")]
+    if not timed:
+        return None, None
+    wall = float(sum(s["wall_time_s"] for s in timed))
+    return float(sum(s["steps_done"] for s in timed)) / wall, wall
+
+
+def export(model, cfg: TrainConfig, run_dir: str, steps: int, throughput: float | None,
+           segments: list[dict[str, Any]] | None = None) -> str:
     from mabench.agents.checkpoint import export_actor, space_meta
     from mabench.evaluation.runner import git_commit, versions
 
     import mabench
 
-    features_space = mabench.make(cfg.scenario).observation_space("ego")["features"]
-    action_space = MPC_RL_ACTION_SPACE if cfg.agent == "mpc_rl" else PPO_ACTION_SPACE
+    spec = _check_agent(cfg.agent)
+    obs_space = mabench.make(cfg.scenario, **cfg.scenario_options).observation_space("ego")
+    fields = cfg.fields()
+    overall, wall = _throughput(segments or [])
     meta = {
         "agent": cfg.agent,
         "scenario": cfg.scenario,
@@ -227,64 +474,103 @@ def export(model, cfg: TrainConfig, run_dir: str, steps: int, throughput: float 
         "envs": cfg.envs,
         "controlled_vehicles": cfg.controlled_vehicles,
         "hyperparameters": cfg.hyperparameters,
-        "observation_space": space_meta(features_space),
-        "action_space": space_meta(action_space),
+        "observation_fields": fields,
+        "observation_field_shapes": {f: list(obs_space[f].shape) for f in fields},
+        "observation_space": space_meta(concat_space(obs_space, fields)),
+        "action_space": space_meta(action_space_of(cfg.agent)),
         "activation": "tanh",
+        **({"avoidance": spec["avoidance"], "v_ref_scaling": spec["v_ref_scaling"]} if cfg.agent != "ppo" else {}),
+        **({"scenario_options": cfg.scenario_options} if cfg.scenario_options else {}),
         "versions": versions(),
         "git_commit": git_commit(),
-        "train_steps_per_s": throughput,
+        "train_steps_per_s": overall if overall is not None else throughput,
+        "train_wall_time_s": wall,
+        "train_segments": [{k: s.get(k) for k in ("from_steps", "to_steps", "steps_done", "envs", "wall_time_s", "steps_per_s")}
+                           for s in (segments or [])],
     }
     return export_actor(actor_layers(model), os.path.join(run_dir, "policy"), meta)
 
 
-def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
-    """Train (or resume) a run; returns a summary. Writes everything into ``cfg.out``."""
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.logger import configure
+# ---------------------------------------------------------------- train
 
-    if cfg.steps < 1:
-        raise MabenchError(f"--steps must be positive, got {cfg.steps}")
-    os.makedirs(cfg.out, exist_ok=True)
-    torch.set_num_threads(1)
+def config_from_state(run_dir: str, **changes: Any) -> TrainConfig:
+    """The configuration a run was started with (from its resumable state), with ``changes``
+    (e.g. ``steps``, ``envs``, ``checkpoint_every``) applied and ``out = run_dir``."""
+    saved = dict(read_state(run_dir)["config"])
+    saved.update({k: v for k, v in changes.items() if v is not None})
+    saved["out"] = run_dir
+    known = {f for f in TrainConfig.__dataclass_fields__}
+    return TrainConfig(**{k: v for k, v in saved.items() if k in known})
+
+
+def _build_model(cfg: TrainConfig, venv):
+    from stable_baselines3 import PPO
+
     hp = cfg.hyperparameters
     per_env = max(1, len(_agents(cfg)) * cfg.envs)
     n_steps = max(hp["n_steps_total"] // per_env, 8)
-    venv = make_vec_env(cfg)
-    model_path = os.path.join(cfg.out, "model.zip")
+    return PPO(
+        "MlpPolicy", venv, n_steps=n_steps, batch_size=hp["batch_size"], n_epochs=hp["n_epochs"],
+        learning_rate=hp["learning_rate"], gamma=hp["gamma"], gae_lambda=hp["gae_lambda"],
+        clip_range=hp["clip_range"], max_grad_norm=hp["max_grad_norm"], ent_coef=hp["ent_coef"],
+        policy_kwargs={"net_arch": {"pi": hp["net_arch"], "vf": hp["net_arch"]}},
+        seed=cfg.seed, device="cpu", verbose=0,
+    )
+
+
+def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
+    """Train (or resume) a run; returns a summary. Writes everything into ``cfg.out``.
+
+    With ``resume=True`` the run's saved state (``<out>/resume/``) is restored and training
+    continues to ``cfg.steps`` in total; the saved agent, scenario, seed, agents per environment,
+    observation fields and hyper-parameters must match ``cfg`` (:func:`config_from_state` builds
+    such a ``cfg``); ``envs`` and ``checkpoint_every`` may change.
+    """
+    import torch
+    from stable_baselines3.common.logger import configure
+
+    _check_agent(cfg.agent)
+    if cfg.steps < 1:
+        raise MabenchError(f"--steps must be positive, got {cfg.steps}")
+    state = None
     if resume:
-        if not os.path.exists(model_path):
-            raise MabenchError(f"--resume {cfg.out!r}: no model.zip to resume from")
-        model = PPO.load(model_path, env=venv, device="cpu")
+        state = read_state(cfg.out)
+        saved = state["config"]
+        for key in ("agent", "scenario", "seed", "controlled_vehicles", "hyperparameters", "scenario_options"):
+            if saved.get(key) != getattr(cfg, key):
+                raise MabenchError(f"--resume {cfg.out!r}: the run has {key} {saved.get(key)!r}, not {getattr(cfg, key)!r}")
+        if list(saved.get("observation_fields") or AGENTS[cfg.agent]["observation_fields"]) != cfg.fields():
+            raise MabenchError(f"--resume {cfg.out!r}: the run reads {saved.get('observation_fields')}, not {cfg.fields()}")
+    os.makedirs(cfg.out, exist_ok=True)
+    torch.set_num_threads(1)
+    venv = make_vec_env(cfg)
+    model = _build_model(cfg, venv)
+    segments: list[dict[str, Any]] = []
+    if resume:
+        load_state(model, cfg.out)
+        segments = list(state.get("segments") or [])
         # New episodes for the new segment, still reproducible: seed + steps done so far.
         venv.seed(cfg.seed + int(model.num_timesteps))
-    else:
-        model = PPO(
-            "MlpPolicy", venv, n_steps=n_steps, batch_size=hp["batch_size"], n_epochs=hp["n_epochs"],
-            learning_rate=hp["learning_rate"], gamma=hp["gamma"], gae_lambda=hp["gae_lambda"],
-            clip_range=hp["clip_range"], max_grad_norm=hp["max_grad_norm"], ent_coef=hp["ent_coef"],
-            policy_kwargs={"net_arch": {"pi": hp["net_arch"], "vf": hp["net_arch"]}},
-            seed=cfg.seed, device="cpu", verbose=0,
-        )
     start = int(model.num_timesteps)
-    learning = cfg.steps > start  # False: export the saved model only (e.g. --resume DIR --steps 1)
+    learning = cfg.steps > start  # False: export the saved state only (e.g. --resume DIR --steps 1)
     progress = os.path.join(cfg.out, "progress.csv")
     if learning and resume and os.path.exists(progress):
         # SB3's CSV logger truncates its file: keep each segment (read_progress joins them).
         os.replace(progress, os.path.join(cfg.out, f"progress.{start:010d}.csv"))
-    if learning:
-        model.set_logger(configure(cfg.out, ["csv", "tensorboard"] if _has_tensorboard() else ["csv"]))
-        run_json = os.path.join(cfg.out, "run.json")
-        segments = []
-        if resume and os.path.exists(run_json):
-            with open(run_json) as fh:
-                segments = json.load(fh).get("segments", [])
-        segments.append({"from_steps": start, "to_steps": cfg.steps, "envs": cfg.envs,
-                         "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
-        with open(run_json, "w") as fh:
-            json.dump({**asdict(cfg), "segments": segments}, fh, indent=1)
-    callback = _Progress(cfg.out, cfg.steps, start, cfg.checkpoint_every)
+    segment = {"from_steps": start, "to_steps": cfg.steps, "envs": cfg.envs,
+               "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     t0 = time.perf_counter()
+
+    def with_segment(done: int) -> list[dict[str, Any]]:
+        wall = time.perf_counter() - t0
+        return segments + [{**segment, "steps_done": done - start, "wall_time_s": wall,
+                            "steps_per_s": (done - start) / wall if wall > 0 else None}]
+
+    if learning:
+        formats = ["csv"] + (["tensorboard"] if cfg.tensorboard and _has_tensorboard() else [])
+        model.set_logger(configure(cfg.out, formats))
+        _write_run_json(cfg, segments + [segment])
+    callback = _Progress(cfg, cfg.steps, start, cfg.checkpoint_every, with_segment)
     interrupted = False
     try:
         if learning:
@@ -292,19 +578,28 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
             # pass what is left, so a resumed run stops at cfg.steps (rounded up to a rollout).
             model.learn(total_timesteps=cfg.steps - start, callback=callback, reset_num_timesteps=False, log_interval=1)
     except KeyboardInterrupt:
-        interrupted = True  # Ctrl-C: save, export what there is; --resume continues
+        interrupted = True  # Ctrl-C: save the last update's state, export it; --resume continues
     finally:
-        save_model(model, cfg.out)
         venv.close()
+    done = int(callback.boundary if interrupted else model.num_timesteps)
     elapsed = time.perf_counter() - t0
-    done = int(model.num_timesteps)
-    throughput = (done - start) / elapsed if done > start else None
+    if learning:
+        segments = with_segment(done)
+        _write_run_json(cfg, segments)
+    save_state(model, cfg, num_timesteps=done, segments=segments)
+    throughput = segments[-1]["steps_per_s"] if learning and done > start else None
     if throughput is None:  # export only: report the run's own measured throughput
-        rates = read_progress(cfg.out).get("time/steps_per_s")
+        rates = read_progress(cfg.out).get("time/steps_per_s") if os.path.exists(progress) else None
         throughput = float(np.nanmean(rates)) if rates is not None and np.isfinite(rates).any() else None
-    policy = export(model, cfg, cfg.out, done, throughput)
+    policy = export(model, cfg, cfg.out, done, throughput, segments)
     return {"run_dir": cfg.out, "steps": done, "policy": policy, "steps_per_s": throughput, "wall_time_s": elapsed,
-            "interrupted": interrupted}
+            "interrupted": interrupted, "state": os.path.join(cfg.out, STATE_DIR, "state.json")}
+
+
+def _write_run_json(cfg: TrainConfig, segments: list[dict[str, Any]]) -> None:
+    from mabench.evaluation.runner import write_json_atomic
+
+    write_json_atomic(os.path.join(cfg.out, "run.json"), {**asdict(cfg), "segments": segments})
 
 
 def _agents(cfg: TrainConfig) -> list[str]:
@@ -321,8 +616,6 @@ def _has_tensorboard() -> bool:
 
 def read_progress(run_dir: str) -> dict[str, np.ndarray]:
     """Columns of a run's ``progress.csv`` as float arrays (missing values are NaN)."""
-    import glob
-
     path = os.path.join(run_dir, "progress.csv")
     if not os.path.exists(path):
         raise MabenchError(f"{run_dir!r} has no progress.csv (is it a `mabench train` run directory?)")

@@ -62,3 +62,100 @@ def test_other_spaces_are_refused(tmp_path):
 def test_missing_checkpoint_says_how_to_get_one(tmp_path):
     with pytest.raises(CheckpointError, match="does not exist"):
         load_actor(str(tmp_path / "nothing"))
+
+
+def _export_fields(tmp_path, fields, shapes=None, out=2, agent="ppo", **extra):
+    """A checkpoint reading ``fields`` of the intersection's observation (random weights)."""
+    from mabench.agents.checkpoint import concat_space
+
+    space = _obs_space()
+    dim = sum(int(np.prod(space[f].shape)) for f in fields)
+    rng = np.random.default_rng(0)
+    layers = [(rng.normal(size=(16, dim)).astype(np.float32), rng.normal(size=16).astype(np.float32)),
+              (rng.normal(size=(out, 16)).astype(np.float32), rng.normal(size=out).astype(np.float32))]
+    action_space = PPO_ACTION_SPACE if out == 2 else MPC_RL_ACTION_SPACE
+    meta = {"agent": agent, "observation_fields": list(fields),
+            "observation_field_shapes": shapes or {f: list(space[f].shape) for f in fields},
+            "observation_space": space_meta(concat_space(space, fields)), "action_space": space_meta(action_space), **extra}
+    return export_actor(layers, str(tmp_path / "policy"), meta), layers
+
+
+def test_agents_read_the_recorded_fields_in_order(tmp_path):
+    path, layers = _export_fields(tmp_path, ["navigation", "features"])
+    agent = mabench.make_agent("ppo", _obs_space(), None, checkpoint=path)
+    obs, _ = mabench.make("intersection-easy").reset(seed=0)
+    x = np.concatenate([obs["ego"]["navigation"], obs["ego"]["features"]])
+    expected = np.clip(np.tanh(x @ layers[0][0].T + layers[0][1]) @ layers[1][0].T + layers[1][1], -1, 1)
+    assert np.array_equal(agent.act(obs["ego"]), expected.astype(np.float64) * [5.0, np.pi / 3])
+
+
+def test_a_checkpoint_whose_inputs_the_observation_lacks_is_refused(tmp_path):
+    path, _ = _export_fields(tmp_path, ["features", "navigation"])
+    without = spaces.Dict({k: v for k, v in _obs_space().spaces.items() if k != "navigation"})
+    for name in ("ppo",):
+        with pytest.raises(CheckpointError, match=r"reads the observation fields \[features \[86\], navigation \[9\]\].*navigation \(missing\)"):
+            mabench.make_agent(name, without, None, checkpoint=path)
+    # a recorded shape the observation does not have
+    path, _ = _export_fields(tmp_path, ["features", "navigation"], shapes={"features": [86], "navigation": [8]})
+    with pytest.raises(CheckpointError, match=r"navigation \[8\].*has navigation \[9\]"):
+        load_actor(path, _obs_space(), PPO_ACTION_SPACE)
+
+
+def test_mpc_rl_refuses_inputs_it_cannot_supply(tmp_path):
+    path, _ = _export_fields(tmp_path, ["features", "navigation"], out=1, agent="mpc_rl", avoidance="published",
+                             v_ref_scaling="speed_limit")
+    without = spaces.Dict({k: v for k, v in _obs_space().spaces.items() if k != "navigation"})
+    with pytest.raises(CheckpointError, match="navigation"):
+        mabench.make_agent("mpc_rl", without, None, checkpoint=path)
+
+
+def test_mpc_rl_uses_the_checkpoints_rule_and_scaling_unless_told(tmp_path):
+    from mabench.agents.learned import v_ref_from_alpha
+
+    path, _ = _export_fields(tmp_path, ["features", "navigation"], out=1, agent="mpc_rl", avoidance="published",
+                             v_ref_scaling="speed_limit")
+    env = mabench.make("merge-easy")
+    obs, _ = env.reset(seed=0)
+    agent = mabench.make_agent("mpc_rl_plus", env.observation_space("ego"), None, checkpoint=path)
+    assert agent.avoidance == agent.mpc.avoidance == "published" and agent.v_ref_scaling == "speed_limit"
+    agent.reset("ego", 0)
+    agent.act(obs["ego"])
+    alpha = float(agent.actor(agent.actor.input(obs["ego"]))[0])
+    assert obs["ego"]["route"][0, 3] == 20.0  # the merge road's limit
+    assert agent.last_v_ref == pytest.approx(1.5 * 20.0 * (alpha + 1) / 2) == v_ref_from_alpha(alpha, "speed_limit", 20.0)
+    told = mabench.make_agent("mpc_rl", env.observation_space("ego"), None, checkpoint=path, avoidance="plus")
+    assert told.avoidance == told.mpc.avoidance == "plus"
+    with pytest.raises(mabench.MabenchError, match="v_max"):
+        mabench.make_agent("mpc_rl", env.observation_space("ego"), None, checkpoint=path, v_max=20.0)
+
+
+def test_shipped_legacy_checkpoints_act_as_before():
+    """The shipped checkpoints predate the recorded fields: they read features only, MPC-RL with
+    today's 'plus' rule and v_ref = 15 (alpha + 1) / 2, whatever the road's limit."""
+    from mabench.agents.checkpoint import default_checkpoint
+
+    env = mabench.make("merge-easy")
+    obs, _ = env.reset(seed=0)
+    o = obs["ego"]
+    for name in ("ppo", "mpc_rl"):
+        meta = json.loads(open(default_checkpoint(name) + ".json").read())
+        assert "observation_fields" not in meta and "avoidance" not in meta
+    ppo = mabench.make_agent("ppo", env.observation_space("ego"), env.action_space("ego"))
+    assert ppo.observation_fields == ["features"]
+    assert np.array_equal(ppo.act(o), np.asarray(ppo.actor(o["features"]), dtype=np.float64) * [5.0, np.pi / 3])
+    rl = mabench.make_agent("mpc_rl", env.observation_space("ego"), env.action_space("ego"))
+    assert rl.observation_fields == ["features"] and rl.avoidance == rl.mpc.avoidance == "plus" and rl.v_ref_scaling == "v_max"
+    rl.reset("ego", 0)
+    rl.act(o)
+    assert rl.last_v_ref == pytest.approx(15.0 * (float(rl.actor(o["features"])[0]) + 1) / 2)
+
+
+def test_mpc_rl_plus_without_a_checkpoint_says_how_to_train_one():
+    import os
+
+    from mabench.agents.checkpoint import default_checkpoint
+
+    if os.path.exists(default_checkpoint("mpc_rl_plus") + ".json"):
+        pytest.skip("an mpc_rl_plus checkpoint is shipped")
+    with pytest.raises(CheckpointError, match="mabench train --agent mpc_rl_plus"):
+        mabench.make_agent("mpc_rl_plus", _obs_space(), None)

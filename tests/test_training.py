@@ -1,37 +1,226 @@
-"""Tiny training runs: each agent trains, exports a checkpoint that loads and acts."""
+"""Training: episode ends reach SB3 correctly, tiny runs of each learned agent export a checkpoint
+that loads and acts, and a run resumes from its non-pickle state."""
+import glob
 import json
+import os
 
 import numpy as np
 import pytest
 
 import mabench
 from mabench.plot_cli import plot_training
-from mabench.training import PAPER_HYPERPARAMETERS, TrainConfig, train
+from mabench.training import (
+    AGENTS, PAPER_HYPERPARAMETERS, TrainConfig, _build_model, config_from_state, load_state, make_vec_env, read_state, train,
+)
 
 TINY = {**PAPER_HYPERPARAMETERS, "n_steps_total": 64, "batch_size": 32, "n_epochs": 1, "net_arch": [32, 32]}
 
 
-@pytest.mark.parametrize("agent", ["ppo", "mpc_rl"])
-def test_tiny_training_run_exports_a_loadable_policy(agent, tmp_path):
-    cfg = TrainConfig(agent=agent, scenario="intersection-easy", steps=128, seed=0, envs=1, controlled_vehicles=2,
-                      out=str(tmp_path / agent), checkpoint_every=64, hyperparameters=TINY)
+def _vec(tmp_path, agent="ppo", k=1, **scenario_options):
+    cfg = TrainConfig(agent=agent, scenario="intersection-easy", steps=64, seed=0, envs=1, controlled_vehicles=k,
+                      out=str(tmp_path / "run"), hyperparameters=TINY, scenario_options=scenario_options)
+    return cfg, make_vec_env(cfg)
+
+
+def _run(venv, action, steps, seed=0):
+    """Step the SB3 vector env with one constant action; yields (obs_before, obs, dones, infos)."""
+    venv.seed(seed)
+    obs = venv.reset()
+    actions = np.tile(np.asarray(action, dtype=np.float32), (venv.num_envs, 1))
+    for _ in range(steps):
+        venv.step_async(actions)
+        new_obs, _, dones, infos = venv.step_wait()
+        yield obs, new_obs, dones, infos
+        obs = new_obs
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_timeouts_reach_sb3_as_truncations_with_their_final_observation(tmp_path, k):
+    _, venv = _vec(tmp_path, k=k, episode_steps=5)
+    ends = 0
+    for t, (before, obs, dones, infos) in enumerate(_run(venv, [0.0, 0.0], 11)):
+        for i in range(venv.num_envs):
+            if (t + 1) % 5 == 0:
+                assert dones[i] and infos[i]["outcome"] == "timeout"
+                assert infos[i]["TimeLimit.truncated"] is True
+                final = infos[i]["terminal_observation"]
+                assert final.shape == venv.observation_space.shape
+                # the final observation, not the reset one SB3 receives as the next observation
+                assert not np.array_equal(final, obs[i]) and not np.array_equal(final, before[i])
+                ends += 1
+            else:
+                assert not dones[i] and "TimeLimit.truncated" not in infos[i]
+    venv.close()
+    assert ends == 2 * k
+
+
+def test_terminations_are_not_truncations(tmp_path):
+    # full throttle and full left steering leaves the road within a few steps: off-road
+    _, venv = _vec(tmp_path)
+    outcomes = []
+    for _, _, dones, infos in _run(venv, [1.0, 1.0], 10):
+        if dones[0]:
+            outcomes.append(infos[0]["outcome"])
+            assert infos[0]["TimeLimit.truncated"] is False
+            assert infos[0]["terminal_observation"] is not None  # present, but SB3 does not bootstrap
+    assert "offroad" in outcomes
+    # braking in the middle of the road: traffic runs into the car (a collision, a termination)
+    collisions = 0
+    for seed in range(4):
+        for _, _, dones, infos in _run(venv, [-1.0, 0.0], 130, seed=seed):
+            if dones[0]:
+                assert infos[0]["TimeLimit.truncated"] is (infos[0]["outcome"] == "timeout")
+                collisions += infos[0]["outcome"] == "collision"
+                break
+        if collisions:
+            break
+    venv.close()
+    assert collisions, "no collision in 4 episodes of braking: pick another way to provoke one"
+
+
+def test_sb3_bootstraps_timeouts_and_not_terminations(tmp_path):
+    """What SB3's PPO does with the marks: on a timeout the reward in its rollout buffer gains
+    gamma * V(final observation); on any other step it is the environment's reward."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    cfg, venv = _vec(tmp_path, episode_steps=6)
+    model = _build_model(cfg, venv)
+
+    class Record(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.raw, self.truncated = [], []
+
+        def _on_step(self):
+            self.raw.append(np.array(self.locals["rewards"], copy=True))  # SB3 adds the bootstrap after this
+            self.truncated.append([d and i.get("TimeLimit.truncated", False) for d, i in zip(self.locals["dones"], self.locals["infos"])])
+            return True
+
+    rec = Record()
+    model.learn(64, callback=rec)
+    venv.close()
+    raw, truncated = np.array(rec.raw), np.array(rec.truncated)
+    stored = model.rollout_buffer.rewards
+    assert raw.shape == stored.shape and truncated.any()
+    assert np.all(stored[~truncated] == raw[~truncated])
+    assert np.all(stored[truncated] != raw[truncated])
+
+
+@pytest.mark.parametrize("agent,k", [("ppo", 2), ("mpc_rl", 1), ("mpc_rl_plus", 1)])
+def test_tiny_training_run_exports_a_loadable_policy(agent, k, tmp_path):
+    out = tmp_path / agent
+    cfg = TrainConfig(agent=agent, scenario="intersection-easy", steps=128, seed=0, envs=1, controlled_vehicles=k,
+                      out=str(out), checkpoint_every=64, hyperparameters=TINY)
     summary = train(cfg)
     assert summary["steps"] >= 128
-    meta = json.loads((tmp_path / agent / "policy.json").read_text())
+    meta = json.loads((out / "policy.json").read_text())
     assert meta["agent"] == agent and meta["steps"] == summary["steps"] and len(meta["sha256"]) == 64
     assert meta["hyperparameters"]["net_arch"] == [32, 32]
-    rows = (tmp_path / agent / "progress.csv").read_text().splitlines()
+    assert meta["observation_fields"] == ["features", "navigation"] == AGENTS[agent]["observation_fields"]
+    assert meta["observation_field_shapes"] == {"features": [86], "navigation": [9]}
+    assert meta["observation_space"]["shape"] == [95]
+    assert meta["train_steps_per_s"] > 0 and meta["train_wall_time_s"] > 0
+    if agent != "ppo":
+        assert meta["avoidance"] == {"mpc_rl": "published", "mpc_rl_plus": "plus"}[agent]
+        assert meta["v_ref_scaling"] == "speed_limit"
+    rows = (out / "progress.csv").read_text().splitlines()
     assert len(rows) >= 2 and "train/value_loss" in rows[0] and "rollout/success_rate" in rows[0]
+    # nothing pickled, no TensorBoard files
+    assert not (out / "model.zip").exists() and not glob.glob(str(out / "**" / "events.out.tfevents*"), recursive=True)
+    assert read_state(str(out))["num_timesteps"] == summary["steps"]
+
     env = mabench.make("intersection-easy")
-    policy = mabench.make_agent(agent, env.observation_space("ego"), env.action_space("ego"), checkpoint=str(tmp_path / agent / "policy.json"))
+    policy = mabench.make_agent(agent, env.observation_space("ego"), env.action_space("ego"), checkpoint=str(out / "policy.json"))
     obs, _ = env.reset(seed=0)
     policy.reset("ego", 0)
     a1 = policy.act(obs["ego"])
+    assert a1.shape == (2,) and np.all(np.abs(a1) <= [5.0, np.pi / 3 + 1e-9])
     policy.reset("ego", 0)
     assert np.array_equal(a1, policy.act(obs["ego"]))
-    # resume continues the same run to a larger budget
-    cfg2 = TrainConfig(**{**cfg.__dict__, "steps": 192})
-    resumed = train(cfg2, resume=True)["steps"]
+    if agent != "ppo":
+        assert policy.avoidance == meta["avoidance"] and policy.mpc.avoidance == meta["avoidance"]
+        limit = obs["ego"]["route"][0, 3]
+        alpha = float(policy.actor(np.concatenate([obs["ego"]["features"], obs["ego"]["navigation"]]))[0])
+        assert policy.last_v_ref == pytest.approx(1.5 * limit * (alpha + 1) / 2)
+
+    # resume continues the same run to a larger budget, from the non-pickle state
+    resumed = train(config_from_state(str(out), steps=192), resume=True)["steps"]
     assert 192 <= resumed < 192 + 64  # stops at the total (rounded up to one 64-step rollout), not 128 + 192
-    png = plot_training([str(tmp_path / agent)], str(tmp_path / "curves.png"))
+    state = read_state(str(out))
+    assert state["num_timesteps"] == resumed and [s["from_steps"] for s in state["segments"]] == [0, summary["steps"]]
+    assert json.loads((out / "policy.json").read_text())["steps"] == resumed
+    assert len(glob.glob(str(out / "progress*.csv"))) == 2
+    png = plot_training([str(out)], str(tmp_path / "curves.png"))
     assert (tmp_path / "curves.png").stat().st_size > 1000 and png.endswith(".png")
+
+
+def test_resume_restores_networks_optimizer_counters_and_rngs(tmp_path):
+    import torch
+    from safetensors.torch import load_file
+
+    out = tmp_path / "ppo"
+    cfg = TrainConfig(agent="ppo", scenario="intersection-easy", steps=128, seed=3, envs=1, out=str(out),
+                      checkpoint_every=10_000, hyperparameters=TINY)
+    train(cfg)
+    state = read_state(str(out))
+    saved = load_file(str(out / "resume" / state["tensors"]))
+    assert any(k.startswith("optimizer.") and k.endswith("exp_avg_sq") for k in saved)
+
+    cfg2 = config_from_state(str(out))
+    venv = make_vec_env(cfg2)
+    model = _build_model(cfg2, venv)  # fresh weights, seeded: not the trained ones
+    assert not torch.equal(model.policy.state_dict()["action_net.weight"], saved["policy.action_net.weight"])
+    load_state(model, str(out))
+    venv.close()
+    for key, value in model.policy.state_dict().items():
+        assert torch.equal(value, saved[f"policy.{key}"]), key
+    opt = model.policy.optimizer.state_dict()
+    for index, entries in opt["state"].items():
+        for name, value in entries.items():
+            assert torch.equal(value, saved[f"optimizer.{index}.{name}"]), (index, name)
+    assert opt["param_groups"][0]["lr"] == TINY["learning_rate"] and tuple(opt["param_groups"][0]["betas"]) == (0.9, 0.999)
+    assert model.num_timesteps == 128 and model._n_updates == state["n_updates"] == 2
+    assert torch.get_rng_state().tolist() == state["rng"]["torch"]
+    assert np.random.get_state()[1].tolist() == state["rng"]["numpy"]["keys"]
+    # the exported policy is the state's actor
+    policy = load_file(str(out / "policy.safetensors"))
+    assert torch.equal(policy["layer0.weight"], saved["policy.mlp_extractor.policy_net.0.weight"])
+
+
+def test_cli_resume_uses_the_runs_configuration(tmp_path, capsys):
+    from mabench.cli import main
+
+    out = tmp_path / "ppo"
+    train(TrainConfig(agent="ppo", scenario="intersection-easy", steps=64, seed=0, envs=1, out=str(out), hyperparameters=TINY))
+    assert main(["train", "--resume", str(out), "--steps", "128"]) == 0
+    meta = json.loads((out / "policy.json").read_text())
+    assert meta["steps"] == 128 and meta["hyperparameters"] == TINY and meta["scenario"] == "intersection-easy"
+    assert "resume with" in capsys.readouterr().out
+    assert main(["train", "--resume", str(out), "--agent", "mpc_rl"]) == 2
+    assert "is a run with agent 'ppo', not 'mpc_rl'" in capsys.readouterr().err
+    os.remove(out / "resume" / "state.json")
+    assert main(["train", "--resume", str(out)]) == 2
+    assert "no resumable state" in capsys.readouterr().err
+
+
+def test_an_interrupted_run_saves_the_last_updates_state_and_resumes(tmp_path, monkeypatch):
+    from stable_baselines3 import PPO
+
+    calls = {"n": 0}
+    real_train = PPO.train
+
+    def train_then_interrupt(self):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt  # Ctrl-C during the second update
+        return real_train(self)
+
+    monkeypatch.setattr(PPO, "train", train_then_interrupt)
+    out = tmp_path / "ppo"
+    cfg = TrainConfig(agent="ppo", scenario="intersection-easy", steps=256, seed=0, envs=1, out=str(out), hyperparameters=TINY)
+    summary = train(cfg)
+    assert summary["interrupted"] and summary["steps"] == 64  # the second rollout was not learned from
+    state = read_state(str(out))
+    assert state["num_timesteps"] == 64 and state["n_updates"] == 1
+    monkeypatch.setattr(PPO, "train", real_train)
+    assert train(config_from_state(str(out)), resume=True)["steps"] == 256

@@ -4,10 +4,26 @@ A checkpoint is two files side by side::
 
     <name>.safetensors   the actor's weights (float32): layer{i}.weight / layer{i}.bias
     <name>.json          metadata: agent, scenario, steps, seed, hyper-parameters, spaces,
-                         package versions, git commit, sha256 of the weights file
+                         package versions, git commit, sha256 of the weights file, and what
+                         the policy reads and drives (below)
+
+What a policy reads and drives is recorded, and an agent acts as its checkpoint says:
+
+- ``observation_fields``: the observation fields concatenated, in order, into the policy's
+  input (e.g. ``["features", "navigation"]``), with ``observation_field_shapes``;
+  ``observation_space`` is the concatenated Box. Legacy checkpoints without it read
+  ``["features"]``.
+- ``avoidance`` (MPC-RL): the collision rule the policy was trained with (``"published"``,
+  ``"plus"`` or ``"none"``). Legacy: ``"plus"`` (the rule of the first MPC-RL, today's
+  ``mpc_plus``).
+- ``v_ref_scaling`` (MPC-RL): ``"speed_limit"``, ``v_ref = 1.5 * speed_limit * (alpha + 1) / 2``
+  with the speed limit of the route's first waypoint (``observation["route"][0, 3]``), or
+  legacy ``"v_max"``, ``v_ref = 15 (alpha + 1) / 2``.
+- ``steps`` (the real training budget), ``train_steps_per_s`` and ``train_wall_time_s``.
 
 Loading checks the hash, the layer shapes and that the observation/action spaces match the
-ones the caller expects, and refuses anything else with a :class:`CheckpointError`.
+ones the caller expects (for a ``Dict`` observation space: that it holds every recorded field
+with the recorded shape), and refuses anything else with a :class:`CheckpointError`.
 The actor is SB3's deterministic PPO actor: ``tanh`` hidden layers then a linear head giving
 the Gaussian mean, clipped to [-1, 1] (what ``model.predict(obs, deterministic=True)`` does).
 """
@@ -31,6 +47,49 @@ class CheckpointError(MabenchError):
     """A missing, corrupt or mismatched checkpoint."""
 
 
+#: what a checkpoint without these keys was trained with (the first shipped checkpoints)
+LEGACY_OBSERVATION_FIELDS = ("features",)
+LEGACY_AVOIDANCE = "plus"
+LEGACY_V_REF_SCALING = "v_max"
+AVOIDANCE_RULES = ("published", "plus", "none")
+V_REF_SCALINGS = ("speed_limit", "v_max")
+
+
+def observation_fields(meta: dict[str, Any]) -> list[str]:
+    """The observation fields a checkpoint's policy reads, in input order."""
+    return list(meta.get("observation_fields") or LEGACY_OBSERVATION_FIELDS)
+
+
+def avoidance(meta: dict[str, Any]) -> str:
+    """The collision rule an MPC-RL checkpoint was trained with."""
+    return str(meta.get("avoidance") or LEGACY_AVOIDANCE)
+
+
+def v_ref_scaling(meta: dict[str, Any]) -> str:
+    """How an MPC-RL checkpoint's alpha becomes a reference speed."""
+    return str(meta.get("v_ref_scaling") or LEGACY_V_REF_SCALING)
+
+
+def concat_space(observation_space, fields) -> Any:
+    """The Box of the given fields of a ``Dict`` observation space, concatenated (flattened) in order."""
+    from gymnasium import spaces
+
+    missing = [f for f in fields if f not in observation_space.spaces]
+    if missing:
+        raise KeyError(missing)
+    parts = [observation_space[f] for f in fields]
+    low = np.concatenate([np.broadcast_to(p.low, p.shape).ravel() for p in parts]).astype(np.float32)
+    high = np.concatenate([np.broadcast_to(p.high, p.shape).ravel() for p in parts]).astype(np.float32)
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+def policy_input(observation: dict[str, np.ndarray], fields) -> np.ndarray:
+    """The policy's input vector: ``fields`` of one observation, flattened and concatenated (float32)."""
+    if len(fields) == 1:
+        return np.asarray(observation[fields[0]], dtype=np.float32).ravel()
+    return np.concatenate([np.asarray(observation[f], dtype=np.float32).ravel() for f in fields])
+
+
 def sha256(path: str) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
@@ -51,6 +110,15 @@ class MLPActor:
 
     weights: list[tuple[np.ndarray, np.ndarray]]
     meta: dict[str, Any]
+
+    @property
+    def fields(self) -> list[str]:
+        """The observation fields the actor reads, in input order."""
+        return observation_fields(self.meta)
+
+    def input(self, observation: dict[str, np.ndarray]) -> np.ndarray:
+        """The actor's input built from an observation dict (the recorded fields, concatenated)."""
+        return policy_input(observation, self.fields)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         h = np.asarray(x, dtype=np.float32)
@@ -119,26 +187,47 @@ def load_actor(path: str, observation_space=None, action_space=None) -> MLPActor
         if w is None or b is None or list(w.shape) != ws or list(b.shape) != bs:
             raise CheckpointError(f"{weights_path!r}: layer {i} is missing or has the wrong shape")
         layers.append((w, b))
+    if observation_space is not None and hasattr(observation_space, "spaces"):
+        observation_space = _input_space(meta_path, meta, observation_space)
     for name, space in (("observation_space", observation_space), ("action_space", action_space)):
         if space is None:
             continue
         expected, stored = space_meta(space), meta.get(name)
         if stored is None or stored["shape"] != expected["shape"] or not np.allclose(stored["low"], expected["low"]) or not np.allclose(stored["high"], expected["high"]):
+            what = f" (fields {observation_fields(meta)})" if name == "observation_space" else ""
             raise CheckpointError(
-                f"{meta_path!r} was trained with {name} shape {stored and stored['shape']} "
+                f"{meta_path!r} was trained with {name}{what} shape {stored and stored['shape']} "
                 f"bounds [{stored and min(stored['low'])}, {stored and max(stored['high'])}], "
                 f"but this agent needs shape {expected['shape']} bounds [{min(expected['low'])}, {max(expected['high'])}]"
             )
     return MLPActor(layers, meta)
 
 
+def _input_space(meta_path: str, meta: dict[str, Any], observation_space) -> Any:
+    """The policy-input Box that ``observation_space`` (a ``Dict``) supplies for the checkpoint's
+    recorded fields; a :class:`CheckpointError` naming the fields and shapes where it cannot."""
+    fields = observation_fields(meta)
+    recorded = meta.get("observation_field_shapes") or {}
+    available = {k: list(v.shape) for k, v in observation_space.spaces.items()}
+    wrong = [f for f in fields if f not in available or (f in recorded and list(recorded[f]) != available[f])]
+    if wrong:
+        wanted = ", ".join(f"{f} {recorded.get(f, '(shape not recorded)')}" for f in fields)
+        has = ", ".join(f"{f} {available[f]}" if f in available else f"{f} (missing)" for f in wrong)
+        raise CheckpointError(
+            f"{meta_path!r} reads the observation fields [{wanted}], but this observation has {has} "
+            f"(it offers {', '.join(f'{k} {v}' for k, v in available.items())}): retrain the policy on "
+            f"this observation or use a checkpoint made for it"
+        )
+    return concat_space(observation_space, fields)
+
+
 def default_checkpoint(agent: str) -> str:
-    """Path (base name) of the shipped checkpoint of ``agent`` (``ppo`` or ``mpc_rl``)."""
+    """Path (base name) of the shipped checkpoint of ``agent`` (``ppo``, ``mpc_rl``, ``mpc_rl_plus``)."""
     return os.path.join(CHECKPOINT_DIR, f"{agent}_intersection-hard")
 
 
 #: built-in agents that act from a shipped checkpoint by default
-LEARNED_AGENTS = ("ppo", "mpc_rl")
+LEARNED_AGENTS = ("ppo", "mpc_rl", "mpc_rl_plus")
 
 
 def describe(agent: str, options: dict[str, Any] | None = None) -> dict[str, Any] | None:
