@@ -144,7 +144,7 @@ def test_shipped_legacy_checkpoints_act_as_before():
     assert ppo.observation_fields == ["features"]
     assert np.array_equal(ppo.act(o), np.asarray(ppo.actor(o["features"]), dtype=np.float64) * [5.0, np.pi / 3])
     rl = mabench.make_agent("mpc_rl", env.observation_space("ego"), env.action_space("ego"))
-    assert rl.observation_fields == ["features"] and rl.avoidance == rl.mpc.avoidance == "plus" and rl.v_ref_scaling == "v_max"
+    assert rl.observation_fields == ["features"] and rl.avoidance == rl.mpc.avoidance == "cautious" and rl.v_ref_scaling == "v_max"
     rl.reset("ego", 0)
     rl.act(o)
     assert rl.last_v_ref == pytest.approx(15.0 * (float(rl.actor(o["features"])[0]) + 1) / 2)

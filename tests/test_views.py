@@ -18,7 +18,7 @@ def test_ego_view_passes_gymnasium_check_env():
 def test_supersuit_vector_env_single_agent_dict():
     v = vector_env(mabench.make("intersection-easy"))
     obs, _ = v.reset(seed=0)
-    assert obs["features"].shape == (1, 86) and obs["route"].shape == (1, 50, 3)
+    assert obs["features"].shape == (1, 86) and obs["route"].shape == (1, 50, 4)
     obs, rewards, terms, truncs, infos = v.step(np.zeros((1, 2)))
     assert rewards.shape == (1,)
 

@@ -14,8 +14,8 @@ What a policy reads and drives is recorded, and an agent acts as its checkpoint 
   ``observation_space`` is the concatenated Box. Legacy checkpoints without it read
   ``["features"]``.
 - ``avoidance`` (MPC-RL): the collision rule the policy was trained with (``"published"``,
-  ``"plus"`` or ``"none"``). Legacy: ``"plus"`` (the rule of the first MPC-RL, today's
-  ``mpc_plus``).
+  ``"plus"``, ``"cautious"`` or ``"none"``). Legacy: ``"cautious"`` (the rule the first
+  MPC-RL was trained with, mabench's first rule).
 - ``v_ref_scaling`` (MPC-RL): ``"speed_limit"``, ``v_ref = 1.5 * speed_limit * (alpha + 1) / 2``
   with the speed limit of the route's first waypoint (``observation["route"][0, 3]``), or
   legacy ``"v_max"``, ``v_ref = 15 (alpha + 1) / 2``.
@@ -49,9 +49,9 @@ class CheckpointError(MabenchError):
 
 #: what a checkpoint without these keys was trained with (the first shipped checkpoints)
 LEGACY_OBSERVATION_FIELDS = ("features",)
-LEGACY_AVOIDANCE = "plus"
+LEGACY_AVOIDANCE = "cautious"
 LEGACY_V_REF_SCALING = "v_max"
-AVOIDANCE_RULES = ("published", "plus", "none")
+AVOIDANCE_RULES = ("published", "plus", "cautious", "none")
 V_REF_SCALINGS = ("speed_limit", "v_max")
 
 

@@ -12,7 +12,8 @@ traffic        highway-env IDM vehicles from all four approaches, random routes;
 timing         10 Hz control, 30 Hz physics, 130 control steps (13 s)
 success        on the agent's own exit lane, at least 25 m past its start
                (highway-env's ``has_arrived`` accepts any exit: not used)
-wrong_exit     the same on any other exit lane (terminal; the paper's success counts it)
+wrong_exit     the same on any other exit lane, after passing through the junction
+               (terminal; the paper's success counts it)
 ============== ==================================================================
 
 The traffic set-up is highway-env's own ``IntersectionEnv._make_road`` / ``_make_vehicles`` /
@@ -116,6 +117,7 @@ class IntersectionScenario(Scenario):
         ego = w.controlled_vehicles[0]
         network = w.road.network
         self._destinations = {"ego": self.EGO_DESTINATION}
+        self._through_junction: set[str] = set()
         pairs = [(ego, intersection_route(network, 0, self.EGO_DESTINATION))]
         for i in range(1, self.config.controlled_vehicles):
             origin = i % 4
@@ -140,10 +142,16 @@ class IntersectionScenario(Scenario):
         )
 
     def _has_exited_wrong(self, agent: str, vehicle: Vehicle) -> bool:
-        # highway-env's has_arrived for any exit but the agent's own: 25 m into il<d> -> o<d>.
+        # highway-env's has_arrived for any exit but the agent's own: 25 m into il<d> -> o<d>,
+        # after passing through the junction (an ir<i> -> il<j> lane). Without that condition a
+        # car that swerves from its approach into the neighbouring outgoing lane of the same
+        # arm, already more than 25 m along it, would "exit" in 0.3 s.
         start, end = vehicle.lane_index[:2]
+        if start.startswith("ir"):
+            self._through_junction.add(agent)
         return (
-            start.startswith("il") and end == f"o{start[2:]}" and end != f"o{self._destinations[agent]}"
+            agent in self._through_junction
+            and start.startswith("il") and end == f"o{start[2:]}" and end != f"o{self._destinations[agent]}"
             and vehicle.lane.local_coordinates(vehicle.position)[0] >= EXIT_DISTANCE
         )
 
