@@ -76,59 +76,162 @@ def _profile_times(s_path, v0, targets, accel, decel):
     return out
 
 
+def stop_times(s_path: np.ndarray, v0: float, s_stop: float, a_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """(K,) times at which the ego reaches and leaves each waypoint when it brakes uniformly to a
+    standstill at ``s_stop`` (or, if that needs more than ``a_max``, at its braking distance);
+    it stands at the last waypoint before the stop point from then on (``t_out`` inf there)."""
+    v0 = max(float(v0), 0.0)
+    s_stop = max(float(s_stop), v0 * v0 / (2.0 * a_max), 0.0)
+    t_in = np.full(len(s_path), np.inf)
+    if v0 <= 1e-6 or s_stop <= 1e-6:
+        reach = s_path <= 0.0
+        t_in[reach] = 0.0
+    else:
+        a = max(v0 * v0 / (2.0 * s_stop), 1e-9)
+        reach = s_path <= s_stop
+        disc = np.maximum(v0 * v0 - 2.0 * a * s_path[reach], 0.0)
+        t_in[reach] = (v0 - np.sqrt(disc)) / a
+    t_out = t_in.copy()
+    k_stop = int(np.nonzero(reach)[0].max()) if reach.any() else 0
+    t_in[k_stop] = min(t_in[k_stop], np.inf) if np.isfinite(t_in[k_stop]) else 0.0
+    t_out[k_stop] = np.inf
+    return t_in, t_out
+
+
 def profile_times(s_path: np.ndarray, v0: float, targets: np.ndarray, accel: float, decel: float) -> np.ndarray:
     """(P, K) arrival times [s] at arc lengths ``s_path`` (K,) for each target speed (P,)."""
     return _profile_times(np.ascontiguousarray(s_path, dtype=float), float(v0),
                           np.ascontiguousarray(targets, dtype=float), float(accel), float(decel))
 
 
+def _start_hypotheses(nb: np.ndarray, start_speed: float) -> np.ndarray:
+    """Indices of present neighbours slower than ``start_speed`` [m/s]: each also gets a
+    predicted start (``START_ACCEL`` up to ``START_CRUISE`` along its heading)."""
+    speed = np.hypot(nb[:, 3], nb[:, 4])
+    return np.nonzero((nb[:, 0] > 0.5) & (speed < start_speed))[0]
+
+
+START_ACCEL = 3.0  #: [m/s^2] a standing car's predicted start (half IDM's 6 m/s^2 comfort maximum)
+START_CRUISE = 10.0  #: [m/s] ... up to the intersection's speed limit
+
+
 @njit
-def _plan_kernel(path, nb, m, dt, time_gap, radius, d_min, t_ego, ignore_followers):
+def _predict(nb, yaw_rate, accel, m, dt, max_turn):
+    """(n, m, 3) predicted [x, y, heading] of each neighbour at t = j dt: constant turn rate
+    and acceleration (speed floored at 0, total turn capped at ``max_turn``)."""
+    n = nb.shape[0]
+    out = np.zeros((n, m, 3))
+    for i in range(n):
+        x, y = nb[i, 1], nb[i, 2]
+        v = np.hypot(nb[i, 3], nb[i, 4])
+        h = np.arctan2(nb[i, 4], nb[i, 3]) if v > 1e-6 else nb[i, 5]
+        turned = 0.0
+        for j in range(m):
+            out[i, j, 0], out[i, j, 1], out[i, j, 2] = x, y, h
+            dh = yaw_rate[i] * dt
+            if abs(turned + dh) > max_turn:
+                dh = 0.0
+            turned += dh
+            v_next = max(v + accel[i] * dt, 0.0)
+            step = 0.5 * (v + v_next) * dt
+            h_mid = h + 0.5 * dh
+            x += step * np.cos(h_mid)
+            y += step * np.sin(h_mid)
+            h += dh
+            v = v_next
+    return out
+
+
+@njit
+def _plan_kernel(path, headings, nb, traj, dt, time_gap, radius, d_along, d_across, t_in, t_out, ignore_followers):
     """Per profile p and neighbour i: conflict[p, i]; per neighbour the zone entry arc length,
-    and whether it is within ``d_min`` of the path now (on_path)."""
-    n, k_len, n_prof = nb.shape[0], path.shape[0], t_ego.shape[0]
+    and whether it is close to the path now (on_path). Profile p has the ego at waypoint k
+    from ``t_in[p, k]`` to ``t_out[p, k]`` (equal while moving; inf for where it stops).
+
+    A predicted position is *close* to waypoint k when the two footprints (rectangles, the
+    ego's at waypoint k along the path) come within a margin: along the path within
+    ``d_along`` (ego half length + margin) plus the other's half extent along it, across
+    within ``d_across`` (ego half width + margin) plus its half extent across (half length x
+    |sin| + half width x |cos| of the relative heading). A car standing across the path is
+    seen from its nose, not its centre; a car in the adjacent parallel lane (4 m) is not close.
+    """
+    n, k_len, n_prof = nb.shape[0], path.shape[0], t_in.shape[0]
+    m = traj.shape[1]
     conflict = np.zeros((n_prof, n), dtype=np.bool_)
     s_entry = np.full(n, np.inf)
     on_path = np.zeros(n, dtype=np.bool_)
     ox, oy = path[0, 0], path[0, 1]
     check_followers = False
-    tx = ty = tangent_heading = 0.0
+    tangent_heading = 0.0
     if ignore_followers and k_len > 1:
         tx, ty = path[1, 0] - ox, path[1, 1] - oy
         norm = np.hypot(tx, ty)
         if norm > 1e-9:
-            tx, ty = tx / norm, ty / norm
             tangent_heading = np.arctan2(ty, tx)
             check_followers = True
     s_path = _arc_length(path)
-    t_end = (m - 1) * dt
-    d2_min = d_min * d_min
+    xmin, xmax = path[:, 0].min(), path[:, 0].max()
+    ymin, ymax = path[:, 1].min(), path[:, 1].max()
+    reach = max(d_along, d_across) + HALF_LENGTH
+    cosk, sink = np.cos(headings), np.sin(headings)
     for i in range(n):
-        x, y, vx, vy = nb[i, 1], nb[i, 2], nb[i, 3], nb[i, 4]
+        x, y = nb[i, 1], nb[i, 2]
         rx, ry = x - ox, y - oy
         if not (nb[i, 0] > 0.5 and rx * rx + ry * ry <= radius * radius):
             continue
-        if check_followers and rx * tx + ry * ty < 0.0 and np.cos(nb[i, 5] - tangent_heading) > 0.5:
+        # A follower (behind the ego, in its lane, driving its way) is not the ego's to avoid.
+        # Narrow on purpose: a car closing in from the side-rear (a merge into the exit lane)
+        # is not a follower.
+        if check_followers and rx * np.cos(tangent_heading) + ry * np.sin(tangent_heading) < 0.0 \
+                and abs(-rx * np.sin(tangent_heading) + ry * np.cos(tangent_heading)) < FOLLOWER_LATERAL \
+                and np.cos(nb[i, 5] - tangent_heading) > FOLLOWER_COS:
             continue
-        if not _may_come_close(x, y, t_end * vx, t_end * vy, path, d_min + _SLACK):
+        # bounding boxes first
+        bx0, bx1 = traj[i, :, 0].min() - reach, traj[i, :, 0].max() + reach
+        by0, by1 = traj[i, :, 1].min() - reach, traj[i, :, 1].max() + reach
+        if bx1 < xmin or bx0 > xmax or by1 < ymin or by0 > ymax:
             continue
         k_first = k_len
         for j in range(m):
             t = j * dt
-            px, py = x + t * vx, y + t * vy
+            px, py, ph = traj[i, j, 0], traj[i, j, 1], traj[i, j, 2]
             for k in range(k_len):
                 dx, dy = px - path[k, 0], py - path[k, 1]
-                if dx * dx + dy * dy < d2_min:
+                if abs(dx) > reach or abs(dy) > reach:
+                    continue
+                along = dx * cosk[k] + dy * sink[k]
+                across = -dx * sink[k] + dy * cosk[k]
+                rel = ph - headings[k]
+                sr, cr = abs(np.sin(rel)), abs(np.cos(rel))
+                if abs(along) < d_along + HALF_LENGTH * cr + HALF_WIDTH * sr \
+                        and abs(across) < d_across + HALF_LENGTH * sr + HALF_WIDTH * cr:
                     if k < k_first:
                         k_first = k
                     if j == 0:
                         on_path[i] = True
                     for p in range(n_prof):
-                        if abs(t_ego[p, k] - t) < time_gap:
+                        if t_in[p, k] - time_gap < t < t_out[p, k] + time_gap:
                             conflict[p, i] = True
         if k_first < k_len:
             s_entry[i] = s_path[k_first]
     return conflict, s_entry, on_path
+
+
+def _cap_speed(traj: np.ndarray, v_cap: float, dt: float) -> np.ndarray:
+    """Re-time (n, m, 3) straight trajectories so that no step is longer than ``v_cap * dt``."""
+    out = traj.copy()
+    for i in range(traj.shape[0]):
+        step = np.diff(traj[i, :, :2], axis=0)
+        length = np.hypot(step[:, 0], step[:, 1])
+        scale = np.minimum(1.0, v_cap * dt / np.maximum(length, 1e-12))
+        out[i, 1:, :2] = traj[i, 0, :2] + np.cumsum(step * scale[:, None], axis=0)
+    return out
+
+
+HALF_LENGTH = 2.5  #: [m] half length of a highway-env car
+FOLLOWER_LATERAL = 1.5  #: [m] a follower is within this of the ego's heading line ...
+FOLLOWER_COS = 0.94  #: ... and heads within 20 degrees of it
+HALF_WIDTH = 1.0  #: [m] half width
 
 
 class PlusAvoidance:
@@ -142,9 +245,15 @@ class PlusAvoidance:
         dt: neighbour prediction step [s].
         time_gap: arrival-time margin of a close pair [s].
         radius: neighbours beyond this are ignored [m].
-        d_min: centre distance of a close pair [m].
+        d_along, d_across: footprint margins of a close pair, along and across the path [m]
+            (ego half length 2.5 + 0.5, half width 1 + 0.5; ``_plan_kernel``).
+        max_turn: a neighbour's predicted heading change is capped at this [rad].
+        prediction: neighbours' motion model: ``"cv"`` constant velocity, ``"ctrv"`` constant
+            turn rate and speed, ``"ctra"`` constant turn rate and acceleration (rates
+            estimated from the previous step's observation).
+        start_speed: a neighbour slower than this [m/s] is also predicted to set off
+            (``START_ACCEL`` up to ``START_CRUISE`` along its heading); 0 disables it.
         stop_margin: stop this far before the zone entry [m].
-        commit_distance: drive through a zone the ego cannot stop this far before [m].
         release_steps: steps a faster profile must stay clear before it is taken.
         w_v_active: speed weight while the tracked profile is below the nominal speed.
 
@@ -164,9 +273,12 @@ class PlusAvoidance:
         dt: float = 0.1,
         time_gap: float = 0.6,
         radius: float = 100.0,
-        d_min: float = 3.5,
+        d_along: float = 3.0,
+        d_across: float = 1.5,
+        max_turn: float = 1.6,
+        prediction: str = "ctra",
+        start_speed: float = 0.0,
         stop_margin: float = 5.0,
-        commit_distance: float = 3.5,
         release_steps: int = 2,
         w_v_active: float = 100.0,
     ) -> None:
@@ -175,8 +287,13 @@ class PlusAvoidance:
             raise ValueError(f"levels must be positive fractions, got {levels!r}")
         self.accel, self.decel = float(accel), float(decel)
         self.horizon, self.dt, self.time_gap = float(horizon), float(dt), float(time_gap)
-        self.radius, self.d_min = float(radius), float(d_min)
-        self.stop_margin, self.commit_distance = float(stop_margin), float(commit_distance)
+        self.radius, self.d_along, self.d_across = float(radius), float(d_along), float(d_across)
+        self.max_turn = float(max_turn)
+        if prediction not in ("cv", "ctrv", "ctra"):
+            raise ValueError(f"prediction must be 'cv', 'ctrv' or 'ctra', got {prediction!r}")
+        self.prediction = prediction
+        self.start_speed = float(start_speed)
+        self.stop_margin = float(stop_margin)
         self.release_steps = int(release_steps)
         self.w_v_active = float(w_v_active)
         self.reset()
@@ -189,6 +306,31 @@ class PlusAvoidance:
         self._s_cross = np.inf
         self._clear = np.zeros(len(self.levels), dtype=int)  # consecutive clear steps per profile
         self._target = np.inf
+        self._prev_nb = np.zeros((0, 6))
+
+    def _motion(self, nb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Yaw rate [rad/s] and acceleration [m/s^2] of each neighbour, from the previous
+        step's neighbours (matched by the constant-velocity position they predicted; 0 when
+        unmatched). The observation holds no ids, so the agent keeps this memory itself."""
+        n = nb.shape[0]
+        yaw, acc = np.zeros(n), np.zeros(n)
+        prev = self._prev_nb
+        if len(prev):
+            present = prev[:, 0] > 0.5
+            pred = prev[:, 1:3] + self.dt * prev[:, 3:5]
+            for i in range(n):
+                if nb[i, 0] <= 0.5 or not present.any():
+                    continue
+                d = np.where(present, np.hypot(*(pred - nb[i, 1:3]).T), np.inf)
+                j = int(np.argmin(d))
+                if d[j] < 1.0:
+                    v_now, v_prev = np.hypot(*nb[i, 3:5]), np.hypot(*prev[j, 3:5])
+                    acc[i] = (v_now - v_prev) / self.dt
+                    if v_now > 0.5 and v_prev > 0.5:
+                        dh = np.arctan2(nb[i, 4], nb[i, 3]) - np.arctan2(prev[j, 4], prev[j, 3])
+                        yaw[i] = np.arctan2(np.sin(dh), np.cos(dh)) / self.dt
+        self._prev_nb = nb.copy()
+        return yaw, np.clip(acc, -6.0, 6.0)
 
     def update(self, state: np.ndarray, route: np.ndarray, neighbours: np.ndarray, v_cruise: float = 0.0) -> bool:
         path = np.ascontiguousarray(np.asarray(route, dtype=float)[:, :2])
@@ -199,33 +341,68 @@ class PlusAvoidance:
         s_path = _arc_length(path)
         t_ego = _profile_times(s_path, v, targets, self.accel, self.decel)
         m = int(round(self.horizon / self.dt)) + 1
-        conflict, s_entry, on_path = _plan_kernel(path, nb, m, self.dt, self.time_gap, self.radius, self.d_min,
-                                                  t_ego, True)
-        self.last_conflicts = (conflict, s_entry, on_path)
+        yaw, acc = self._motion(nb)
+        if self.prediction != "ctra":
+            acc[:] = 0.0
+        if self.prediction == "cv":
+            yaw[:] = 0.0
+        traj = _predict(nb, yaw, acc, m, self.dt, self.max_turn)
+        starters = _start_hypotheses(nb, self.start_speed) if self.start_speed > 0 else np.zeros(0, dtype=int)
+        n_real = len(nb)
+        if len(starters):
+            extra = nb[starters].copy()
+            extra[:, 3] = 1e-3 * np.cos(extra[:, 5])  # heading direction, accelerating from rest
+            extra[:, 4] = 1e-3 * np.sin(extra[:, 5])
+            acc_extra = np.full(len(starters), START_ACCEL)
+            traj_extra = _predict(extra, np.zeros(len(starters)), acc_extra, m, self.dt, self.max_turn)
+            # cap at the cruise speed: positions beyond the speed-up phase move at START_CRUISE
+            traj = np.concatenate([traj, _cap_speed(traj_extra, START_CRUISE, self.dt)])
+            nb = np.concatenate([nb, extra])
+        headings = np.ascontiguousarray(np.asarray(route, dtype=float)[:, 2]) if np.shape(route)[1] > 2 \
+            else np.zeros(len(path))
+        args = (path, headings, nb, traj, self.dt, self.time_gap, self.radius, self.d_along, self.d_across)
+        conflict, s_entry, on_path = _plan_kernel(*args, t_ego, t_ego, True)
+        if len(nb) > n_real:  # a start hypothesis counts for the neighbour it was made for
+            conflict_real = conflict[:, :n_real].copy()
+            conflict_real[:, starters] |= conflict[:, n_real:]
+            s_real = s_entry[:n_real].copy()
+            s_real[starters] = np.minimum(s_real[starters], np.where(conflict[:, n_real:].any(axis=0), s_entry[n_real:], np.inf))
+            conflict, s_entry, on_path = conflict_real, s_real, on_path[:n_real]
         clear = ~conflict.any(axis=1)
         self._clear = np.where(clear, self._clear + 1, 0)
         previous = self.level
-        # The fastest profile that is clear (and, if faster than last step's, clear long enough).
-        level = len(self.levels)
-        for p in range(len(self.levels)):
+        n_levels = len(self.levels)
+        # 1. the fastest clear profile (a faster one than last step's only once clear long enough)
+        level = n_levels
+        for p in range(n_levels):
             if clear[p] and (p >= previous or self._clear[p] >= self.release_steps):
                 level = p
                 break
         self.crossing, self._s_cross = None, np.inf
-        if level == len(self.levels):
+        stop_clear = None
+        if level == n_levels:
+            # 2. else stop before the nearest conflicting zone, if standing there is clear
             hit = conflict.any(axis=0)
             i = int(np.argmin(np.where(hit, s_entry, np.inf)))
             s_zone = float(s_entry[i])
-            can_stop = s_zone - v * v / (2.0 * A_MAX) > self.commit_distance
-            if not can_stop and not on_path[i]:
-                level = 0  # committed: drive through
-            else:
+            t_in, t_out = stop_times(s_path, v, s_zone - self.stop_margin, A_MAX)
+            stop_conflict, _, _ = _plan_kernel(*args, t_in[None], t_out[None], True)  # includes starts
+            stop_clear = not stop_conflict.any()
+            # (stop_times stops at the braking distance when the margin cannot be kept, so a
+            # zone too close to stop before shows as a stop that is not clear)
+            if on_path[i] or stop_clear:
                 self._s_cross = s_zone
                 k = int(np.searchsorted(s_path, s_zone))
                 self.crossing = path[min(k, len(path) - 1)].copy()
+            else:
+                # 3. standing would leave the ego in a path (or it cannot stop): drive through
+                level = 0
+        self.last_conflicts = (conflict, s_entry, on_path, stop_clear)
         self.level = level
-        self._target = targets[level] if level < len(self.levels) else 0.0
-        self.active = level > 0
+        self._target = targets[level] if level < n_levels else 0.0
+        # Engaged when some profile meets a conflict: the chosen profile's timing is what made
+        # it clear, so it is tracked as predicted (w_v_active), even the fastest one.
+        self.active = bool(conflict.any())
         return self.active
 
     @property

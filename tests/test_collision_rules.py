@@ -1,0 +1,181 @@
+"""The two collision rules behind one option: the published rule (facts of the authors' code),
+mabench's own (``plus``), route speed limits as the MPC's nominal speed, and the option errors."""
+import numpy as np
+import pytest
+
+import mabench
+from mabench.agents.mpc import MPCAgent, make_mpc, make_mpc_plus
+from mabench.agents.mpc import published as P
+from mabench.agents.mpc.agent import route_speed_limits
+from mabench.agents.mpc.model import N
+from mabench.agents.mpc.plus import PlusAvoidance, stop_times
+
+
+def straight_route(v_limit=10.0, k=50, x0=0.0):
+    s = np.arange(k, dtype=float)
+    return np.stack([x0 + s, np.zeros(k), np.zeros(k), np.full(k, v_limit)], axis=1)
+
+
+def crossing_car(x_cross, t_arrive, speed=10.0):
+    """A neighbour row driving up the line x = x_cross, reaching y = 0 after t_arrive seconds."""
+    nb = np.zeros((9, 6))
+    nb[0] = [1.0, x_cross, -speed * t_arrive, 0.0, speed, np.pi / 2]
+    return nb
+
+
+# --- the published rule against its facts ----------------------------------------------------------
+def test_ego_prediction_accelerates_at_3_5_up_to_max_v_10():
+    route = straight_route()
+    path = P.ego_prediction(route, 4.0)
+    assert path.shape == (P.EGO_STEPS + 1, 2)
+    t = P.DT * np.arange(P.EGO_STEPS + 1)
+    t_acc = (10.0 - 4.0) / 3.5
+    s = np.where(t < t_acc, 4.0 * t + 1.75 * t ** 2, 4.0 * t_acc + 1.75 * t_acc ** 2 + 10.0 * (t - t_acc))
+    assert np.allclose(path[:, 0], s, atol=1e-9)
+    fast = P.ego_prediction(route, 14.0)  # above 10 m/s: constant speed
+    assert np.allclose(np.diff(fast[:, 0]), 1.4)
+    # past the route's end the path goes straight on
+    assert np.allclose(P.ego_prediction(straight_route(k=5), 10.0)[-1], [30.0, 0.0])
+
+
+@pytest.mark.parametrize("index_gap, expected", [(7, True), (8, False)])
+def test_conflict_when_nearest_indices_differ_by_fewer_than_8(index_gap, expected):
+    # The ego at 10 m/s reaches x = 15 m at index 15; the other reaches the crossing at 15 + gap.
+    nb = crossing_car(15.0, (15 + index_gap) * 0.1)
+    conflict, point, ie, io = P.published_conflicts(straight_route(), 10.0, nb)
+    assert conflict[0] == expected
+    if expected:
+        assert np.allclose(point[0], [15.0, 0.0]) and (ie[0], io[0]) == (15, 22)
+
+
+def test_standing_car_never_conflicts_and_ttc_is_unused():
+    nb = np.zeros((9, 6))
+    nb[0] = [1.0, 10.0, 0.0, 0.0, 0.0, 0.0]  # standing on the route, 10 m ahead
+    assert not P.published_conflicts(straight_route(), 10.0, nb)[0].any()
+    # a crossing 2.9 s ahead conflicts (no TTC threshold), one beyond the 3 s prediction does not
+    assert P.published_conflicts(straight_route(), 10.0, crossing_car(29.0, 2.9))[0][0]
+    assert not P.published_conflicts(straight_route(), 10.0, crossing_car(35.0, 3.5))[0][0]
+
+
+def test_hold_ten_steps_without_recheck_and_ramp_to_zero_five_metres_before():
+    rule = P.PublishedAvoidance()
+    state = np.array([0.0, 0.0, 0.0, 10.0])
+    assert rule.update(state, straight_route(), crossing_car(20.0, 2.0))
+    assert np.allclose(rule.crossing, [20.0, 0.0]) and rule.s_cross == pytest.approx(20.0)
+    v, w_v = rule.reference_speed(10.0, 10.0, N + 1, 0.1)
+    assert w_v == P.W_V_ACTIVE and v[0] == 10.0 and v[-1] < v[0]
+    assert np.sum(v[:-1]) * 0.1 <= 20.0 - P.STOP_MARGIN + 1e-9  # never past 5 m before the crossing
+    for _ in range(P.HOLD_STEPS - 1):  # held with no re-check, even with the road empty
+        assert rule.update(state, straight_route(), np.zeros((9, 6)))
+        assert rule.last_conflicts is None
+    assert not rule.update(state, straight_route(), np.zeros((9, 6)))  # re-checked: clear
+    rule.update(state, straight_route(), crossing_car(20.0, 2.0))
+    rule.reset()
+    assert not rule.active and rule.crossing is None
+
+
+def recorded_traffic(episodes=3):
+    """(route, speed, neighbours) of every step of a few Pure MPC episodes on intersection-hard
+    and merge-hard."""
+    records = []
+    for sid in ("intersection-hard", "merge-hard"):
+        env = mabench.make(sid)
+        agent = make_mpc()
+        for seed in range(episodes):
+            obs, _ = env.reset(seed=seed)
+            agent.reset("ego", seed)
+            while env.agents:
+                o = obs["ego"]
+                records.append((o["route"].copy(), float(o["state"][3]), o["neighbours"].copy()))
+                obs, *_ = env.step({"ego": agent.act(o)})
+    return records
+
+
+def test_compiled_published_rule_equals_the_numpy_formulation_on_recorded_traffic():
+    records = recorded_traffic()
+    conflicts = 0
+    for route, speed, nb in records:
+        for v in (speed, 0.0, 6.0, 15.0):  # the recorded speed, and others on the same traffic
+            fast = P.published_conflicts(route, v, nb)
+            slow = P.published_conflicts_numpy(route, v, nb)
+            assert np.array_equal(fast[0], slow[0])
+            assert np.array_equal(fast[2], slow[2]) and np.array_equal(fast[3], slow[3])
+            assert np.allclose(fast[1], slow[1], equal_nan=True, atol=1e-9)
+            conflicts += int(fast[0].sum())
+    assert conflicts > 30  # the recorded traffic exercises the rule
+
+
+# --- one option, two (four) rules -------------------------------------------------------------------
+def test_avoidance_option_selects_the_rule_and_refuses_bad_names():
+    assert isinstance(make_mpc().collision, P.PublishedAvoidance)
+    assert isinstance(make_mpc_plus().collision, PlusAvoidance)
+    assert make_mpc(avoidance="none").collision is None
+    with pytest.raises(ValueError, match=r"avoidance must be one of .*'plus'.*got 'plsu' \(did you mean 'plus'\?\)"):
+        make_mpc(avoidance="plsu")
+    with pytest.raises(ValueError, match="not options of the collision rule avoidance='published'"):
+        make_mpc(time_gap=0.5)
+    with pytest.raises(TypeError, match="mpc_plus is the MPC with avoidance='plus'"):
+        make_mpc_plus(avoidance="published")
+
+
+def test_bad_avoidance_from_the_cli_is_a_clear_error(capsys):
+    from mabench.cli import main
+
+    code = main(["run", "--agent", "mpc", "--scenario", "intersection-easy", "--episodes", "1",
+                 "--agent-option", "avoidance=publshed", "--no-progress", "--out", "/dev/null"])
+    err = capsys.readouterr().err
+    assert code != 0 and "published" in err and "Traceback" not in err
+
+
+# --- nominal speed: the route's speed limit --------------------------------------------------------
+def test_nominal_speed_follows_the_route_limit_per_reference_point():
+    route = straight_route(10.0)
+    route[10:, 3] = 20.0  # the limit rises 10 m ahead
+    obs = {"state": np.array([0.0, 0.0, 0.0, 10.0]), "route": route, "neighbours": np.zeros((9, 6))}
+    limits = route_speed_limits(obs)
+    assert limits.shape == (N + 1,) and limits[0] == 10.0 and limits[-1] == 20.0
+    assert np.all(limits[np.arange(N + 1) * 0.1 * 10.0 < 10.0] == 10.0)
+    agent = MPCAgent(avoidance="none")
+    agent.reset("ego")
+    agent.act(obs)
+    assert agent.last_v_ref[0] == 10.0 and agent.last_v_ref[-1] > 10.0
+    fixed = MPCAgent(avoidance="none", v_ref=5.0)  # v_ref still overrides
+    fixed.reset("ego")
+    fixed.act(obs)
+    assert fixed.last_v_ref[-1] == 5.0
+    # a route without the column: the documented fallback
+    assert np.all(route_speed_limits({"state": obs["state"], "route": route[:, :3]}) == 10.0)
+
+
+# --- plus ------------------------------------------------------------------------------------------
+def test_plus_slows_to_pass_behind_a_crossing_car_instead_of_stopping():
+    rule = PlusAvoidance(prediction="cv")
+    state = np.array([0.0, 0.0, 0.0, 10.0])
+    # a car crossing 20 m ahead, 0.8 s before the ego would be there at 10 m/s
+    assert rule.update(state, straight_route(), crossing_car(20.0, 1.2), v_cruise=10.0)
+    assert 0 < rule.level < len(rule.levels)  # a slower profile, not a stop
+    v, w_v = rule.reference_speed(10.0, 10.0, N + 1, 0.1)
+    assert w_v == rule.w_v_active and v[-1] < 10.0 and v[-1] > 0.0
+    # nothing around: nominal, not engaged
+    rule.reset()
+    assert not rule.update(state, straight_route(), np.zeros((9, 6)), v_cruise=10.0) and rule.level == 0
+
+
+def test_plus_stops_for_a_car_standing_on_the_route():
+    rule = PlusAvoidance()
+    nb = np.zeros((9, 6))
+    nb[0] = [1.0, 25.0, 0.0, 0.0, 0.0, 0.0]
+    assert rule.update(np.array([0.0, 0.0, 0.0, 10.0]), straight_route(), nb, v_cruise=10.0)
+    assert rule.level == len(rule.levels) and rule.s_cross < 25.0
+    v, _ = rule.reference_speed(10.0, 10.0, N + 1, 0.1)
+    assert v[0] == 10.0 and np.all(np.diff(v) < 0)  # the ramp towards the stop point
+
+
+def test_stop_times_stand_at_the_stop_point():
+    s = np.arange(50.0)
+    t_in, t_out = stop_times(s, 10.0, 20.0, 5.0)
+    assert np.isfinite(t_in[:21]).all() and np.isinf(t_in[21:]).all()
+    assert np.isinf(t_out[20]) and np.allclose(t_out[:20], t_in[:20])
+    assert t_in[20] == pytest.approx(4.0)  # 20 m at a uniform 2.5 m/s^2 from 10 m/s
+    t_in, t_out = stop_times(s, 0.0, 10.0, 5.0)  # standing: where it is
+    assert t_in[0] == 0.0 and np.isinf(t_out[0]) and np.isinf(t_in[1:]).all()
