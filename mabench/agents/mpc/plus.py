@@ -144,8 +144,9 @@ def _predict(nb, yaw_rate, accel, m, dt, max_turn):
 
 @njit
 def _plan_kernel(path, headings, nb, traj, dt, time_gap, radius, d_along, d_across, t_in, t_out, ignore_followers):
-    """Per profile p and neighbour i: conflict[p, i]; per neighbour the zone entry arc length,
-    and whether it is close to the path now (on_path). Profile p has the ego at waypoint k
+    """Per profile p and neighbour i: conflict[p, i] and the time of its first conflicting
+    close pair t_first[p, i] (inf if none); per neighbour the zone entry arc length, and
+    whether it is close to the path now (on_path). Profile p has the ego at waypoint k
     from ``t_in[p, k]`` to ``t_out[p, k]`` (equal while moving; inf for where it stops).
 
     A predicted position is *close* to waypoint k when the two footprints (rectangles, the
@@ -158,6 +159,7 @@ def _plan_kernel(path, headings, nb, traj, dt, time_gap, radius, d_along, d_acro
     n, k_len, n_prof = nb.shape[0], path.shape[0], t_in.shape[0]
     m = traj.shape[1]
     conflict = np.zeros((n_prof, n), dtype=np.bool_)
+    t_first = np.full((n_prof, n), np.inf)
     s_entry = np.full(n, np.inf)
     on_path = np.zeros(n, dtype=np.bool_)
     ox, oy = path[0, 0], path[0, 1]
@@ -212,9 +214,10 @@ def _plan_kernel(path, headings, nb, traj, dt, time_gap, radius, d_along, d_acro
                     for p in range(n_prof):
                         if t_in[p, k] - time_gap < t < t_out[p, k] + time_gap:
                             conflict[p, i] = True
+                            t_first[p, i] = min(t_first[p, i], max(t, t_in[p, k]))
         if k_first < k_len:
             s_entry[i] = s_path[k_first]
-    return conflict, s_entry, on_path
+    return conflict, s_entry, on_path, t_first
 
 
 def _cap_speed(traj: np.ndarray, v_cap: float, dt: float) -> np.ndarray:
@@ -250,7 +253,10 @@ class PlusAvoidance:
         max_turn: a neighbour's predicted heading change is capped at this [rad].
         prediction: neighbours' motion model: ``"cv"`` constant velocity, ``"ctrv"`` constant
             turn rate and speed, ``"ctra"`` constant turn rate and acceleration (rates
-            estimated from the previous step's observation).
+            estimated from the previous step's observation), ``"turns"`` constant velocity
+            plus, for every car faster than 2 m/s, a left and a right turn at the lateral
+            acceleration ``turn_accel`` [m/s^2] (a physical bound, not a map: at 30 m/s the
+            turns are wide) — a conflict with any hypothesis counts.
         start_speed: a neighbour slower than this [m/s] is also predicted to set off
             (``START_ACCEL`` up to ``START_CRUISE`` along its heading); 0 disables it.
         stop_margin: stop this far before the zone entry [m].
@@ -269,17 +275,18 @@ class PlusAvoidance:
         levels: tuple[float, ...] = (1.0, 0.7, 0.4),
         accel: float = 4.0,
         decel: float = 3.0,
-        horizon: float = 5.0,
+        horizon: float = 3.5,
         dt: float = 0.1,
-        time_gap: float = 0.6,
+        time_gap: float = 0.3,
         radius: float = 100.0,
         d_along: float = 3.0,
         d_across: float = 1.5,
         max_turn: float = 1.6,
-        prediction: str = "ctra",
+        prediction: str = "cv",
         start_speed: float = 0.0,
+        turn_accel: float = 3.0,
         stop_margin: float = 5.0,
-        release_steps: int = 2,
+        release_steps: int = 1,
         w_v_active: float = 100.0,
     ) -> None:
         self.levels = np.asarray(levels, dtype=float)
@@ -289,10 +296,11 @@ class PlusAvoidance:
         self.horizon, self.dt, self.time_gap = float(horizon), float(dt), float(time_gap)
         self.radius, self.d_along, self.d_across = float(radius), float(d_along), float(d_across)
         self.max_turn = float(max_turn)
-        if prediction not in ("cv", "ctrv", "ctra"):
-            raise ValueError(f"prediction must be 'cv', 'ctrv' or 'ctra', got {prediction!r}")
+        if prediction not in ("cv", "ctrv", "ctra", "turns"):
+            raise ValueError(f"prediction must be 'cv', 'ctrv', 'ctra' or 'turns', got {prediction!r}")
         self.prediction = prediction
         self.start_speed = float(start_speed)
+        self.turn_accel = float(turn_accel)
         self.stop_margin = float(stop_margin)
         self.release_steps = int(release_steps)
         self.w_v_active = float(w_v_active)
@@ -344,30 +352,48 @@ class PlusAvoidance:
         yaw, acc = self._motion(nb)
         if self.prediction != "ctra":
             acc[:] = 0.0
-        if self.prediction == "cv":
+        if self.prediction in ("cv", "turns"):
             yaw[:] = 0.0
         traj = _predict(nb, yaw, acc, m, self.dt, self.max_turn)
-        starters = _start_hypotheses(nb, self.start_speed) if self.start_speed > 0 else np.zeros(0, dtype=int)
+        # Extra hypotheses, each owned by a neighbour: a standing car that sets off, a moving
+        # car that turns left or right (at the lateral acceleration ``turn_accel``).
+        owners, extra_nb, extra_traj = [], [], []
+        if self.start_speed > 0:
+            starters = _start_hypotheses(nb, self.start_speed)
+            if len(starters):
+                extra = nb[starters].copy()
+                extra[:, 3] = 1e-3 * np.cos(extra[:, 5])  # heading direction, accelerating from rest
+                extra[:, 4] = 1e-3 * np.sin(extra[:, 5])
+                t = _predict(extra, np.zeros(len(starters)), np.full(len(starters), START_ACCEL), m, self.dt,
+                             self.max_turn)
+                owners.append(starters), extra_nb.append(extra), extra_traj.append(_cap_speed(t, START_CRUISE, self.dt))
+        if self.prediction == "turns":
+            speed = np.hypot(nb[:, 3], nb[:, 4])
+            movers = np.nonzero((nb[:, 0] > 0.5) & (speed > 2.0))[0]
+            if len(movers):
+                for sign in (1.0, -1.0):
+                    yaw_h = sign * self.turn_accel / speed[movers]
+                    owners.append(movers), extra_nb.append(nb[movers])
+                    extra_traj.append(_predict(nb[movers], yaw_h, np.zeros(len(movers)), m, self.dt, self.max_turn))
         n_real = len(nb)
-        if len(starters):
-            extra = nb[starters].copy()
-            extra[:, 3] = 1e-3 * np.cos(extra[:, 5])  # heading direction, accelerating from rest
-            extra[:, 4] = 1e-3 * np.sin(extra[:, 5])
-            acc_extra = np.full(len(starters), START_ACCEL)
-            traj_extra = _predict(extra, np.zeros(len(starters)), acc_extra, m, self.dt, self.max_turn)
-            # cap at the cruise speed: positions beyond the speed-up phase move at START_CRUISE
-            traj = np.concatenate([traj, _cap_speed(traj_extra, START_CRUISE, self.dt)])
-            nb = np.concatenate([nb, extra])
+        if owners:
+            starters = np.concatenate(owners)
+            traj = np.concatenate([traj] + extra_traj)
+            nb = np.concatenate([nb] + extra_nb)
         headings = np.ascontiguousarray(np.asarray(route, dtype=float)[:, 2]) if np.shape(route)[1] > 2 \
             else np.zeros(len(path))
         args = (path, headings, nb, traj, self.dt, self.time_gap, self.radius, self.d_along, self.d_across)
-        conflict, s_entry, on_path = _plan_kernel(*args, t_ego, t_ego, True)
-        if len(nb) > n_real:  # a start hypothesis counts for the neighbour it was made for
+        conflict, s_entry, on_path, t_first = _plan_kernel(*args, t_ego, t_ego, True)
+        if len(nb) > n_real:  # a hypothesis counts for the neighbour it was made for
             conflict_real = conflict[:, :n_real].copy()
-            conflict_real[:, starters] |= conflict[:, n_real:]
+            t_real = t_first[:, :n_real].copy()
             s_real = s_entry[:n_real].copy()
-            s_real[starters] = np.minimum(s_real[starters], np.where(conflict[:, n_real:].any(axis=0), s_entry[n_real:], np.inf))
-            conflict, s_entry, on_path = conflict_real, s_real, on_path[:n_real]
+            for h, owner in enumerate(starters):
+                conflict_real[:, owner] |= conflict[:, n_real + h]
+                t_real[:, owner] = np.minimum(t_real[:, owner], t_first[:, n_real + h])
+                if conflict[:, n_real + h].any():
+                    s_real[owner] = min(s_real[owner], s_entry[n_real + h])
+            conflict, s_entry, on_path, t_first = conflict_real, s_real, on_path[:n_real], t_real
         clear = ~conflict.any(axis=1)
         self._clear = np.where(clear, self._clear + 1, 0)
         previous = self.level
@@ -386,17 +412,20 @@ class PlusAvoidance:
             i = int(np.argmin(np.where(hit, s_entry, np.inf)))
             s_zone = float(s_entry[i])
             t_in, t_out = stop_times(s_path, v, s_zone - self.stop_margin, A_MAX)
-            stop_conflict, _, _ = _plan_kernel(*args, t_in[None], t_out[None], True)  # includes starts
+            stop_conflict, _, _, stop_first = _plan_kernel(*args, t_in[None], t_out[None], True)
             stop_clear = not stop_conflict.any()
             # (stop_times stops at the braking distance when the margin cannot be kept, so a
             # zone too close to stop before shows as a stop that is not clear)
-            if on_path[i] or stop_clear:
+            # 3. nothing is clear: the option whose first conflict comes latest (standing wins
+            # ties, and always when a car stands on the route ahead)
+            t_move = t_first.min(axis=1)
+            best = int(np.argmax(t_move))
+            if on_path[i] or stop_clear or stop_first.min() >= t_move[best]:
                 self._s_cross = s_zone
                 k = int(np.searchsorted(s_path, s_zone))
                 self.crossing = path[min(k, len(path) - 1)].copy()
             else:
-                # 3. standing would leave the ego in a path (or it cannot stop): drive through
-                level = 0
+                level = best
         self.last_conflicts = (conflict, s_entry, on_path, stop_clear)
         self.level = level
         self._target = targets[level] if level < n_levels else 0.0
