@@ -175,8 +175,8 @@ def time_alternating(solve_rebuilt, episodes, every: int = 2):
 
 def time_parts(episodes):
     """The parts of act outside the solver, timed alone on the same observations: the conflict
-    check (``CollisionAvoidance.update``) and the reference (``sample_reference``)."""
-    agent = MPCAgent()
+    check (the default rule's ``update``: the published rule) and the reference (``sample_reference``)."""
+    agent = MPCAgent(v_ref=10.0)
     check, reference = [], []
     for episode in episodes:
         agent.reset("ego")
@@ -289,7 +289,7 @@ def main(argv=None) -> int:
 
     check, reference = time_parts(episodes)
     print("outside the solver (timed alone on the same observations):")
-    print(fmt("  conflict check (CollisionAvoidance.update)", check))
+    print(fmt("  conflict check (published rule's update)", check))
     print(fmt("  reference (sample_reference)", reference))
     print("IPOPT floor (the same problem re-solved from its converged solution):")
     print("\n".join(ipopt_floor(episodes)))

@@ -1,0 +1,66 @@
+"""Per-agent outcomes in their documented order: collision, success, wrong_exit, offroad, timeout."""
+import numpy as np
+import pytest
+
+import mabench
+from mabench.scenarios.base import REWARD_WRONG_EXIT
+
+
+def place(env, agent, lane_index, s):
+    vehicle = env.vehicles[agent]
+    lane = env.world.road.network.get_lane(lane_index)
+    vehicle.position = lane.position(s, 0.0)
+    vehicle.heading = lane.heading_at(s)
+    vehicle.speed = 5.0
+    return vehicle
+
+
+def step_ego(env):
+    return env.step({a: np.array([0.0, 0.0]) for a in env.agents})
+
+
+@pytest.fixture
+def env():
+    env = mabench.make("intersection-easy", initial_vehicle_count=0, spawn_probability=0.0)
+    env.reset(seed=0)
+    return env
+
+
+def test_wrong_exit_after_the_junction_is_terminal(env):
+    place(env, "ego", ("ir0", "il2", 0), 5.0)  # through the junction (straight on, not its left turn)
+    step_ego(env)
+    assert env.agents == ["ego"]
+    place(env, "ego", ("il2", "o2", 0), 30.0)
+    _, rewards, terms, truncs, infos = step_ego(env)
+    assert infos["ego"]["outcome"] == "wrong_exit" and terms["ego"] and not truncs["ego"]
+    assert rewards["ego"] == REWARD_WRONG_EXIT and env.agents == []
+
+
+def test_own_exit_is_success_and_collision_comes_first(env):
+    place(env, "ego", ("ir0", "il1", 0), 5.0)
+    step_ego(env)
+    place(env, "ego", ("il1", "o1", 0), 30.0)
+    assert step_ego(env)[4]["ego"]["outcome"] == "success"
+
+    env.reset(seed=0)
+    place(env, "ego", ("ir0", "il2", 0), 5.0)
+    step_ego(env)
+    vehicle = place(env, "ego", ("il2", "o2", 0), 30.0)
+    vehicle.crashed = True  # crashed on a wrong exit: a collision
+    assert step_ego(env)[4]["ego"]["outcome"] == "collision"
+
+
+def test_swerving_into_the_own_arms_outgoing_lane_is_not_an_exit(env):
+    # The lane next to the approach, leaving the junction southwards, already > 25 m along:
+    # without having passed through the junction this is no exit (it used to be one in 0.3 s).
+    place(env, "ego", ("il0", "o0", 0), 60.0)
+    _, _, terms, _, infos = step_ego(env)
+    assert not terms["ego"] and "outcome" not in infos["ego"]
+
+
+def test_offroad_after_wrong_exit_in_the_order():
+    env = mabench.make("intersection-easy", initial_vehicle_count=0, spawn_probability=0.0)
+    env.reset(seed=0)
+    vehicle = env.vehicles["ego"]
+    vehicle.position = np.array([60.0, 60.0])  # far from every lane
+    assert step_ego(env)[4]["ego"]["outcome"] == "offroad"
