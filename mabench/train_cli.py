@@ -25,6 +25,9 @@ def add_parser(sub, help_text: str) -> None:
     t.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR from its resumable state")
     t.add_argument("--checkpoint-every", type=int, default=None, help=f"steps between resumable saves (default {d.checkpoint_every})")
     t.add_argument("--tensorboard", action="store_true", help="also write TensorBoard event files (not needed: progress.csv has the curves)")
+    t.add_argument("--rollout", default=None, choices=["workers", "supersuit"],
+                   help="rollout collection: workers (default: each env copy runs its share of every rollout on its own, "
+                        "in its own process) or supersuit (the previous SuperSuit vector env + SB3's lockstep loop, for comparisons)")
     t.set_defaults(handler=cmd_train)
 
 
@@ -42,7 +45,7 @@ def cmd_train(args) -> int:
         if args.out and os.path.abspath(args.out) != os.path.abspath(args.resume):
             raise MabenchError("--resume DIR continues the run in DIR; --out cannot name another directory")
         cfg = config_from_state(args.resume, steps=args.steps, envs=args.envs, checkpoint_every=args.checkpoint_every,
-                                tensorboard=args.tensorboard or None)
+                                tensorboard=args.tensorboard or None, rollout=args.rollout)
         given = {"agent": args.agent, "scenario": args.scenario, "seed": args.seed,
                  "controlled_vehicles": args.controlled_vehicles, "observation_fields": fields}
         for key, value in given.items():
@@ -55,7 +58,7 @@ def cmd_train(args) -> int:
             agent=agent, scenario=scenario, steps=args.steps or d.steps, seed=d.seed if args.seed is None else args.seed,
             envs=args.envs or d.envs, controlled_vehicles=args.controlled_vehicles or d.controlled_vehicles,
             out=args.out or os.path.join("runs", f"{agent}_{scenario}"), checkpoint_every=args.checkpoint_every or d.checkpoint_every,
-            observation_fields=fields, tensorboard=args.tensorboard,
+            observation_fields=fields, tensorboard=args.tensorboard, rollout=args.rollout or d.rollout,
         )
     registry.scenario_spec(cfg.scenario)
     summary = train(cfg, resume=bool(args.resume))

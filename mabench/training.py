@@ -14,19 +14,30 @@ MPC-RL turns alpha into ``v_ref = 1.5 * speed_limit * (alpha + 1) / 2`` (speed l
 route's first waypoint, ``observation["route"][0, 3]``) and the MPC, its collision rule on, tracks
 it inside the environment step. The scenario's ParallelEnv is wrapped (:class:`PolicyActionEnv`)
 so each agent observes its policy input and acts in normalised units, then turned into an SB3
-vector env with SuperSuit (``pettingzoo_env_to_vec_env_v1`` and ``concat_vec_envs_v1``), so
-``controlled_vehicles=k`` trains one shared policy on k agents at once.
+vector env of ``envs`` copies x ``k`` agent slots, so ``controlled_vehicles=k`` trains one shared
+policy on k agents at once. Two implementations (``TrainConfig.rollout``), the same episodes and
+marks:
+
+- ``"workers"`` (default): :class:`mabench.rollout.ProcVecEnv` (each copy an
+  :class:`~mabench.scenarios.views.AgentSlots` in its own worker process) and
+  :class:`mabench.rollout.WorkerPPO`: each copy runs its share of a rollout on its own, the policy
+  evaluated in the copy, and sends it back in one message (``benchmarks/bench_train.py``);
+- ``"supersuit"``: the previous path, SuperSuit (``pettingzoo_env_to_vec_env_v1``,
+  ``concat_vec_envs_v1``) under :class:`SB3VecEnv` and SB3's ``PPO.collect_rollouts``; kept for
+  comparisons.
 
 Episode ends: SuperSuit's SB3 wrapper reports ``done = terminated or truncated`` and marks
 neither the truncation nor (unless every agent of the environment finished) the final
-observation, so SB3 would treat a timeout as a terminal state. :class:`SB3VecEnv` marks every
-finished slot: ``infos[i]["TimeLimit.truncated"]`` is True exactly when the agent was truncated
-(a timeout) and not terminated (success, collision, wrong exit, off-road), and
+observation, so SB3 would treat a timeout as a terminal state. Both paths mark every finished
+slot (:class:`SB3VecEnv`, :class:`~mabench.scenarios.views.AgentSlots`):
+``infos[i]["TimeLimit.truncated"]`` is True exactly when the agent was truncated (a timeout) and
+not terminated (success, collision, wrong exit, off-road), and
 ``infos[i]["terminal_observation"]`` holds its final observation, so SB3's PPO bootstraps the
 value of a timeout and not of a termination.
 
 A run directory holds ``progress.csv`` (one row per update: losses, entropy, mean return,
-success rate, steps/s; resumed segments keep theirs as ``progress.<steps>.csv``), ``run.json``
+success rate, steps/s, the wall time of the rollout and of the previous update, that update's CPU
+time in the main process; resumed segments keep theirs as ``progress.<steps>.csv``), ``run.json``
 (the run's arguments and its segments: steps, wall time, throughput), ``resume/`` (the resumable
 training state, below), optionally TensorBoard event files (``tensorboard=True``; not needed for
 anything, keep them out of git) and the exported ``policy.safetensors`` + ``policy.json``, the shippable checkpoint
@@ -177,6 +188,7 @@ class TrainConfig:
     observation_fields: list[str] | None = None  #: policy input (None: the agent's, see AGENTS)
     scenario_options: dict[str, Any] = field(default_factory=dict)  #: overrides passed to mabench.make
     tensorboard: bool = False  #: also write TensorBoard logs to <out>/tb (the CSV holds the same curves)
+    rollout: str = "workers"  #: "workers" (mabench.rollout) or "supersuit" (the previous, lockstep path)
 
     def fields(self) -> list[str]:
         return list(self.observation_fields or _check_agent(self.agent)["observation_fields"])
@@ -186,12 +198,34 @@ def _truth(x) -> np.ndarray:
     return np.asarray(x).astype(bool).reshape(-1)
 
 
+ROLLOUTS = ("workers", "supersuit")
+
+
+def _agent_slots(cfg: TrainConfig):
+    """One environment copy as agent slots (built in its worker process)."""
+    import mabench
+    from mabench.scenarios.views import AgentSlots
+
+    par = mabench.make(cfg.scenario, controlled_vehicles=cfg.controlled_vehicles, **cfg.scenario_options)
+    return AgentSlots(PolicyActionEnv(par, cfg.agent, cfg.fields()))
+
+
 def make_vec_env(cfg: TrainConfig):
-    """SuperSuit vector env for SB3: ``cfg.envs`` copies (processes) x ``k`` agent slots.
+    """Vector env for SB3: ``cfg.envs`` copies (one process each when more than one) x ``k``
+    agent slots; :class:`mabench.rollout.ProcVecEnv` or, with ``cfg.rollout == "supersuit"``,
+    SuperSuit's.
 
     Seeding: SB3 calls ``seed(s)`` then ``reset()``; copy i starts from seed s + i, later
     episodes continue each copy's own generator, so a run is reproducible.
     """
+    if cfg.rollout not in ROLLOUTS:
+        raise MabenchError(f"rollout must be one of {list(ROLLOUTS)}, got {cfg.rollout!r}")
+    if cfg.rollout == "workers":
+        from functools import partial
+
+        from mabench.rollout import ProcVecEnv
+
+        return ProcVecEnv(partial(_agent_slots, cfg), cfg.envs)
     import supersuit as ss
     from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
 
@@ -258,6 +292,8 @@ class _Progress:
                 self.rollout_t0 = self.t0
                 self.steps0 = start
                 self.boundary = start  # num_timesteps after the last update (the state a save holds)
+                self.update_t0 = self.update_cpu0 = None
+                self.totals = {"rollout_wall_s": 0.0, "update_wall_s": 0.0, "update_cpu_s": 0.0}
 
             def _on_training_start(self):
                 from tqdm import tqdm
@@ -282,20 +318,36 @@ class _Progress:
                 self.logger.record("rollout/collision_rate", self.outcomes.count("collision") / n if n else float("nan"))
                 self.logger.record("rollout/mean_return", float(np.mean(self.returns)) if n else float("nan"))
                 self.logger.record("time/steps_per_s", (self.num_timesteps - self.steps0) / max(elapsed, 1e-9))
+                self.logger.record("time/rollout_s", elapsed)
+                self.totals["rollout_wall_s"] += elapsed
                 self.outcomes, self.returns = [], []
                 self.steps0 = self.num_timesteps
+                self.update_t0, self.update_cpu0 = time.perf_counter(), time.process_time()
 
             def _on_rollout_start(self) -> None:
                 # After an update (or at the start): weights, optimizer and RNGs are consistent
                 # with num_timesteps, so this is where a resumable state is saved.
                 self.boundary = self.num_timesteps
+                if self.update_t0 is not None:  # the update that just ended (logged with its train/* values)
+                    wall, cpu = self._end_update()
+                    self.logger.record("time/update_s", wall)
+                    self.logger.record("time/update_cpu_s", cpu)
                 if self.num_timesteps - self.last_save >= self.every:
                     save_state(self.model, self.cfg, segments=self.state_extra(self.num_timesteps))
                     self.last_save = self.num_timesteps
                 self.rollout_t0 = time.perf_counter()
 
+            def _end_update(self) -> tuple[float, float]:
+                wall, cpu = time.perf_counter() - self.update_t0, time.process_time() - self.update_cpu0
+                self.totals["update_wall_s"] += wall
+                self.totals["update_cpu_s"] += cpu
+                self.update_t0 = None
+                return wall, cpu
+
             def _on_training_end(self) -> None:
                 self.boundary = self.num_timesteps
+                if self.update_t0 is not None:
+                    self._end_update()
                 self.bar.close()
 
         return Callback(*args, **kwargs)
@@ -506,14 +558,23 @@ def config_from_state(run_dir: str, **changes: Any) -> TrainConfig:
 def _build_model(cfg: TrainConfig, venv):
     from stable_baselines3 import PPO
 
+    from mabench.rollout import WorkerPPO
+
     hp = cfg.hyperparameters
     per_env = max(1, len(_agents(cfg)) * cfg.envs)
     n_steps = max(hp["n_steps_total"] // per_env, 8)
-    return PPO(
+    policy_kwargs: dict[str, Any] = {"net_arch": {"pi": hp["net_arch"], "vf": hp["net_arch"]}}
+    algorithm = PPO
+    if cfg.rollout == "workers":
+        algorithm = WorkerPPO
+        # SB3's Adam (eps 1e-5, its default for PPO) as one fused kernel: the same update rule,
+        # a sixth less time per minibatch than the per-tensor loop on [512, 256]
+        policy_kwargs["optimizer_kwargs"] = {"eps": 1e-5, "fused": True}
+    return algorithm(
         "MlpPolicy", venv, n_steps=n_steps, batch_size=hp["batch_size"], n_epochs=hp["n_epochs"],
         learning_rate=hp["learning_rate"], gamma=hp["gamma"], gae_lambda=hp["gae_lambda"],
         clip_range=hp["clip_range"], max_grad_norm=hp["max_grad_norm"], ent_coef=hp["ent_coef"],
-        policy_kwargs={"net_arch": {"pi": hp["net_arch"], "vf": hp["net_arch"]}},
+        policy_kwargs=policy_kwargs,
         seed=cfg.seed, device="cpu", verbose=0,
     )
 
@@ -559,12 +620,15 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         os.replace(progress, os.path.join(cfg.out, f"progress.{start:010d}.csv"))
     segment = {"from_steps": start, "to_steps": cfg.steps, "envs": cfg.envs,
                "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
 
     def with_segment(done: int) -> list[dict[str, Any]]:
         wall = time.perf_counter() - t0
+        cpu = {"main_cpu_s": time.process_time() - cpu0, **callback.totals}
+        if getattr(venv, "workers_cpu_s", None):
+            cpu["env_workers_cpu_s"] = venv.workers_cpu_s
         return segments + [{**segment, "steps_done": done - start, "wall_time_s": wall,
-                            "steps_per_s": (done - start) / wall if wall > 0 else None}]
+                            "steps_per_s": (done - start) / wall if wall > 0 else None, **cpu}]
 
     if learning:
         formats = ["csv"] + (["tensorboard"] if cfg.tensorboard and _has_tensorboard() else [])

@@ -8,6 +8,10 @@
   observations until the episode ends (:class:`PadFinished`).
 - :func:`features_only`: a ParallelEnv whose observation is only the 86-dim ``features``
   (what the PPO policies read).
+- :class:`AgentSlots`: a ParallelEnv with array observations as fixed slots of arrays, one per
+  possible agent, with SB3's conventions (done, ``TimeLimit.truncated``,
+  ``terminal_observation``, automatic reset): what :func:`vector_env` + SuperSuit's SB3 wrapper
+  give, without SuperSuit (the vector env of ``mabench train``, :mod:`mabench.rollout`).
 """
 from __future__ import annotations
 
@@ -127,3 +131,72 @@ def vector_env(env):
     import supersuit as ss
 
     return ss.pettingzoo_env_to_vec_env_v1(PadFinished(env) if len(env.possible_agents) > 1 else env)
+
+
+class AgentSlots:
+    """A ParallelEnv with Box observations as ``k`` fixed slots (its possible agents, in order).
+
+    ``reset(seed)`` returns ``(obs (k, *shape), infos)``; ``step(actions (k, ...))`` returns
+    ``(obs, rewards (k,) float32, dones (k,) bool, infos)`` with SB3's conventions, the same as
+    ``vector_env`` (with :class:`PadFinished`) under SuperSuit's SB3 wrapper and
+    :class:`mabench.training`'s marks:
+
+    - a slot is done when its agent terminated or was truncated; a done slot's info has
+      ``TimeLimit.truncated`` (truncated and not terminated: a timeout, so SB3 bootstraps its
+      value) and ``terminal_observation`` (the agent's final observation);
+    - an agent that finished while others drive on (``k > 1``) gets, until the episode ends, a
+      zero observation, reward 0 and ``terminated`` on every step (as :class:`PadFinished`);
+    - when no agent is left the episode resets itself (``reset(seed=None)``: the scenario's own
+      generator goes on); the returned observations are then the new episode's and each info is
+      the final step's updated with the reset's (as SuperSuit's ``MarkovVectorEnv``).
+    """
+
+    def __init__(self, env):
+        self.env = env
+        self.agents = list(env.possible_agents)
+        self.k = len(self.agents)
+        self.observation_space = env.observation_space(self.agents[0])
+        self.action_space = env.action_space(self.agents[0])
+        if any(env.observation_space(a) != self.observation_space or env.action_space(a) != self.action_space
+               for a in self.agents):
+            raise ValueError("AgentSlots needs the same observation and action spaces for every agent")
+        self._shape = (self.k, *self.observation_space.shape)
+        self._dtype = self.observation_space.dtype
+
+    def _stack(self, obs: dict) -> np.ndarray:
+        out = np.zeros(self._shape, self._dtype)
+        for j, agent in enumerate(self.agents):
+            if agent in obs:
+                out[j] = obs[agent]
+        return out
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        return self._stack(obs), [dict(infos.get(a, {})) for a in self.agents]
+
+    def step(self, actions):
+        live = set(self.env.agents)
+        obs, rewards, terms, truncs, infos = self.env.step({a: actions[j] for j, a in enumerate(self.agents) if a in live})
+        out = self._stack(obs)
+        rew = np.zeros(self.k, np.float32)
+        dones = np.zeros(self.k, bool)
+        marked = []
+        for j, agent in enumerate(self.agents):
+            if agent in obs:
+                rew[j] = rewards[agent]
+                terminated, truncated = bool(terms[agent]), bool(truncs[agent])
+                info = dict(infos.get(agent) or {})
+            else:  # finished on an earlier step: padding, a one-step terminal transition
+                terminated, truncated, info = True, False, {}
+            if terminated or truncated:
+                dones[j] = True
+                info["TimeLimit.truncated"] = truncated and not terminated
+                info["terminal_observation"] = out[j].copy()
+            marked.append(info)
+        if not self.env.agents:
+            out, reset_infos = self.reset()
+            marked = [{**info, **reset_info} for info, reset_info in zip(marked, reset_infos)]
+        return out, rew, dones, marked
+
+    def close(self) -> None:
+        self.env.close()
