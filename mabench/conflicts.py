@@ -45,7 +45,7 @@ import numpy as np
 
 from mabench._jit import njit
 
-__all__ = ["Conflicts", "predict_conflicts", "speed_ramp", "arc_length", "travel_time"]
+__all__ = ["Conflicts", "predict_conflicts", "speed_ramp", "lowered_reference", "arc_length", "travel_time"]
 
 
 @dataclass(frozen=True)
@@ -343,3 +343,13 @@ def speed_ramp(
         return np.zeros(n_points)
     k = np.arange(n_points, dtype=float)
     return v_now * np.clip(1.0 - k / k_stop, 0.0, 1.0)
+
+
+def lowered_reference(v_nominal, n_points: int, cap: np.ndarray | None, w_v_active: float) -> tuple[np.ndarray, float]:
+    """What every collision rule gives the MPC: ``v_nominal`` (scalar or (n_points,)) with speed
+    weight 1 when ``cap`` is None, else ``min(v_nominal, cap)`` (a rule can only lower the speed,
+    as in the published MPC-RL code) with ``w_v_active``."""
+    v_nom = np.broadcast_to(np.asarray(v_nominal, dtype=float), (n_points,))
+    if cap is None:
+        return v_nom.copy(), 1.0
+    return np.minimum(v_nom, cap), w_v_active

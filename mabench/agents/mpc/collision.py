@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mabench.conflicts import Conflicts, arc_length, predict_conflicts, speed_ramp
+from mabench.conflicts import Conflicts, arc_length, lowered_reference, predict_conflicts, speed_ramp
 
 from .model import A_MAX
 
@@ -162,8 +162,5 @@ class CollisionAvoidance:
         one: ``min(v_nominal, speed_ramp(...))`` (the collision logic can only lower the
         speed, as in the published MPC-RL code) and ``w_v_active``.
         """
-        v_nom = np.broadcast_to(np.asarray(v_nominal, dtype=float), (n_points,))
-        if not self.active:
-            return v_nom.copy(), 1.0
-        ramp = speed_ramp(v_now, self._s_cross, n_points, ts, self.stop_margin, A_MAX)
-        return np.minimum(v_nom, ramp), self.w_v_active
+        cap = speed_ramp(v_now, self._s_cross, n_points, ts, self.stop_margin, A_MAX) if self.active else None
+        return lowered_reference(v_nominal, n_points, cap, self.w_v_active)

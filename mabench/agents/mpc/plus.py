@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from mabench._jit import njit
-from mabench.conflicts import _arc_length, _may_come_close, speed_ramp
+from mabench.conflicts import _arc_length, _may_come_close, lowered_reference, speed_ramp
 
 from .model import A_MAX
 
@@ -440,14 +440,14 @@ class PlusAvoidance:
         return self._s_cross
 
     def reference_speed(self, v_nominal, v_now: float, n_points: int, ts: float) -> tuple[np.ndarray, float]:
-        v_nom = np.broadcast_to(np.asarray(v_nominal, dtype=float), (n_points,))
-        if not self.active:
-            return v_nom.copy(), 1.0
-        if self.level >= len(self.levels):
-            ramp = speed_ramp(v_now, self._s_cross, n_points, ts, self.stop_margin, A_MAX)
-            return np.minimum(v_nom, ramp), self.w_v_active
-        k = np.arange(n_points) * ts
-        v0, target = max(float(v_now), 0.0), self._target
-        rate = self.accel if target > v0 else self.decel
-        profile = v0 + np.sign(target - v0) * np.minimum(rate * k, abs(target - v0))
-        return np.minimum(v_nom, profile), self.w_v_active
+        """(n_points,) reference speeds [m/s] and the speed weight: the chosen profile, or the
+        ramp to the stop point, capping the nominal speed while engaged."""
+        cap = None
+        if self.active and self.level >= len(self.levels):
+            cap = speed_ramp(v_now, self._s_cross, n_points, ts, self.stop_margin, A_MAX)
+        elif self.active:
+            k = np.arange(n_points) * ts
+            v0, target = max(float(v_now), 0.0), self._target
+            rate = self.accel if target > v0 else self.decel
+            cap = v0 + np.sign(target - v0) * np.minimum(rate * k, abs(target - v0))
+        return lowered_reference(v_nominal, n_points, cap, self.w_v_active)

@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from mabench._jit import njit
-from mabench.conflicts import _arc_length, arc_length, speed_ramp
+from mabench.conflicts import _arc_length, arc_length, lowered_reference, speed_ramp
 
 from .controller import project_on_path
 from .model import A_MAX
@@ -292,8 +292,5 @@ class PublishedAvoidance:
 
     def reference_speed(self, v_nominal, v_now: float, n_points: int, ts: float) -> tuple[np.ndarray, float]:
         """(n_points,) reference speeds [m/s] and the speed weight (as ``CollisionAvoidance``)."""
-        v_nom = np.broadcast_to(np.asarray(v_nominal, dtype=float), (n_points,))
-        if not self.active:
-            return v_nom.copy(), 1.0
-        ramp = speed_ramp(v_now, self._s_cross, n_points, ts, STOP_MARGIN, A_MAX)
-        return np.minimum(v_nom, ramp), W_V_ACTIVE
+        cap = speed_ramp(v_now, self._s_cross, n_points, ts, STOP_MARGIN, A_MAX) if self.active else None
+        return lowered_reference(v_nominal, n_points, cap, W_V_ACTIVE)
