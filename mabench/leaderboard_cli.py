@@ -8,13 +8,15 @@ import tempfile
 
 def add_parser(sub, help_text: str) -> None:
     p = sub.add_parser("leaderboard", help=help_text)
-    p.add_argument("--suite", required=True, help="suite name: paper, ci")
+    p.add_argument("--suite", required=True, help="suite name: paper, marl, ci")
     p.add_argument("--workers", type=int, default=1, help="processes (local) or CPUs (ray)")
     p.add_argument("--backend", default="local", choices=["local", "ray"])
     p.add_argument("--address", default=None, help="address of an existing Ray cluster (ray backend)")
     p.add_argument("--resume", action="store_true", help="continue from <out>/<suite>.episodes.jsonl")
     p.add_argument("--out", default="leaderboards", help="output directory")
     p.add_argument("--check", action="store_true", help="regenerate in a temporary directory and compare outcome counts with <out>/<suite>.json")
+    p.add_argument("--agents", default=None, help="comma-separated rows to run (agent names, e.g. mpc,mpc_plus; default all); "
+                   "the board covers the whole suite and is complete once every row has run (--resume adds rows)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(handler=cmd_leaderboard)
 
@@ -41,10 +43,13 @@ def cmd_leaderboard(args) -> int:
         return 0
     os.makedirs(args.out, exist_ok=True)
     try:
-        board = lb.run_suite(suite, args.out, args.workers, args.backend, args.address, resume=args.resume, progress=not args.no_progress)
+        agents = [a.strip() for a in args.agents.split(",") if a.strip()] if args.agents else None
+        lb.select_agents(suite, agents)  # unknown names fail before any episode
+        board = lb.run_suite(suite, args.out, args.workers, args.backend, args.address, resume=args.resume,
+                             progress=not args.no_progress, agents=agents)
     except KeyboardInterrupt as exc:
         print(f"interrupted: {exc}", file=sys.stderr)
         return 130
-    print(f"wrote {os.path.join(args.out, suite.name)}.json/.md/_outcomes.png/_transfer.png "
-          f"({board['episodes_run']} episodes, {board['run']['wall_time_s']:.0f} s)")
+    print(f"wrote {os.path.join(args.out, suite.name)}.json/.md and plots "
+          f"({board['episodes_run']} episodes{'' if board['complete'] else ', incomplete'}, {board['run']['wall_time_s']:.0f} s)")
     return 0

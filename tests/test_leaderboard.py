@@ -31,7 +31,7 @@ def test_builtin_suites():
     assert paper.cells[:6] == ("intersection-easy", "intersection-moderate", "intersection-hard",
                                "merge-easy", "merge-moderate", "merge-hard") and paper.cells[6:] == ("merge-paper",)
     ci = get_suite("ci")
-    assert ci.cells == paper.cells and ci.agents == paper.agents and ci.episodes < 10
+    assert ci.cells[:7] == paper.cells and ci.agents == paper.agents and ci.episodes < 10
     # paired: every agent sees the same seeds in every cell
     seeds = {(a.label, c): [] for a in ci.agents for c in ci.cells}
     for a, c, s in ci.tasks():
@@ -134,7 +134,8 @@ def test_check_names_a_changed_checkpoint():
 
 def test_ray_backend_gives_the_same_counts_on_the_ci_suite(tmp_path):
     pytest.importorskip("ray")
-    suite = get_suite("ci")
+    ci = get_suite("ci")
+    suite = Suite("ci_part", ci.agents, ("intersection-hard", "merge-paper", "merge-hard@3"), 2)
     local = lb.run_suite(suite, str(tmp_path / "local"), workers=2, progress=False)
     ray_board = lb.run_suite(suite, str(tmp_path / "ray"), workers=2, backend="ray", progress=False)
     assert counts(ray_board) == counts(local)

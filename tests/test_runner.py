@@ -43,7 +43,7 @@ def test_traffic_agents_are_recorded(tmp_path):
                  "--traffic-agent", "idle", "--out", str(out), "--no-progress"]) == 0
     result = json.loads(out.read_text())
     for record in result["records"]:
-        assert set(record["traffic"]) == {"agent_1", "agent_2"}
+        assert set(record["agents"]) == {"ego", "agent_1", "agent_2"}
     assert result["traffic_agent"] == "idle"
 
 
@@ -187,7 +187,7 @@ def test_summary_counts_wrong_exit_and_prints_the_papers_any_exit_success():
     records = [{"seed": i, "outcome": o, "steps": 10, "return": 0.0}
                for i, o in enumerate(["success", "wrong_exit", "wrong_exit", "collision"])]
     result = summarise(RunSpec("idle", "intersection-easy", 4), records)
-    assert result["schema"] == "mabench.run/2"
+    assert result["schema"] == "mabench.run/3"
     assert result["counts"]["wrong_exit"] == 2 and result["rates"]["wrong_exit"]["rate"] == 0.5
     text = format_table(result)
     assert "wrong_exit      2" in text and "any exit        3   75.0%" in text

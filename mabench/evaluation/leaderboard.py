@@ -13,7 +13,9 @@ merge rows all from ``merge-paper`` (the published merge reads no density). The 
 tables keep own-exit success.
 
 Schema 2.0 (from 1.0): the ``wrong_exit`` outcome in every cell's counts and rates, and the
-``reproduction`` section.
+``reproduction`` section. 2.1: multi-agent cells (``<scenario>@<k>``, ``controlled_vehicles``
+per cell, the ``joint`` metrics of ``mabench.evaluation.marl``) and the episode-level
+comparison metrics ``all_success``, ``any_collision`` and ``deadlock``.
 """
 from __future__ import annotations
 
@@ -33,9 +35,10 @@ from mabench.errors import MabenchError
 from mabench.evaluation import stats
 from mabench.agents.checkpoint import describe
 from mabench.evaluation.runner import RESULT_OUTCOMES, RunSpec, _Worker, git_commit, versions, write_json_atomic
-from mabench.evaluation.suites import REPRODUCTION_CELLS, Suite, SuiteAgent
+from mabench.evaluation.marl import EPISODE_METRICS, joint_stats
+from mabench.evaluation.suites import REPRODUCTION_CELLS, Suite, SuiteAgent, parse_cell
 
-SCHEMA_VERSION = "2.0"
+SCHEMA_VERSION = "2.1"
 SCHEMA_PATH = os.path.join(os.path.dirname(os.path.dirname(__file__)), "schemas", "leaderboard.schema.json")
 
 #: the paper's Tables IV and V: success / collision [%]
@@ -68,7 +71,8 @@ _CACHE: dict[tuple, _Worker] = {}
 
 
 def _spec(agent: SuiteAgent, cell: str) -> RunSpec:
-    return RunSpec(agent=agent.name, scenario=cell, episodes=1, agent_options=dict(agent.options))
+    scenario, k = parse_cell(cell)
+    return RunSpec(agent=agent.name, scenario=scenario, episodes=1, controlled_vehicles=k, agent_options=dict(agent.options))
 
 
 def checkpoint_info(agent: SuiteAgent) -> dict[str, Any] | None:
@@ -225,9 +229,27 @@ def load_jsonl(path: str) -> list[dict]:
     return records
 
 
+def select_agents(suite: Suite, names: list[str] | None) -> list[SuiteAgent]:
+    """The suite rows named in ``names`` (agent names such as ``mpc_plus``, or row labels); all
+    rows when ``names`` is None."""
+    if not names:
+        return list(suite.agents)
+    from mabench.errors import UnknownNameError
+
+    known = {a.name: a for a in suite.agents} | {a.label: a for a in suite.agents}
+    for name in names:
+        if name not in known:
+            raise UnknownNameError(f"agent of suite {suite.name!r}", name, [a.name for a in suite.agents])
+    return [a for a in suite.agents if a.name in names or a.label in names]
+
+
 def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "local", address: str | None = None,
-              resume: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Run (or resume) a suite and write its leaderboard files; returns the leaderboard dict."""
+              resume: bool = False, progress: bool = True, agents: list[str] | None = None) -> dict[str, Any]:
+    """Run (or resume) a suite and write its leaderboard files; returns the leaderboard dict.
+
+    ``agents``: run only these rows (names or labels); the board covers the whole suite and
+    is marked incomplete until every row has run (``--resume`` adds rows to a board)."""
+    rows = {a.label for a in select_agents(suite, agents)}
     os.makedirs(out_dir, exist_ok=True)
     path = jsonl_path(out_dir, suite)
     ids = _checkpoint_ids(suite)
@@ -247,7 +269,7 @@ def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "loca
         _write_lines_atomic(path, done)
         # previous_wall stays: it over-counts (it includes the discarded episodes), never under-counts
     finished = {(r["agent"], r["scenario"], r["seed"]) for r in done}
-    tasks = [(a, c, s, ids[a.label]) for a, c, s in suite.tasks() if (a.label, c, s) not in finished]
+    tasks = [(a, c, s, ids[a.label]) for a, c, s in suite.tasks() if (a.label, c, s) not in finished and a.label in rows]
     t0 = time.perf_counter()
     with open(path, "a" if resume else "w") as fh:
         if resume and done:
@@ -260,7 +282,7 @@ def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "loca
 
         interrupted = False
         try:
-            execute(tasks, workers, backend, address, on_record, progress, group=len(suite.agents))
+            execute(tasks, workers, backend, address, on_record, progress, group=len(rows))
         except KeyboardInterrupt:
             interrupted = True
     wall = previous_wall + time.perf_counter() - t0
@@ -322,13 +344,16 @@ def _cell_stats(records: list[dict]) -> dict[str, Any]:
         "step_time_ms": step_time,
         "solver_failures": int(sum(r.get("solver_failures", 0) for r in records)),
         "errors": sorted({r["error"] for r in records if r["outcome"] == "error"})[:5],
+        "joint": joint_stats(records, RESULT_OUTCOMES),
     }
 
 
 def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
     labels = [a.label for a in suite.agents]
-    scopes = [(c, [c]) for c in suite.cells]
-    pooled = [c for c in suite.cells if c not in REPRODUCTION_CELLS]  # merge-paper is not one of the merges
+    single = [c for c in suite.cells if parse_cell(c)[1] == 1]
+    scopes = [(c, [c]) for c in single]
+    # merge-paper is not one of the merges; multi-agent cells are compared on their own (below)
+    pooled = [c for c in single if c not in REPRODUCTION_CELLS]
     for family in sorted({c.split("-")[0] for c in pooled}):
         members = [c for c in pooled if c.split("-")[0] == family]
         if len(members) > 1:
@@ -348,6 +373,24 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
                 rel = stats.relative_change(ka / na, kb / nb)
                 rows.append({"a": a, "b": b, "scope": scope, "metric": metric, "a_rate": ka / na, "b_rate": kb / nb,
                              "relative_change": rel, "p": stats.fisher(ka, na, kb, nb)})
+    # Multi-agent cells: the ego's success and collision, and the episode-level joint metrics
+    # (every car succeeds, any car collides, deadlock): episodes are independent, cars of one
+    # episode are not, so no test is run on the rates pooled over cars.
+    for b, a in combinations(labels, 2):
+        for cell in (c for c in suite.cells if parse_cell(c)[1] > 1):
+            sa, sb = by_cell.get((a, cell)), by_cell.get((b, cell))
+            if not sa or not sb or not sa["episodes"] or not sb["episodes"]:
+                continue
+            for metric in ("success", "collision", *EPISODE_METRICS):
+                if metric in EPISODE_METRICS:
+                    if not sa.get("joint") or not sb.get("joint"):
+                        continue
+                    ka, kb = sa["joint"][metric]["count"], sb["joint"][metric]["count"]
+                else:
+                    ka, kb = sa["counts"][metric], sb["counts"][metric]
+                na, nb = sa["episodes"], sb["episodes"]
+                rows.append({"a": a, "b": b, "scope": cell, "metric": metric, "a_rate": ka / na, "b_rate": kb / nb,
+                             "relative_change": stats.relative_change(ka / na, kb / nb), "p": stats.fisher(ka, na, kb, nb)})
     for row, adj in zip(rows, stats.holm([r["p"] for r in rows])):
         row["p_holm"] = adj
     return rows
@@ -368,7 +411,7 @@ def build(suite: Suite, records: list[dict], wall_time: float | None = None, wor
             by_cell[(agent.label, cell)] = s
             transfer = None if agent.trained_on is None else ("in-distribution" if cell == agent.trained_on else "zero-shot")
             cells.append({"agent": agent.label, "agent_name": agent.name, "trained_on": agent.trained_on,
-                          "scenario": cell, "transfer": transfer,
+                          "scenario": cell, "controlled_vehicles": parse_cell(cell)[1], "transfer": transfer,
                           "seed_range": [recs[0]["seed"], recs[-1]["seed"]] if recs else None, **s})
     matrix = {
         "rows": [{"agent": a.label, "trained_on": a.trained_on} for a in suite.agents],
@@ -559,6 +602,13 @@ def outcome_table(board: dict[str, Any]) -> dict[tuple[str, str], dict[str, int]
     return {(c["agent"], c["scenario"]): c["counts"] for c in board["cells"]}
 
 
+def joint_table(board: dict[str, Any]) -> dict[tuple[str, str], Any]:
+    """Per multi-agent cell, the outcome counts over every car and what the collisions hit."""
+    return {(c["agent"], c["scenario"]): (c["joint"]["pooled"]["counts"],
+                                          {k: v["count"] for k, v in c["joint"]["collisions"]["by_partner"].items()})
+            for c in board["cells"] if c.get("joint")}
+
+
 def diff_boards(committed: dict[str, Any], fresh: dict[str, Any]) -> list[str]:
     """Cells whose outcome counts differ (timing fields are not compared)."""
     a, b = outcome_table(committed), outcome_table(fresh)
@@ -566,6 +616,10 @@ def diff_boards(committed: dict[str, Any], fresh: dict[str, Any]) -> list[str]:
     for key in sorted(set(a) | set(b)):
         if a.get(key) != b.get(key):
             lines.append(f"{key[0]} on {key[1]}: committed {a.get(key)}, regenerated {b.get(key)}")
+    ja, jb = joint_table(committed), joint_table(fresh)
+    for key in sorted(set(ja) | set(jb)):
+        if ja.get(key) != jb.get(key):
+            lines.append(f"{key[0]} on {key[1]} (every controlled car): committed {ja.get(key)}, regenerated {jb.get(key)}")
     if committed["suite"] != fresh["suite"]:
         lines.append("the suite definition differs")
     for label, info in (fresh.get("checkpoints") or {}).items():
@@ -613,6 +667,8 @@ def markdown(board: dict[str, Any]) -> str:
             f"| {_pct(r['collision']['rate'])} [{_pct(r['collision']['ci95'][0])}, {_pct(r['collision']['ci95'][1])}] "
             f"| {_pct(r['wrong_exit']['rate'])} | {_pct(r['offroad']['rate'])} | {_pct(r['timeout']['rate'])} | {c['counts']['error']} | {t} |"
         )
+    if any(c.get("joint") for c in board["cells"]):
+        out += ["", marl_markdown(board).rstrip("\n")]
     if board.get("reproduction"):
         out += ["", reproduction_markdown(board).rstrip("\n")]
     out += ["", "## Pairwise comparisons", "",
@@ -626,9 +682,70 @@ def markdown(board: dict[str, Any]) -> str:
             "|---|" + "---|" * len(m["columns"])]
     for row, vals in zip(m["rows"], m["success"]):
         out.append(f"| {row['agent']} ({row['trained_on'] or 'not learned'}) | " + " | ".join(_pct(v) for v in vals) + " |")
+    joint_plot = f", `{s['name']}_joint.png` (multi-agent cells)" if any(c.get("joint") for c in board["cells"]) else ""
     out += ["", f"Plots: `{s['name']}_outcomes.png` (success and collision with 95% intervals, and every outcome per cell), "
-            f"`{s['name']}_transfer.png`.", ""]
+            f"`{s['name']}_transfer.png`{joint_plot}.", ""]
     return "\n".join(out)
+
+
+def marl_markdown(board: dict[str, Any]) -> str:
+    """The multi-agent cells' table: per-car and joint metrics (``mabench.evaluation.marl``)."""
+    def ci(r):
+        return "n/a" if r["rate"] is None else f"{_pct(r['rate'])} [{_pct(r['ci95'][0])}, {_pct(r['ci95'][1])}]"
+
+    out = ["## Multi-agent cells: every controlled car runs the agent", "",
+           "Per cell (`<scenario>@<k>`: k controlled cars), over every controlled car of every episode: success, "
+           "collision and timeout (Wilson intervals that count cars as independent, which cars of one episode are "
+           "not: read them as too narrow); then per episode: every car succeeds, any car collides, deadlock (two or "
+           "more cars time out standing, below 1 m/s), with honest Wilson intervals (the Fisher tests below use "
+           "these and the ego's own rates); colliding cars by what they hit (another controlled car or its wreck / "
+           "traffic / obstacle); mean time to success of the successful cars [s].", "",
+           "| cell | agent | cars: success | cars: collision | cars: timeout | ego success | every car succeeds "
+           "| any collision | deadlock | hit controlled / traffic / obstacle | time to success [s] |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for c in board["cells"]:
+        j = c.get("joint")
+        if not j:
+            continue
+        p = j["pooled"]["rates"]
+        by = j["collisions"]["by_partner"]
+        t = j["time_to_success_s"]
+        tt = "n/a" if t["mean"] is None else f"{t['mean']:.2f}"
+        out.append(f"| {c['scenario']} | {c['agent']} | {ci(p['success'])} | {ci(p['collision'])} | {_pct(p['timeout']['rate'])} "
+                   f"| {_pct(c['rates']['success']['rate'])} | {ci(j['all_success'])} | {ci(j['any_collision'])} | {ci(j['deadlock'])} "
+                   f"| {by['controlled']['count']} / {by['traffic']['count']} / {by['obstacle']['count']} | {tt} |")
+    out.append("")
+    return "\n".join(out)
+
+
+def _joint_plot(board: dict[str, Any], out_dir: str) -> None:
+    import matplotlib.pyplot as plt
+
+    s = board["suite"]
+    agents = [a["label"] for a in s["agents"]]
+    by = {(c["agent"], c["scenario"]): c["joint"] for c in board["cells"] if c.get("joint")}
+    cells = [c for c in s["cells"] if any((a, c) in by for a in agents)]
+    panels = (("cars: success", lambda j: j["pooled"]["rates"]["success"]), ("every car succeeds", lambda j: j["all_success"]),
+              ("any car collides", lambda j: j["any_collision"]),
+              ("cars hitting a controlled car", lambda j: j["collisions"]["by_partner"]["controlled"]),
+              ("deadlock (>= 2 cars stopped at timeout)", lambda j: j["deadlock"]))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.4), constrained_layout=True)
+    width = 0.8 / max(len(agents), 1)
+    for ax, (title, get) in zip(axes, panels):
+        for i, agent in enumerate(agents):
+            rates = [get(by[(agent, c)]) if (agent, c) in by else {"rate": None, "ci95": [0, 0]} for c in cells]
+            y = np.array([np.nan if r["rate"] is None else 100 * r["rate"] for r in rates])
+            lo, hi = np.array([100 * r["ci95"][0] for r in rates]), np.array([100 * r["ci95"][1] for r in rates])
+            x = np.arange(len(cells)) + (i - (len(agents) - 1) / 2) * width
+            ax.bar(x, y, width, label=agent, yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)], capsize=2)
+        ax.set_xticks(np.arange(len(cells)), cells, rotation=25, ha="right")
+        ax.set_title(title, fontsize=10)
+        ax.set_ylim(0, 105)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylabel("rate [%] (Wilson 95%)")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"mabench `{s['name']}`: multi-agent cells, {s['episodes']} episodes per cell")
+    _save(fig, os.path.join(out_dir, f"{s['name']}_joint.png"))
 
 
 def plots(board: dict[str, Any], out_dir: str) -> None:
@@ -692,6 +809,8 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     fig.colorbar(im, ax=ax, label="success [%]")
     ax.set_title("transfer: success by agent (training scenario) and evaluation cell")
     _save(fig, os.path.join(out_dir, f"{s['name']}_transfer.png"))
+    if any(c.get("joint") for c in board["cells"]):
+        _joint_plot(board, out_dir)
     plt.close("all")
 
 

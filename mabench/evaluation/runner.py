@@ -23,11 +23,12 @@ import numpy as np
 
 from mabench.agents.checkpoint import describe
 from mabench.errors import MabenchError
+from mabench.evaluation.marl import format_joint, joint_stats
 from mabench.evaluation.stats import timing_summary, wilson
 from mabench.scenarios.base import OUTCOMES
 
 RESULT_OUTCOMES = (*OUTCOMES, "error")  #: every outcome a record can have, in the scenario's decision order
-RUN_SCHEMA = "mabench.run/2"  #: /2: counts and rates carry ``wrong_exit``
+RUN_SCHEMA = "mabench.run/3"  #: /2: counts and rates carry ``wrong_exit``; /3: ``agents`` (per controlled car) and ``joint``
 PACKAGES = ("mabench", "highway-env", "pettingzoo", "gymnasium", "numpy", "casadi", "stable-baselines3", "torch")
 
 
@@ -77,7 +78,7 @@ class _Worker:
             agent.reset(agent_id, seed)
         times: list[float] = []
         record: dict[str, Any] = {"seed": seed, "outcome": None, "steps": 0, "return": 0.0}
-        traffic: dict[str, str] = {}
+        cars: dict[str, dict[str, Any]] = {}
         try:
             while env.agents:
                 actions = {}
@@ -91,8 +92,10 @@ class _Worker:
                     if info.get("outcome"):
                         if agent_id == "ego":
                             record.update(outcome=info["outcome"], steps=info["step"], **{"return": info["return"]})
-                        else:
-                            traffic[agent_id] = info["outcome"]
+                        cars[agent_id] = {"outcome": info["outcome"], "steps": info["step"], "return": float(info["return"]),
+                                          "speed": info.get("speed")}
+                        if "collided_with" in info:
+                            cars[agent_id]["collided_with"] = info["collided_with"]
         except MabenchError as exc:  # e.g. an agent returned a NaN action
             record.update(outcome="error", error=str(exc), steps=env.t)
         except Exception as exc:  # noqa: BLE001 -- an agent's bug must not stop the run
@@ -103,7 +106,10 @@ class _Worker:
             record["error"] = "episode ended without an outcome for the ego"
         record["return"] = float(env.returns.get("ego", 0.0)) if record["outcome"] == "error" else float(record["return"])
         if len(env.possible_agents) > 1:
-            record["traffic"] = traffic
+            # every controlled car, the ego included (mabench.evaluation.marl); cars still
+            # driving when an episode failed are marked "error"
+            record["agents"] = {a: cars.get(a) or {"outcome": "error", "steps": env.t, "return": float(env.returns.get(a, 0.0)),
+                                                   "speed": None} for a in env.possible_agents}
         failures = {a: getattr(ag, "solver_failures", 0) - failures0[a] for a, ag in agents.items()}
         if hasattr(agents["ego"], "solver_failures"):
             record["solver_failures"] = int(failures["ego"])
@@ -210,6 +216,7 @@ def summarise(spec: RunSpec, records: list[dict], interrupted: bool = False, wal
         "versions": versions(),
         "git_commit": git_commit(),
         "platform": {"python": platform.python_version(), "machine": platform.machine(), "system": platform.system(), "cpus": os.cpu_count()},
+        "joint": joint_stats(records, RESULT_OUTCOMES) if spec.controlled_vehicles > 1 else None,
         "records": [{k: v for k, v in r.items() if not k.startswith("_")} for r in records],
     }
     return result
@@ -273,6 +280,9 @@ def format_table(result: dict[str, Any]) -> str:
         k = result["counts"]["success"] + result["counts"]["wrong_exit"]
         lo, hi = wilson(k, n)
         lines.append(f"  any exit   {k:>6} {100 * k / n:6.1f}%   [{100 * lo:.1f}, {100 * hi:.1f}]  (the paper's success: success + wrong_exit)")
+    if result.get("joint"):
+        lines[0] += " -- the ego's outcomes; per car and joint below"
+        lines += format_joint(result["joint"])
     st = result["step_time_ms"]
     if st["n"]:
         lines.append(f"  act time   median {st['median']:.2f} ms, p95 {st['p95']:.2f} ms, mean {st['mean']:.2f} ms")

@@ -50,3 +50,15 @@ def timing_summary(samples_ms: Sequence[float]) -> dict[str, float | None]:
     if x.size == 0:
         return {"mean": None, "std": None, "median": None, "p95": None, "n": 0}
     return {"mean": float(x.mean()), "std": float(x.std()), "median": float(np.median(x)), "p95": float(np.percentile(x, 95)), "n": int(x.size)}
+
+
+def mean_ci(samples: Sequence[float], confidence: float = 0.95) -> dict[str, float | int | None]:
+    """Mean with its Student-t interval (``ci95`` None with fewer than 2 samples)."""
+    x = np.asarray(samples, dtype=float)
+    if x.size == 0:
+        return {"mean": None, "ci95": None, "n": 0}
+    mean = float(x.mean())
+    if x.size < 2:
+        return {"mean": mean, "ci95": None, "n": 1}
+    half = float(stats.t.ppf(0.5 + confidence / 2, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+    return {"mean": mean, "ci95": [mean - half, mean + half], "n": int(x.size)}

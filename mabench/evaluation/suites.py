@@ -7,15 +7,21 @@ agents face the same initial traffic). Built-in suites:
   six scenario cells plus ``merge-paper`` (the published code's merge, for the reproduction
   table), and mabench's own ``mpc_plus`` on the same seeds, 1,000 episodes each
   (4 x 7 x 1,000 = 28,000 episodes).
-- ``ci``: the same agents and cells, 3 episodes each: small enough for CI, regenerated there
-  and compared with the committed ``leaderboards/ci.json``.
+- ``marl``: the multi-agent track (:data:`MARL_CELLS`): every controlled car runs its own
+  instance of the agent under test (learned agents: the same policy), 500 episodes per cell,
+  seeds from :data:`MARL_SEED`; cells carry per-car and joint metrics (``mabench.evaluation.marl``).
+- ``ci``: the paper suite's agents and cells plus two ``marl`` cells, 3 episodes each: small
+  enough for CI, regenerated there and compared with the committed ``leaderboards/ci.json``.
+
+A cell is a scenario id, or ``<scenario id>@<k>`` for the scenario with ``controlled_vehicles=k``
+(:func:`parse_cell`).
 """
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from mabench.errors import UnknownNameError
+from mabench.errors import MabenchError, UnknownNameError
 
 PAPER_CELLS = (
     "intersection-easy", "intersection-moderate", "intersection-hard",
@@ -25,6 +31,19 @@ PAPER_CELLS = (
 #: cells for the reproduction table only: reported per cell, never pooled with their family
 REPRODUCTION_CELLS = ("merge-paper",)
 EVAL_SEED = 10_000  #: base seed of evaluation episodes (training uses seeds from 0)
+MARL_SEED = 20_000  #: base seed of the ``marl`` suite (disjoint from the paper suite's 10,000..10,999)
+#: the multi-agent track's cells: ``<scenario>@<k>`` = the scenario with ``controlled_vehicles=k``
+MARL_CELLS = ("intersection-easy@4", "intersection-moderate@4", "intersection-hard@4", "merge-hard@3")
+
+
+def parse_cell(cell: str) -> tuple[str, int]:
+    """``"intersection-hard@4"`` -> ``("intersection-hard", 4)``; a plain scenario id -> (id, 1)."""
+    scenario, sep, k = cell.partition("@")
+    if not sep:
+        return cell, 1
+    if not k.isdigit() or int(k) < 1:
+        raise MabenchError(f"cell {cell!r}: expected '<scenario>@<controlled vehicles>' with a positive integer, got {k!r}")
+    return scenario, int(k)
 
 
 @dataclass(frozen=True)
@@ -75,13 +94,25 @@ MABENCH_AGENTS = (
     SuiteAgent("mpc_plus", "MPC+ (mabench)"),
 )
 SUITE_AGENTS = PAPER_AGENTS + MABENCH_AGENTS
+#: the multi-agent track's rows: every controlled car runs its own instance of the agent
+MARL_AGENTS = (
+    SuiteAgent("mpc", "Pure MPC"),
+    SuiteAgent("mpc_plus", "MPC+ (mabench)"),
+    SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"),
+    SuiteAgent("ppo", "Pure PPO", trained_on="intersection-hard"),
+)
 
 SUITES = {
     "paper": Suite("paper", SUITE_AGENTS, PAPER_CELLS, 1000,
                    description="the paper's protocol (its 3 methods x its 6 cells + merge-paper, the published merge) "
                                "and mabench's own MPC+, 1,000 paired episodes per cell"),
-    "ci": Suite("ci", SUITE_AGENTS, PAPER_CELLS, 3,
-                description="the paper suite's agents and cells, 3 paired episodes each: regenerated and checked in CI"),
+    "marl": Suite("marl", MARL_AGENTS, MARL_CELLS, 500, base_seed=MARL_SEED,
+                  description="the multi-agent track: every controlled car (4 at the intersection, one per approach; 3 on "
+                              "merge-hard, the ramp car and two highway cars) runs its own instance of the agent, among "
+                              "IDM traffic; 500 paired episodes per cell"),
+    "ci": Suite("ci", SUITE_AGENTS, PAPER_CELLS + ("intersection-hard@4", "merge-hard@3"), 3,
+                description="the paper suite's agents and cells and two cells of the marl suite, 3 paired episodes each: "
+                            "regenerated and checked in CI"),
 }
 
 

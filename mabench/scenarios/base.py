@@ -237,6 +237,7 @@ class Scenario(ParallelEnv):
         self._progress = {}
         self.returns = {a: 0.0 for a in self.agents}
         self.outcomes: dict[str, str] = {}
+        self.collided_with: dict[str, str] = {}
         observations = self._observe(self.agents)
         infos = {a: self._info(a, None) for a in self.agents}
         return observations, infos
@@ -250,9 +251,15 @@ class Scenario(ParallelEnv):
         frames = self.config.simulation_frequency // self.config.policy_frequency
         dt = 1.0 / self.config.simulation_frequency
         road = self.world.road
+        watched = [a for a in self.agents if not self.vehicles[a].crashed]
         for _ in range(frames):
             road.act()
             road.step(dt)
+            hit = [a for a in watched if self.vehicles[a].crashed]
+            if hit:  # who hit whom, decided in the frame of the crash (see _collision_partner)
+                for agent in hit:
+                    self.collided_with[agent] = self._collision_partner(agent)
+                watched = [a for a in watched if a not in hit]
         self.t += 1
         self.world.time = self.t / self.config.policy_frequency
         self.world.steps += frames
@@ -312,6 +319,30 @@ class Scenario(ParallelEnv):
         if self.t >= self.config.episode_steps:
             return "timeout"
         return None
+
+    def _collision_partner(self, agent: str) -> str:
+        """What a controlled car that has just crashed hit: another agent's id (its car, or its
+        wreck), ``"traffic"`` (a vehicle no agent controls) or ``"obstacle"`` (a road object, e.g.
+        the merge's end-of-ramp obstacle).
+
+        highway-env marks both parties of a collision (``crashed`` on vehicles, ``crashed`` or
+        ``hit`` on objects) and records no partner, so the partner is the nearest marked party,
+        centre to centre, at the end of the physics frame in which the crash happened; a crash
+        takes overlapping footprints, so the nearest marked party is the one hit unless two
+        crashes happen within a few metres in the same frame. ``"unknown"`` if nothing else is
+        marked (does not happen with highway-env's collision handling).
+        """
+        vehicle, road = self.vehicles[agent], self.world.road
+        owner = {id(v): a for a, v in self.vehicles.items()}
+        best, best_d = "unknown", np.inf
+        for obj in (*road.vehicles, *road.objects):
+            if obj is vehicle or not (getattr(obj, "crashed", False) or getattr(obj, "hit", False)):
+                continue
+            d = float(np.hypot(*(np.asarray(obj.position) - vehicle.position)))
+            if d < best_d:
+                kind = owner.get(id(obj)) or ("traffic" if isinstance(obj, Vehicle) else "obstacle")
+                best, best_d = kind, d
+        return best
 
     def _is_offroad(self, vehicle: Vehicle) -> bool:
         """Off every lane (highway-env's ``on_road`` only checks the closest lane)."""
@@ -403,6 +434,9 @@ class Scenario(ParallelEnv):
             # into the final step's, and a None would hide the outcome.
             info["outcome"] = outcome
             info["return"] = self.returns[agent]
+            info["speed"] = float(self.vehicles[agent].speed)
+            if outcome == "collision":
+                info["collided_with"] = self.collided_with.get(agent, "unknown")
         return info
 
     # --- rendering ------------------------------------------------------------------------------
