@@ -300,3 +300,15 @@ def test_merge_paper_is_not_pooled_with_the_merges():
     assert any(r["scope"] == "merge-paper" for r in rows)  # compared on its own
     matrix = lb.build(suite, [])["transfer_matrix"]
     assert matrix["columns"][-1] == "merge-paper" and all(len(row) == 7 for row in matrix["success"])
+
+
+def test_claims_verdicts_follow_direction_and_holm_p():
+    def row(metric, a_rate, b_rate, p_holm):
+        return {"a": "MPC-RL", "b": "Pure MPC", "scope": "intersection (pooled)", "metric": metric, "a_rate": a_rate,
+                "b_rate": b_rate, "relative_change": (a_rate - b_rate) / b_rate, "p": p_holm / 10, "p_holm": p_holm}
+
+    verdicts = {c["metric"]: c["verdict"] for c in lb.claims([row("success", 0.8, 0.7, 0.001), row("collision", 0.3, 0.2, 0.01)])}
+    assert verdicts == {"success": "supported", "collision": "contradicted"}
+    verdicts = {c["metric"]: c["verdict"] for c in lb.claims([row("success", 0.8, 0.7, 0.2), row("collision", 0.1, 0.2, 0.049)])}
+    assert verdicts == {"success": "not significant", "collision": "supported"}
+    assert lb.claims([]) == []

@@ -64,6 +64,14 @@ PAPER_METHODS = ("MPC-RL", "Pure MPC", "Pure PPO")  #: suite labels of the paper
 PAPER_SUCCESS_OUTCOMES = ("success", "wrong_exit")  #: the paper's success: arrival at any exit
 OUTSIDE_MARK = "\u2020"  #: marks a paper value outside our Wilson 95% interval
 PAPER_TRAINING_STEPS = 4_000_000  #: the paper's PPO budget (Table III)
+#: the paper's comparative claims (Section V, Tables IV-V): (A, B, scope, metric, direction A vs B, the paper's change)
+PAPER_CLAIMS = (
+    ("MPC-RL", "Pure MPC", "intersection (pooled)", "success", +1, "+6.5%"),
+    ("MPC-RL", "Pure MPC", "intersection (pooled)", "collision", -1, "-21.2%"),
+    ("MPC-RL", "Pure PPO", "intersection (pooled)", "success", +1, "+16.2%"),
+    ("MPC-RL", "Pure PPO", "intersection (pooled)", "collision", -1, "-26.3%"),
+)
+CLAIM_ALPHA = 0.05  #: a claim is supported when its Holm-corrected Fisher p is below this, in its direction
 
 
 # --- episodes ------------------------------------------------------------------------------------
@@ -421,6 +429,7 @@ def build(suite: Suite, records: list[dict], wall_time: float | None = None, wor
     }
     n_done = sum(len(v) for v in grouped.values())
     checkpoints = {a.label: checkpoint_info(a) for a in suite.agents}
+    comparisons = _comparisons(suite, by_cell)
     return {
         "schema_version": SCHEMA_VERSION,
         "suite": suite.to_json(),
@@ -434,7 +443,8 @@ def build(suite: Suite, records: list[dict], wall_time: float | None = None, wor
                 "episodes_per_s": (n_done / wall_time) if wall_time else None},
         "checkpoints": checkpoints,
         "cells": cells,
-        "comparisons": _comparisons(suite, by_cell),
+        "comparisons": comparisons,
+        "claims": claims(comparisons),
         "transfer_matrix": matrix,
         "reproduction": reproduction(suite, by_cell, checkpoints),
         "paper_reference": {k: {a: {"success": v[0], "collision": v[1]} for a, v in d.items()} for k, d in PAPER_RESULTS.items()},
@@ -485,6 +495,40 @@ def protocol_differences(suite: Suite, checkpoints: dict[str, Any] | None = None
         lines.append(f"Training budget: the paper's {PAPER_TRAINING_STEPS:,} PPO steps; ours "
                      + ", ".join(f"{label} {steps:,}" for label, steps in budgets) + " (the checkpoints evaluated).")
     return lines
+
+
+def claims(comparisons: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The paper's comparative claims (:data:`PAPER_CLAIMS`) tested on this board's pairwise
+    comparisons: ``supported`` (the paper's direction, Holm-corrected p < :data:`CLAIM_ALPHA`),
+    ``contradicted`` (the opposite direction, significant) or ``not significant``. Claims whose
+    rows or scope the suite lacks are left out."""
+    index = {(r["a"], r["b"], r["scope"], r["metric"]): r for r in comparisons}
+    out = []
+    for a, b, scope, metric, direction, paper in PAPER_CLAIMS:
+        row = index.get((a, b, scope, metric))
+        if row is None:
+            continue
+        sign = np.sign(row["a_rate"] - row["b_rate"])
+        significant = row["p_holm"] < CLAIM_ALPHA
+        verdict = ("supported" if sign == direction else "contradicted") if significant and sign != 0 else "not significant"
+        out.append({"a": a, "b": b, "scope": scope, "metric": metric, "claim": f"{a} {'higher' if direction > 0 else 'lower'} {metric} than {b}",
+                    "paper_change": paper, "a_rate": row["a_rate"], "b_rate": row["b_rate"],
+                    "relative_change": row["relative_change"], "p": row["p"], "p_holm": row["p_holm"], "verdict": verdict})
+    return out
+
+
+def claims_markdown(board: dict[str, Any]) -> str:
+    rows = board.get("claims") or []
+    out = ["## The paper's claims, tested", "",
+           f"Each claim on the pooled intersection cells (own-exit success), Fisher's exact test, Holm-corrected over every "
+           f"comparison of the board; supported = the paper's direction with p (Holm) < {CLAIM_ALPHA}.", "",
+           "| claim | paper | ours: A / B [%] | ours: change | p | p (Holm) | verdict |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        rel = "n/a" if r["relative_change"] is None else f"{100 * r['relative_change']:+.1f}%"
+        out.append(f"| {r['claim']} | {r['paper_change']} | {_pct(r['a_rate'])} / {_pct(r['b_rate'])} | {rel} | {r['p']:.3g} "
+                   f"| {r['p_holm']:.3g} | **{r['verdict']}** |")
+    out.append("")
+    return "\n".join(out)
 
 
 def reproduction(suite: Suite, by_cell: dict[tuple[str, str], dict[str, Any]],
@@ -671,6 +715,8 @@ def markdown(board: dict[str, Any]) -> str:
         out += ["", marl_markdown(board).rstrip("\n")]
     if board.get("reproduction"):
         out += ["", reproduction_markdown(board).rstrip("\n")]
+    if board.get("claims"):
+        out += ["", claims_markdown(board).rstrip("\n")]
     out += ["", "## Pairwise comparisons", "",
             "Fisher's exact test (two-sided), Holm-corrected over all comparisons listed; relative change of A vs B as the paper reports it.", "",
             "| scope | A vs B | metric | A | B | relative change | p | p (Holm) |", "|---|---|---|---|---|---|---|---|"]
