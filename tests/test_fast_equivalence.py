@@ -5,6 +5,10 @@ For every registered scenario id and seed, the reference run drives every agent 
 the same vehicles (count, order, kind, lane), positions, headings and speeds within 1e-9,
 the same crashes, rewards, terminations and outcomes, and the same observations.
 
+Every seed compares at least ``MIN_STEPS`` control steps: an intersection episode ends after
+43-88 steps (the ego arrives or crashes), so after the episode the traffic keeps running
+(the physics frames and spawning of ``Scenario.step``, without agents) up to ``MIN_STEPS``.
+
 CI runs 3 seeds per id; the 20-seed check of issue 4 is marked ``slow`` and runs with
 ``pytest -m slow tests/test_fast_equivalence.py``.
 """
@@ -24,6 +28,11 @@ from mabench.scenarios import fast
 
 SCENARIOS = list(mabench.list_scenarios())
 TOL = 1e-9
+#: control steps compared per seed at least. Episodes can end much earlier (the intersection's
+#: LaneFollow ego arrives or crashes within 43-88 steps), which would leave most of the traffic
+#: dynamics (spawned vehicles, yielding, queues, longer IDM runs) unchecked; success and
+#: collision end an episode whatever ``episode_steps`` says, so the traffic is stepped on.
+MIN_STEPS = 100
 
 
 def _kind(vehicle) -> str:
@@ -42,8 +51,21 @@ def _snapshot(env) -> dict:
     }
 
 
+def _step_traffic(env) -> None:
+    """One control step of a finished episode: ``Scenario.step``'s physics frames and
+    ``_after_step`` (the intersection's clean-up and spawning), with no agent left."""
+    frames = env.config.simulation_frequency // env.config.policy_frequency
+    dt = 1.0 / env.config.simulation_frequency
+    for _ in range(frames):
+        env.world.road.act()
+        env.world.road.step(dt)
+    env._after_step()
+
+
 def _run(scenario_id: str, seed: int, fast_mode: bool, actions: list | None = None, **options):
-    """One episode; records LaneFollow's actions when ``actions`` is None, else replays them."""
+    """One episode, then traffic alone up to ``MIN_STEPS`` control steps; records LaneFollow's
+    actions when ``actions`` is None, else replays them. Returns the actions, the per-step
+    records, the outcomes and the step at which the episode ended (None: not ended)."""
     env = mabench.make(scenario_id, fast=fast_mode, **options)
     observations, _ = env.reset(seed=seed)
     agent = LaneFollow()
@@ -57,7 +79,12 @@ def _run(scenario_id: str, seed: int, fast_mode: bool, actions: list | None = No
         observations, rewards, terminations, truncations, infos = env.step(actions[t])
         t += 1
         steps.append((_snapshot(env), observations, (rewards, terminations, truncations, infos)))
-    return actions, steps, dict(env.outcomes)
+    ended = None if env.agents else t
+    while ended is not None and t < MIN_STEPS:
+        _step_traffic(env)
+        t += 1
+        steps.append((_snapshot(env), {}, None))
+    return actions, steps, dict(env.outcomes), ended
 
 
 def _assert_same(reference, candidate, where: str) -> None:
@@ -84,9 +111,12 @@ def _assert_same(reference, candidate, where: str) -> None:
 
 
 def _check(scenario_id: str, seed: int, **options) -> None:
-    actions, reference, outcomes_r = _run(scenario_id, seed, False, **options)
-    _, candidate, outcomes_f = _run(scenario_id, seed, True, actions, **options)
-    _assert_same(reference, candidate, f"{scenario_id} seed {seed}")
+    actions, reference, outcomes_r, ended_r = _run(scenario_id, seed, False, **options)
+    _, candidate, outcomes_f, ended_f = _run(scenario_id, seed, True, actions, **options)
+    where = f"{scenario_id} seed {seed}"
+    assert ended_r is not None and len(reference) > MIN_STEPS, f"{where}: {len(reference) - 1} steps compared"
+    assert ended_f == ended_r, f"{where}: the episode ended at step {ended_f}, in the reference mode at {ended_r}"
+    _assert_same(reference, candidate, where)
     assert outcomes_r == outcomes_f
 
 

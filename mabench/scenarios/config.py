@@ -20,6 +20,14 @@ def param(default: Any, doc: str, low: float | None = None, high: float | None =
     return field(default=default, metadata={"doc": doc, "low": low, "high": high, "choices": choices})
 
 
+def _fast_default() -> bool:
+    """Default of ``ScenarioConfig.fast``: :func:`mabench.scenarios.fast.fast_default`."""
+    # imported here: the config module stays free of highway-env imports
+    from mabench.scenarios.fast import fast_default
+
+    return fast_default()
+
+
 @dataclass(frozen=True)
 class ScenarioConfig:
     """Parameters every scenario has."""
@@ -30,7 +38,11 @@ class ScenarioConfig:
     simulation_frequency: int = param(30, "physics frequency [Hz], a multiple of policy_frequency", 1, 1000)
     v_max: float = param(15.0, "speed normalisation for features and reward [m/s]", 0.1, 100.0)
     perception_distance: float = param(100.0, "radius within which other vehicles are observed [m]", 1.0, 1000.0)
-    fast: bool = param(True, "use mabench's fast simulation paths (False: unmodified highway-env classes)")
+    # default_factory: True on a highway-env version fast.py was checked against, else False (with a
+    # warning); an explicit fast=True is always honoured. See mabench.scenarios.fast.fast_default.
+    fast: bool = field(default_factory=_fast_default, metadata={
+        "doc": "use mabench's fast simulation paths (False: unmodified highway-env classes); "
+               "default True, False on a highway-env version fast.py was not checked against"})
 
     def __post_init__(self):
         if self.simulation_frequency % self.policy_frequency:

@@ -39,6 +39,16 @@ replaces (highway-env 1.12.1)                 why it was slow / what the overrid
 ``IDMVehicle.step``                           the same operations on floats
 ============================================ ==================================================
 
+Upgrading highway-env: these copies were checked against the sources of the versions in
+:data:`TESTED_HIGHWAY_ENV` only (``pyproject.toml`` allows ``>=1.12.1,<1.13``; CI installs
+the exact pin of ``.ci/constraints.txt``). On any other installed version, a warning
+(``RuntimeWarning``, once per process: the first scenario made without ``fast``, or the first
+fast road built) says so, and the scenarios' ``fast`` option defaults to False (see
+:func:`fast_default`); an explicit ``fast=True`` still selects these classes.
+``tests/test_fast_upstream.py`` records a hash of the source of every highway-env method
+copied, re-implemented or relied on here and fails, naming the method, when one changes: re-check
+the copy here against it, then update the hash and add the version to ``TESTED_HIGHWAY_ENV``.
+
 Profile (cProfile, ``intersection-hard``, fixed action, 3 episodes): the reference mode spends
 52% of a step in ``enforce_road_rules`` (40% in the ego's deep-copy prediction alone) and 35%
 in ``get_closest_lane_index``; the fast mode spends ~45% in IDM decisions, ~17% in the
@@ -47,7 +57,9 @@ closest-lane search, ~9% in mabench's own observation.
 from __future__ import annotations
 
 import functools
+import importlib.metadata
 import math
+import warnings
 
 import numpy as np
 from highway_env import utils
@@ -58,6 +70,47 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
+
+
+#: highway-env versions whose sources the overrides below were checked against (see the module
+#: docstring, "Upgrading highway-env").
+TESTED_HIGHWAY_ENV = ("1.12.1",)
+
+_tested: bool | None = None  # whether the installed highway-env is tested; None: not looked up yet
+
+
+def installed_highway_env_version() -> str | None:
+    """The installed highway-env distribution's version, None without package metadata."""
+    try:
+        return importlib.metadata.version("highway-env")
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def highway_env_tested() -> bool:
+    """Whether the installed highway-env is one of :data:`TESTED_HIGHWAY_ENV`. Looked up once
+    per process; the first time it is not, a ``RuntimeWarning`` says so (once)."""
+    global _tested
+    if _tested is None:
+        version = installed_highway_env_version()
+        _tested = version in TESTED_HIGHWAY_ENV
+        if not _tested:
+            installed = f"highway-env {version} is installed" if version else "highway-env is installed without package metadata (version unknown)"
+            warnings.warn(
+                f"{installed}, but mabench.scenarios.fast was checked only against highway-env "
+                f"{', '.join(TESTED_HIGHWAY_ENV)}: the scenarios' `fast` option now defaults to False "
+                "(the unmodified highway-env classes). Pass fast=True to use the fast simulation anyway; "
+                "tests/test_fast_upstream.py and tests/test_fast_equivalence.py check it.",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+    return _tested
+
+
+def fast_default() -> bool:
+    """Default of the scenarios' ``fast`` option: True on a tested highway-env (see
+    :data:`TESTED_HIGHWAY_ENV`), else False (with the warning of :func:`highway_env_tested`)."""
+    return highway_env_tested()
 
 
 #: [m] (or [m + rad]) margin by which an approximate value must clear a threshold before
@@ -709,8 +762,10 @@ def make_fast(road: Road) -> Road:
 
     Only the exact classes ``Road`` / ``RegulatedRoad`` / ``RoadNetwork`` are swapped (the
     fast classes add no state of their own; objects keep their reference to the same road);
-    any other road class is left as it is.
+    any other road class is left as it is. On an untested highway-env (also with an explicit
+    ``fast=True``) the warning of :func:`highway_env_tested` is given once.
     """
+    highway_env_tested()
     if type(road) is RegulatedRoad:
         road.__class__ = FastRegulatedRoad
     elif type(road) is Road:
