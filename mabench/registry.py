@@ -85,18 +85,31 @@ def _entry_points(group: str):
 @functools.cache
 def scenario_specs() -> dict[str, ScenarioSpec]:
     """All scenario ids found, in registration order (built-ins first)."""
+    return _discover_scenarios()[0]
+
+
+def scenario_plugin_errors() -> dict[str, str]:
+    """Scenario families whose entry point could not be loaded: ``{family: error}``
+    (``mabench list`` prints them; their ids are not registered)."""
+    return _discover_scenarios()[1]
+
+
+@functools.cache
+def _discover_scenarios() -> tuple[dict[str, ScenarioSpec], dict[str, str]]:
     specs: dict[str, ScenarioSpec] = {}
+    broken: dict[str, str] = {}
     eps = sorted(_entry_points(SCENARIO_GROUP), key=lambda e: (e[1] != "mabench", e[1], e[0].name))
     for ep, dist in eps:
         try:
             cls = _load(ep.value, f"scenario family {ep.name!r}", dist)
-        except MabenchError:
-            continue  # a broken plugin must not break mabench; `mabench list` reports it
+        except MabenchError as exc:
+            broken[ep.name] = str(exc)  # a broken plugin must not break mabench; `mabench list` reports it
+            continue
         densities = list(getattr(cls, "densities", {"default": {}}))
         for density in densities:
             sid = ep.name if densities == ["default"] else f"{ep.name}-{density}"
             specs.setdefault(sid, ScenarioSpec(sid, ep.name, density, ep.value, dist))
-    return specs
+    return specs, broken
 
 
 @functools.cache
@@ -112,6 +125,7 @@ def agent_specs() -> dict[str, AgentSpec]:
 def refresh() -> None:
     """Forget discovered entry points (after installing a plugin in a running process)."""
     scenario_specs.cache_clear()
+    _discover_scenarios.cache_clear()
     agent_specs.cache_clear()
     importlib.invalidate_caches()
 

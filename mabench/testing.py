@@ -26,8 +26,21 @@ def check_observation(env, agent: str, observation: dict[str, np.ndarray]) -> No
     assert np.all(spacing <= 1.0 + 1e-6), "route waypoints are at most 1 m apart"
 
 
+def supported_agent_counts(scenario_id, wanted: tuple[int, ...] = (1, 3)) -> list[int]:
+    """The agent counts of ``wanted`` that the scenario supports (its ``max_controlled_vehicles``),
+    and its maximum when that is below every wanted count above 1."""
+    from mabench import registry
+
+    cls = scenario_id if isinstance(scenario_id, type) else registry.scenario_spec(scenario_id).load()
+    limit = int(getattr(cls, "max_controlled_vehicles", 8))
+    counts = [k for k in wanted if k <= limit]
+    return counts if any(k > 1 for k in counts) or limit == 1 else sorted(set(counts) | {limit})
+
+
 def check_scenario(scenario_id: str, controlled_vehicles: int = 1, cycles: int = 40, **options: Any) -> None:
-    """PettingZoo ``parallel_api_test`` and ``parallel_seed_test``, plus the observation contract."""
+    """PettingZoo ``parallel_api_test`` and ``parallel_seed_test``, plus the observation contract.
+
+    ``controlled_vehicles`` must be one the scenario supports (:func:`supported_agent_counts`)."""
     from pettingzoo.test import parallel_api_test, parallel_seed_test
 
     import mabench
@@ -63,6 +76,9 @@ def check_agent(name: str, scenario_id: str = "intersection-easy", episodes: int
                 action = np.asarray(agent.act(obs["ego"]), dtype=float)
                 assert action.shape == (2,), f"action shape {action.shape}, expected (2,)"
                 assert np.all(np.isfinite(action)), "non-finite action"
+                space = env.action_space("ego")
+                assert np.all(action >= space.low) and np.all(action <= space.high), (
+                    f"action {action.tolist()} outside the action space [{space.low.tolist()}, {space.high.tolist()}]")
                 actions.append(action)
                 obs, *_ = env.step({"ego": action})
         runs.append(np.array(actions))

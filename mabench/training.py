@@ -402,7 +402,8 @@ def save_state(model, cfg: TrainConfig, num_timesteps: int | None = None, segmen
     """
     from safetensors.torch import save_file
 
-    from mabench.evaluation.runner import git_commit, write_json_atomic
+    from mabench._io import write_atomic, write_json_atomic
+    from mabench.provenance import git_commit
 
     steps = int(model.num_timesteps if num_timesteps is None else num_timesteps)
     directory = os.path.join(cfg.out, STATE_DIR)
@@ -413,9 +414,7 @@ def save_state(model, cfg: TrainConfig, num_timesteps: int | None = None, segmen
         for key, value in state.items():
             tensors[f"optimizer.{index}.{key}"] = value.detach().cpu().contiguous().clone()
     name = f"state-{steps:010d}.safetensors"
-    tmp = os.path.join(directory, name + ".tmp")
-    save_file(tensors, tmp)
-    os.replace(tmp, os.path.join(directory, name))
+    write_atomic(os.path.join(directory, name), lambda tmp: save_file(tensors, tmp))
     meta = {
         "format": STATE_FORMAT,
         "tensors": name,
@@ -510,7 +509,7 @@ def _throughput(segments: list[dict[str, Any]]) -> tuple[float | None, float | N
 def export(model, cfg: TrainConfig, run_dir: str, steps: int, throughput: float | None,
            segments: list[dict[str, Any]] | None = None) -> str:
     from mabench.agents.checkpoint import export_actor, space_meta
-    from mabench.evaluation.runner import git_commit, versions
+    from mabench.provenance import git_commit, versions
 
     import mabench
 
@@ -661,7 +660,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
 
 
 def _write_run_json(cfg: TrainConfig, segments: list[dict[str, Any]]) -> None:
-    from mabench.evaluation.runner import write_json_atomic
+    from mabench._io import write_json_atomic
 
     write_json_atomic(os.path.join(cfg.out, "run.json"), {**asdict(cfg), "segments": segments})
 

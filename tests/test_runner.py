@@ -52,11 +52,22 @@ def test_traffic_agents_are_recorded(tmp_path):
     (["--agent", "mpc", "--scenario", "merge-hrad"], "Did you mean 'merge-hard'"),
     (["--agent", "mpc", "--scenario", "merge-easy", "--out", "/nonexistent-dir/x.json"], "does not exist"),
     (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "horizn=3"], "horizon"),
+    (["--agent", "mpc", "--scenario", "merge-easy", "--scenario-option", "controlled_vehicles=abc"], "--controlled-vehicles"),
+    (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "avoidance=plus", "--agent-option", "horizon=nan"], "finite"),
+    (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "max_iter=0"], "> 0"),
 ])
 def test_user_mistakes_exit_2_with_one_line(argv, message, capsys, tmp_path):
     assert main(["run", *argv, "--episodes", "1", "--no-progress"] + ([] if "--out" in argv else ["--out", str(tmp_path / "x.json")])) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_negative_seed_rejected(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--agent", "mpc", "--scenario", "merge-easy", "--seed", "-1"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "integer >= 0" in err and "Traceback" not in err
 
 
 @pytest.mark.parametrize("episodes", ["0", "-3"])
@@ -168,6 +179,24 @@ def test_scenario_plugin_by_subclassing(tmp_path, monkeypatch):
         env = mabench.make("quietmerge")
         env.reset(seed=0)
         assert len(env.world.road.vehicles) == 1
+    finally:
+        monkeypatch.undo()
+        registry.refresh()
+
+
+def test_a_broken_scenario_plugin_is_listed_not_dropped(tmp_path, monkeypatch, capsys):
+    site = tmp_path / "site"
+    dist = site / "broken_plugin-0.1.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-plugin\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[mabench.scenarios]\nroundabout = no_such_module_xyz:Roundabout\n")
+    monkeypatch.syspath_prepend(str(site))
+    registry.refresh()
+    try:
+        assert "roundabout" in registry.scenario_plugin_errors()
+        assert main(["list"]) == 0
+        out = capsys.readouterr().out
+        assert "roundabout-*" in out and "cannot load" in out and "intersection-hard" in out
     finally:
         monkeypatch.undo()
         registry.refresh()

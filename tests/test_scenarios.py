@@ -8,7 +8,7 @@ from mabench import registry
 from mabench.agents.baselines import Idle, LaneFollow
 from mabench.errors import MabenchError, UnknownNameError
 from mabench.scenarios import observation as O
-from mabench.testing import check_scenario
+from mabench.testing import check_scenario, supported_agent_counts
 
 IDS = list(registry.scenario_specs())
 
@@ -19,10 +19,29 @@ def test_builtin_scenarios_are_registered():
         assert mabench.list_scenarios()[sid]
 
 
-@pytest.mark.parametrize("k", [1, 3])
-@pytest.mark.parametrize("sid", IDS)
+@pytest.mark.parametrize("sid, k", [(sid, k) for sid in IDS for k in supported_agent_counts(sid)])
 def test_pettingzoo_conformance(sid, k):
     check_scenario(sid, controlled_vehicles=k, cycles=25)
+
+
+def test_a_scenario_declares_how_many_agents_it_places():
+    from mabench.scenarios.merge import MergeScenario
+
+    class EgoOnly(MergeScenario):  # a third-party scenario whose _populate places the ego only
+        max_controlled_vehicles = 1
+
+        def _populate(self):
+            return super()._populate()[:1]
+
+    assert supported_agent_counts(EgoOnly) == [1]
+    assert supported_agent_counts("merge-hard") == [1, 3]
+    env = EgoOnly("easy")
+    env.reset(seed=0)
+    assert env.agents == ["ego"]
+    with pytest.raises(MabenchError, match="at most 1"):
+        EgoOnly("easy", controlled_vehicles=2)
+    with pytest.raises(MabenchError, match="at most 7"):
+        mabench.make("merge-hard", controlled_vehicles=8)
 
 
 @pytest.mark.parametrize("sid", IDS)
@@ -215,7 +234,7 @@ def test_unknown_scenario_suggests_close_matches():
     ({"spawn_probability": 1.5}, r"in \[0.0, 1.0\], got 1.5"),
     ({"initial_vehicle_count": -3}, "got -3"),
     ({"simulation_frequency": 25}, "multiple of policy_frequency"),
-    ({"render_mode": "human"}, "render_mode"),
+    ({"render_mode": "window"}, "render_mode"),
 ])
 def test_bad_options(options, match):
     with pytest.raises(MabenchError, match=match):
@@ -360,3 +379,13 @@ def test_merge_traffic_option_is_checked():
     env = mabench.make("merge-paper", highway_vehicles=2)
     env.reset(seed=0)
     assert len(highway_cars(env)) == 2
+
+
+def test_human_render_mode_shows_a_window_and_returns_none():
+    env = mabench.make("merge-easy", render_mode="human")  # SDL's dummy driver on a headless machine
+    env.reset(seed=0)
+    assert env.render() is None
+    env.step({"ego": np.zeros(2)})
+    assert env.render() is None and env._window is not None
+    env.close()
+    assert env._window is None

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import mabench
-from mabench.plot_cli import plot_training
+from mabench.cli.plot import plot_training
 from mabench.training import (
     AGENTS, PAPER_HYPERPARAMETERS, TrainConfig, _build_model, config_from_state, load_state, make_vec_env, read_state, train,
 )

@@ -133,16 +133,14 @@ def export_actor(layers: list[tuple[np.ndarray, np.ndarray]], path: str, meta: d
     """Write ``<path>.safetensors`` and ``<path>.json``; returns the JSON path. Atomic per file."""
     from safetensors.numpy import save_file
 
-    from mabench.evaluation.runner import write_json_atomic
+    from mabench._io import write_atomic, write_json_atomic
 
     base = path[: -len(".json")] if path.endswith(".json") else path
     tensors = {}
     for i, (w, b) in enumerate(layers):
         tensors[f"layer{i}.weight"] = np.ascontiguousarray(w, dtype=np.float32)
         tensors[f"layer{i}.bias"] = np.ascontiguousarray(b, dtype=np.float32)
-    tmp = base + ".safetensors.tmp"
-    save_file(tensors, tmp)
-    os.replace(tmp, base + ".safetensors")
+    write_atomic(base + ".safetensors", lambda tmp: save_file(tensors, tmp))
     meta = {**meta, "format": FORMAT, "weights": os.path.basename(base) + ".safetensors",
             "sha256": sha256(base + ".safetensors"), "layers": [[list(w.shape), list(b.shape)] for w, b in layers]}
     write_json_atomic(base + ".json", meta)

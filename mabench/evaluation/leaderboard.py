@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import signal
 import sys
 import time
@@ -34,7 +33,10 @@ import numpy as np
 from mabench.errors import MabenchError
 from mabench.evaluation import stats
 from mabench.agents.checkpoint import describe
-from mabench.evaluation.runner import RESULT_OUTCOMES, RunSpec, _Worker, git_commit, versions, write_json_atomic
+from mabench._io import save_figure_atomic, write_json_atomic, write_lines_atomic, write_text_atomic
+from mabench.evaluation.episode import EpisodeRunner, RunSpec
+from mabench.evaluation.runner import RESULT_OUTCOMES
+from mabench.provenance import git_commit, platform_info, versions
 from mabench.evaluation.marl import EPISODE_METRICS, joint_stats
 from mabench.evaluation.suites import REPRODUCTION_CELLS, Suite, SuiteAgent, parse_cell
 
@@ -75,7 +77,7 @@ CLAIM_ALPHA = 0.05  #: a claim is supported when its Holm-corrected Fisher p is 
 
 
 # --- episodes ------------------------------------------------------------------------------------
-_CACHE: dict[tuple, _Worker] = {}
+_CACHE: dict[tuple, EpisodeRunner] = {}
 
 
 def _spec(agent: SuiteAgent, cell: str) -> RunSpec:
@@ -106,7 +108,7 @@ def run_task(agent: SuiteAgent, cell: str, seed: int, checkpoint: str | None = N
         if len(_CACHE) >= 32:
             _CACHE.pop(next(iter(_CACHE)))
         try:
-            worker = _CACHE[key] = _Worker(_spec(agent, cell))
+            worker = _CACHE[key] = EpisodeRunner(_spec(agent, cell))
         except MabenchError as exc:
             return {"agent": agent.label, "scenario": cell, "seed": seed, "outcome": "error", "steps": 0, "return": 0.0,
                     "error": str(exc), **({"checkpoint": checkpoint} if checkpoint else {})}
@@ -274,7 +276,7 @@ def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "loca
         print(f"resume: {len(stale)} episode(s) of {', '.join(labels)} were run with another checkpoint; they are run again",
               file=sys.stderr)
         done = [r for r in done if not is_stale(r)]
-        _write_lines_atomic(path, done)
+        write_lines_atomic(path, done)
         # previous_wall stays: it over-counts (it includes the discarded episodes), never under-counts
     finished = {(r["agent"], r["scenario"], r["seed"]) for r in done}
     tasks = [(a, c, s, ids[a.label]) for a, c, s in suite.tasks() if (a.label, c, s) not in finished and a.label in rows]
@@ -300,14 +302,6 @@ def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "loca
     if interrupted:
         raise KeyboardInterrupt(f"{len(done)} of {len(suite.tasks())} episodes are in {path}; rerun with --resume")
     return board
-
-
-def _write_lines_atomic(path: str, records: list[dict]) -> None:
-    tmp = f"{path}.tmp.{os.getpid()}"
-    with open(tmp, "w") as fh:
-        for r in records:
-            fh.write(json.dumps(r) + "\n")
-    os.replace(tmp, path)
 
 
 def _wall_path(out_dir, suite):
@@ -437,8 +431,7 @@ def build(suite: Suite, records: list[dict], wall_time: float | None = None, wor
         "episodes_run": n_done,
         "versions": versions(),
         "git_commit": git_commit(),
-        "platform": {"python": platform.python_version(), "machine": platform.machine(), "system": platform.system(),
-                     "cpus": os.cpu_count(), "processor": platform.processor() or None},
+        "platform": platform_info(),
         "run": {"wall_time_s": wall_time, "workers": workers, "backend": backend,
                 "episodes_per_s": (n_done / wall_time) if wall_time else None},
         "checkpoints": checkpoints,
@@ -630,15 +623,8 @@ def write_board(board: dict[str, Any], out_dir: str) -> None:
     validate(board)
     name = board["suite"]["name"]
     write_json_atomic(os.path.join(out_dir, f"{name}.json"), board)
-    _write_text_atomic(os.path.join(out_dir, f"{name}.md"), markdown(board))
+    write_text_atomic(os.path.join(out_dir, f"{name}.md"), markdown(board))
     plots(board, out_dir)
-
-
-def _write_text_atomic(path: str, text: str) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
 
 
 # --- check -------------------------------------------------------------------------------------------
@@ -791,7 +777,7 @@ def _joint_plot(board: dict[str, Any], out_dir: str) -> None:
     axes[0].set_ylabel("rate [%] (Wilson 95%)")
     axes[0].legend(fontsize=8)
     fig.suptitle(f"mabench `{s['name']}`: multi-agent cells, {s['episodes']} episodes per cell")
-    _save(fig, os.path.join(out_dir, f"{s['name']}_joint.png"))
+    save_figure_atomic(fig, os.path.join(out_dir, f"{s['name']}_joint.png"))
 
 
 def plots(board: dict[str, Any], out_dir: str) -> None:
@@ -840,7 +826,7 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     ax.set_title("all outcomes per cell (bars " + ", ".join(f"{i + 1} = {a}" for i, a in enumerate(agents)) + ")", fontsize=9)
     ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     fig.suptitle(f"mabench `{s['name']}`: {s['episodes']} episodes per cell, Wilson 95% intervals")
-    _save(fig, os.path.join(out_dir, f"{s['name']}_outcomes.png"))
+    save_figure_atomic(fig, os.path.join(out_dir, f"{s['name']}_outcomes.png"))
 
     m = board["transfer_matrix"]
     data = np.array([[np.nan if v is None else 100 * v for v in row] for row in m["success"]])
@@ -854,13 +840,7 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
                 ax.text(j, i, f"{data[i, j]:.0f}", ha="center", va="center", color="w" if data[i, j] < 60 else "k")
     fig.colorbar(im, ax=ax, label="success [%]")
     ax.set_title("transfer: success by agent (training scenario) and evaluation cell")
-    _save(fig, os.path.join(out_dir, f"{s['name']}_transfer.png"))
+    save_figure_atomic(fig, os.path.join(out_dir, f"{s['name']}_transfer.png"))
     if any(c.get("joint") for c in board["cells"]):
         _joint_plot(board, out_dir)
     plt.close("all")
-
-
-def _save(fig, path: str) -> None:
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=100)
-    os.replace(tmp, path)

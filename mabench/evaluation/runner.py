@@ -1,123 +1,29 @@
 """Run an agent on a scenario for many seeded episodes, in one or several processes.
 
-Episode i uses seed ``base_seed + i``: the scenario is reset with it and every agent is
-reset with it, so an episode's outcome depends on its seed only, never on the worker that
-ran it or on the episodes run before it (results are identical for any ``workers``).
-Agent compute time is measured around ``act`` only.
+Episode i uses seed ``base_seed + i`` (``mabench.evaluation.episode``), so results are
+identical for any ``workers``.
 """
 from __future__ import annotations
 
-import json
 import os
-import platform
 import signal
 import sys
-import tempfile
-import time
-import traceback
-from dataclasses import dataclass, field
-from importlib import metadata
 from typing import Any
 
 import numpy as np
 
 from mabench.agents.checkpoint import describe
-from mabench.errors import MabenchError
+from mabench.evaluation.episode import EpisodeRunner, RunSpec
 from mabench.evaluation.marl import format_joint, joint_stats
 from mabench.evaluation.stats import timing_summary, wilson
+from mabench.provenance import provenance
 from mabench.scenarios.base import OUTCOMES
 
 RESULT_OUTCOMES = (*OUTCOMES, "error")  #: every outcome a record can have, in the scenario's decision order
 RUN_SCHEMA = "mabench.run/3"  #: /2: counts and rates carry ``wrong_exit``; /3: ``agents`` (per controlled car) and ``joint``
-PACKAGES = ("mabench", "highway-env", "pettingzoo", "gymnasium", "numpy", "casadi", "stable-baselines3", "torch")
 
 
-@dataclass(frozen=True)
-class RunSpec:
-    """What to run. ``traffic_agent`` drives agents other than the ego (default: ``agent``)."""
-
-    agent: str
-    scenario: str
-    episodes: int = 100
-    seed: int = 0
-    controlled_vehicles: int = 1
-    traffic_agent: str | None = None
-    agent_options: dict[str, Any] = field(default_factory=dict)
-    traffic_options: dict[str, Any] = field(default_factory=dict)
-    scenario_options: dict[str, Any] = field(default_factory=dict)
-
-    def validate(self) -> None:
-        """Check names and options by making the scenario and agents once (before any episode)."""
-        if not isinstance(self.episodes, int) or self.episodes < 1:
-            raise MabenchError(f"episodes must be a positive integer, got {self.episodes!r}")
-        _Worker(self)
-
-
-class _Worker:
-    """One process's scenario and agents, built once and reused for every episode."""
-
-    def __init__(self, spec: RunSpec):
-        import mabench
-
-        self.spec = spec
-        self.env = mabench.make(spec.scenario, controlled_vehicles=spec.controlled_vehicles, **spec.scenario_options)
-        obs_space, act_space = self.env.observation_space("ego"), self.env.action_space("ego")
-        self.agents = {"ego": mabench.make_agent(spec.agent, obs_space, act_space, **spec.agent_options)}
-        traffic_name = spec.traffic_agent or spec.agent
-        traffic_options = spec.traffic_options if spec.traffic_agent else spec.agent_options
-        for agent_id in self.env.possible_agents[1:]:
-            self.agents[agent_id] = mabench.make_agent(
-                traffic_name, self.env.observation_space(agent_id), self.env.action_space(agent_id), **traffic_options
-            )
-
-    def episode(self, seed: int) -> dict[str, Any]:
-        env, agents = self.env, self.agents
-        failures0 = {a: getattr(ag, "solver_failures", 0) for a, ag in agents.items()}
-        obs, infos = env.reset(seed=seed)
-        for agent_id, agent in agents.items():
-            agent.reset(agent_id, seed)
-        times: list[float] = []
-        record: dict[str, Any] = {"seed": seed, "outcome": None, "steps": 0, "return": 0.0}
-        cars: dict[str, dict[str, Any]] = {}
-        try:
-            while env.agents:
-                actions = {}
-                for agent_id in env.agents:
-                    t0 = time.perf_counter()
-                    actions[agent_id] = agents[agent_id].act(obs[agent_id])
-                    if agent_id == "ego":
-                        times.append((time.perf_counter() - t0) * 1e3)
-                obs, rewards, terms, truncs, infos = env.step(actions)
-                for agent_id, info in infos.items():
-                    if info.get("outcome"):
-                        if agent_id == "ego":
-                            record.update(outcome=info["outcome"], steps=info["step"], **{"return": info["return"]})
-                        cars[agent_id] = {"outcome": info["outcome"], "steps": info["step"], "return": float(info["return"]),
-                                          "speed": info.get("speed")}
-                        if "collided_with" in info:
-                            cars[agent_id]["collided_with"] = info["collided_with"]
-        except MabenchError as exc:  # e.g. an agent returned a NaN action
-            record.update(outcome="error", error=str(exc), steps=env.t)
-        except Exception as exc:  # noqa: BLE001 -- an agent's bug must not stop the run
-            record.update(outcome="error", error=f"{type(exc).__name__}: {exc}", steps=env.t)
-            record["traceback"] = traceback.format_exc(limit=4)
-        if record["outcome"] != "error" and record["outcome"] is None:
-            record["outcome"] = "error"
-            record["error"] = "episode ended without an outcome for the ego"
-        record["return"] = float(env.returns.get("ego", 0.0)) if record["outcome"] == "error" else float(record["return"])
-        if len(env.possible_agents) > 1:
-            # every controlled car, the ego included (mabench.evaluation.marl); cars still
-            # driving when an episode failed are marked "error"
-            record["agents"] = {a: cars.get(a) or {"outcome": "error", "steps": env.t, "return": float(env.returns.get(a, 0.0)),
-                                                   "speed": None} for a in env.possible_agents}
-        failures = {a: getattr(ag, "solver_failures", 0) - failures0[a] for a, ag in agents.items()}
-        if hasattr(agents["ego"], "solver_failures"):
-            record["solver_failures"] = int(failures["ego"])
-        record["_times"] = times
-        return record
-
-
-_WORKER: _Worker | None = None
+_WORKER: EpisodeRunner | None = None
 
 
 def _init_worker(spec: RunSpec) -> None:
@@ -130,7 +36,7 @@ def _init_worker(spec: RunSpec) -> None:
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
         pass
-    _WORKER = _Worker(spec)
+    _WORKER = EpisodeRunner(spec)
 
 
 def _run_one(seed: int) -> dict[str, Any]:
@@ -213,55 +119,11 @@ def summarise(spec: RunSpec, records: list[dict], interrupted: bool = False, wal
         "solver_failures": sum(r.get("solver_failures", 0) for r in records) if any("solver_failures" in r for r in records) else None,
         "workers": workers,
         "wall_time_s": wall_time,
-        "versions": versions(),
-        "git_commit": git_commit(),
-        "platform": {"python": platform.python_version(), "machine": platform.machine(), "system": platform.system(), "cpus": os.cpu_count()},
+        **provenance(),
         "joint": joint_stats(records, RESULT_OUTCOMES) if spec.controlled_vehicles > 1 else None,
         "records": [{k: v for k, v in r.items() if not k.startswith("_")} for r in records],
     }
     return result
-
-
-def versions() -> dict[str, str | None]:
-    out = {}
-    for package in PACKAGES:
-        try:
-            out[package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            out[package] = None
-    return out
-
-
-def check_writable(path: str) -> None:
-    """Fail early (before any episode) if ``path`` cannot be written."""
-    directory = os.path.dirname(os.path.abspath(path)) or "."
-    if os.path.isdir(path):
-        raise MabenchError(f"--out {path!r} is a directory; expected a file path")
-    if not os.path.isdir(directory):
-        raise MabenchError(f"--out {path!r}: directory {directory!r} does not exist")
-    try:
-        with tempfile.NamedTemporaryFile(dir=directory, prefix=".mabench-check-"):
-            pass
-    except OSError as exc:
-        raise MabenchError(f"--out {path!r} is not writable: {exc.strerror}") from None
-
-
-def write_json_atomic(path: str, data: Any) -> None:
-    """Write JSON to a temporary file in the same directory, then rename it into place."""
-    directory = os.path.dirname(os.path.abspath(path)) or "."
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=1, sort_keys=False)
-            fh.write("\n")
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; a result file is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -293,13 +155,3 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def git_commit() -> str | None:
-    """The commit of the mabench checkout, if it is one."""
-    import subprocess
-
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                             cwd=os.path.dirname(os.path.abspath(__file__)))
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return out.stdout.strip() or None

@@ -19,6 +19,8 @@ Subclass :class:`Scenario` and set:
   ``(vehicle, route)`` pair per agent, the ego first;
 - ``_has_succeeded(agent, vehicle)``: the task-specific success test;
 - optionally ``_has_exited_wrong(agent, vehicle)`` (default: never);
+- ``max_controlled_vehicles``: how many agents ``_populate`` can place (default 8; 1 for a
+  scenario with an ego only); ``mabench.testing`` and mabench's tests respect it;
 - optionally ``_after_step()`` (traffic spawning, clean-up).
 
 Then register it in your package's ``pyproject.toml``::
@@ -77,7 +79,7 @@ AGENT_COLORS = [(220, 40, 40), (240, 150, 0), (170, 60, 200), (0, 170, 120), (23
 # Attributes that reset() never changes (kept as they are on a restore: the API requires the
 # very same space objects every call).
 _STATIC_ATTRS = frozenset({"density", "scenario_id", "render_mode", "config", "metadata", "possible_agents",
-                           "_obs_spaces", "_act_spaces"})
+                           "_obs_spaces", "_act_spaces", "_window"})
 _RESET_CACHE: dict[tuple, bytes] = {}
 _reset_cache_size = 0
 
@@ -130,17 +132,26 @@ class Scenario(ParallelEnv):
     Config: ClassVar[type[ScenarioConfig]] = ScenarioConfig
     world_class: ClassVar[type[AbstractEnv]]
     fast_world_class: ClassVar[type[AbstractEnv] | None] = None  # used when config.fast
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "is_parallelizable": True, "name": "mabench"}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10, "is_parallelizable": True, "name": "mabench"}
+    #: the most controlled vehicles (agents) the scenario can place; 1 = the ego only
+    max_controlled_vehicles: ClassVar[int] = 8
+    render_scale: ClassVar[float] = 5.5  #: [px/m] of rendered frames
+    render_centre: ClassVar[tuple[float, float] | None] = None  #: fixed view centre [m]; None follows the ego
 
     def __init__(self, density: str = "default", render_mode: str | None = None, **options: Any):
         if density not in self.densities:
             raise UnknownNameError(f"density of {self.family!r}", density, self.densities)
         self.density = density
         self.scenario_id = self.family if list(self.densities) == ["default"] else f"{self.family}-{density}"
-        if render_mode not in (None, "rgb_array"):
-            raise MabenchError(f"{self.scenario_id}: render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise MabenchError(f"{self.scenario_id}: render_mode must be None, 'human' (a live window) or 'rgb_array', "
+                               f"got {render_mode!r}")
         self.render_mode = render_mode
+        self._window = None
         self.config = self.Config.build({**self.densities[density], **options}, self.scenario_id)
+        if self.config.controlled_vehicles > self.max_controlled_vehicles:
+            raise MabenchError(f"{self.scenario_id}: controlled_vehicles expects at most {self.max_controlled_vehicles} "
+                               f"(the agents this scenario can place), got {self.config.controlled_vehicles}")
         self.metadata = {**self.metadata, "name": self.scenario_id, "render_fps": self.config.policy_frequency}
         k = self.config.controlled_vehicles
         self.possible_agents = ["ego"] + [f"agent_{i}" for i in range(1, k)]
@@ -441,13 +452,23 @@ class Scenario(ParallelEnv):
 
     # --- rendering ------------------------------------------------------------------------------
     def render(self):
-        if self.render_mode is None:
+        """``rgb_array``: the frame (H, W, 3) uint8; ``human``: show it in a window, return None."""
+        if self.render_mode is None or self.world is None:
             return None
-        from mabench.render import render_frame
+        from mabench.scenarios.render import Window, render_frame
 
-        return render_frame(self)
+        frame = render_frame(self)
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._window is None:
+            self._window = Window(f"mabench {self.scenario_id}")
+        self._window.show(frame, self.metadata["render_fps"])
+        return None
 
     def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None
         self.world = None
 
     @property

@@ -99,6 +99,8 @@ class IntersectionScenario(Scenario):
     world_class = IntersectionWorld
     fast_world_class = FastIntersectionWorld
     EGO_DESTINATION = 1  # exit o1: a left turn from o0
+    render_scale = 7.15  # the whole junction in a 600 px frame
+    render_centre = (0.0, 0.0)  # the junction, as in the paper's Fig. 4
 
     def _world_config(self) -> dict:
         return {

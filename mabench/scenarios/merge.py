@@ -133,6 +133,8 @@ class MergeScenario(Scenario):
     Config = MergeConfig
     world_class = MergeWorld
     fast_world_class = FastMergeWorld
+    render_scale = 3.0  # the merge section around the ego in a 600 px frame
+    max_controlled_vehicles = 7  # highway agents start 30 m apart behind x = 200 m
 
     def _populate(self):
         w = self.world

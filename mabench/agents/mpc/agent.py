@@ -16,7 +16,7 @@ from mabench.conflicts import arc_length
 from .collision import CollisionAvoidance
 from .controller import MPCController
 from .model import A_MAX, N, TS
-from .plus import PlusAvoidance
+from .plus import PREDICTIONS, PlusAvoidance
 from .published import PublishedAvoidance
 
 __all__ = ["MPCAgent", "make_mpc", "make_mpc_plus", "AVOIDANCE_RULES", "route_speed_limits"]
@@ -203,7 +203,22 @@ def make_mpc(observation_space: Any = None, action_space: Any = None, **options:
         raise TypeError(
             f"Unknown MPC option(s) {unknown}. Valid options: {valid}." + (f" Closest: {hint}." if hint else "")
         )
+    _check_numbers(options)
     return MPCAgent(**options)
+
+
+def _check_numbers(options: dict[str, Any]) -> None:
+    """Types and ranges of the options, before any episode: every physical parameter is a
+    finite number >= 0, the horizons and steps > 0 (``mabench.options``)."""
+    from mabench.options import check_signature_options
+
+    check_signature_options("mpc", MPCAgent.__init__, options, positive=("max_iter", "tol"),
+                            choices={"method": ("ipopt", "sqp"), "shooting": ("multiple", "single")}, skip=("avoidance",))
+    rule = _RULE_CLASSES.get(options.get("avoidance", "published"))
+    if rule is not None:
+        rule_options = {k: v for k, v in options.items() if k in rule_option_names(options.get("avoidance", "published"))}
+        check_signature_options(f"mpc (avoidance={options.get('avoidance', 'published')!r})", rule.__init__, rule_options,
+                                positive=("horizon", "dt", "ttc_threshold", "radius"), choices={"prediction": PREDICTIONS})
 
 
 def make_mpc_plus(observation_space: Any = None, action_space: Any = None, **options: Any) -> MPCAgent:

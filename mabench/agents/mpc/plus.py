@@ -237,6 +237,8 @@ FOLLOWER_COS = 0.94  #: ... and heads within 20 degrees of it
 HALF_WIDTH = 1.0  #: [m] half width
 
 
+PREDICTIONS = ("cv", "ctrv", "ctra", "turns")  #: neighbour motion models (``prediction=``)
+
 class PlusAvoidance:
     """Speed-profile gap acceptance (module doc); the interface of ``CollisionAvoidance``.
 
@@ -296,7 +298,7 @@ class PlusAvoidance:
         self.horizon, self.dt, self.time_gap = float(horizon), float(dt), float(time_gap)
         self.radius, self.d_along, self.d_across = float(radius), float(d_along), float(d_across)
         self.max_turn = float(max_turn)
-        if prediction not in ("cv", "ctrv", "ctra", "turns"):
+        if prediction not in PREDICTIONS:
             raise ValueError(f"prediction must be 'cv', 'ctrv', 'ctra' or 'turns', got {prediction!r}")
         self.prediction = prediction
         self.start_speed = float(start_speed)

@@ -14,22 +14,21 @@ def render_episode(spec, out: str, fps: int = 10) -> list[np.ndarray]:
     """
     import imageio.v2 as imageio
 
-    from mabench.evaluation.runner import _Worker, check_writable
-    from mabench.render import render_frame
+    from mabench._io import check_writable, write_atomic
+    from mabench.evaluation.episode import EpisodeRunner
+    from mabench.scenarios.render import render_frame
 
     if not out.lower().endswith(".gif"):
         raise MabenchError(f"--out must be a .gif path, got {out!r}")
     check_writable(out)
-    worker = _Worker(spec)
-    env, agents = worker.env, worker.agents
-    obs, _ = env.reset(seed=spec.seed)
-    for agent_id, agent in agents.items():
-        agent.reset(agent_id, spec.seed)
-    frames = [render_frame(env)]
-    while env.agents:
-        actions = {a: agents[a].act(obs[a]) for a in env.agents}
-        plans = {a: getattr(agents[a], "last_plan", None) for a in actions}
-        obs, *_ = env.step(actions)
+    frames: list[np.ndarray] = []
+
+    def draw(env, agents):
+        plans = {a: getattr(agents[a], "last_plan", None) for a in env.agents} if frames else None
         frames.append(render_frame(env, plans))
-    imageio.mimsave(out, frames, duration=1000 / fps, loop=0)
+
+    record = EpisodeRunner(spec).episode(spec.seed, on_step=draw)
+    if record["outcome"] == "error":
+        raise MabenchError(f"episode {spec.seed} ended with an agent error: {record.get('error')}")
+    write_atomic(out, lambda tmp: imageio.mimsave(tmp, frames, duration=1000 / fps, loop=0, format="GIF"), suffix=".gif")
     return frames

@@ -48,6 +48,16 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mabench", description="Multi-agent driving benchmark: scenarios, agents, leaderboards.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -65,25 +75,22 @@ def _parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="evaluate an agent on a scenario")
     common(r)
     r.add_argument("--episodes", type=_positive_int, default=100, help="episodes (seeds SEED .. SEED+N-1)")
-    r.add_argument("--seed", type=int, default=0, help="base seed")
+    r.add_argument("--seed", type=_seed, default=0, help="base seed (>= 0)")
     r.add_argument("--workers", type=_positive_int, default=1, help="processes (results are identical for any count)")
     r.add_argument("--out", default=None, help="result JSON path (default: runs/<agent>_<scenario>.json)")
     r.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
     v = sub.add_parser("render", help="write an animated GIF of one episode")
     common(v)
-    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--seed", type=_seed, default=0, help="the episode's seed (>= 0)")
     v.add_argument("--out", default="episode.gif")
     v.add_argument("--fps", type=_positive_int, default=10)
 
-    import importlib
+    from mabench.cli import leaderboard, plot, train
 
-    for name, help_text in (("train", "train a PPO or MPC-RL policy"), ("leaderboard", "run a leaderboard suite"), ("plot", "plot training curves")):
-        try:
-            module = importlib.import_module(f"mabench.{name}_cli")
-        except ModuleNotFoundError:
-            continue
-        module.add_parser(sub, help_text)
+    train.add_parser(sub, "train a PPO or MPC-RL policy")
+    leaderboard.add_parser(sub, "run a leaderboard suite")
+    plot.add_parser(sub, "plot training curves")
     return p
 
 
@@ -93,6 +100,8 @@ def cmd_list(args) -> int:
     print("Scenarios:")
     for sid, spec in registry.scenario_specs().items():
         print(f"  {sid:<24} {spec.description}  [{spec.distribution}]")
+    for family, error in registry.scenario_plugin_errors().items():
+        print(f"  {family + '-*':<24} (cannot load: {error})")
     print("Agents:")
     for name, spec in registry.agent_specs().items():
         try:
@@ -104,7 +113,7 @@ def cmd_list(args) -> int:
 
 
 def _spec(args, episodes: int, seed: int):
-    from mabench.evaluation.runner import RunSpec
+    from mabench.evaluation.episode import RunSpec
 
     return RunSpec(
         agent=args.agent,
@@ -120,18 +129,19 @@ def _spec(args, episodes: int, seed: int):
 
 
 def cmd_run(args) -> int:
+    from mabench._io import check_writable, write_json_atomic
     from mabench.evaluation import runner
 
     spec = _spec(args, args.episodes, args.seed)
     out = args.out or os.path.join("runs", f"{spec.agent}_{spec.scenario}.json")
     if args.out is None:
         os.makedirs("runs", exist_ok=True)
-    runner.check_writable(out)
+    check_writable(out)
     spec.validate()  # unknown agent/scenario/options fail here, before any episode
     t0 = time.perf_counter()
     records, interrupted = runner.run_episodes(spec, workers=args.workers, progress=not args.no_progress)
     result = runner.summarise(spec, records, interrupted, time.perf_counter() - t0, args.workers)
-    runner.write_json_atomic(out, result)
+    write_json_atomic(out, result)
     print(runner.format_table(result))
     print(f"wrote {out}" + (" (interrupted: partial results)" if interrupted else ""))
     if interrupted:
@@ -144,9 +154,10 @@ def cmd_run(args) -> int:
 
 
 def cmd_render(args) -> int:
-    from mabench.render_episode import render_episode
+    from mabench.cli.render import render_episode
 
     spec = _spec(args, 1, args.seed)
+    spec.validate()
     render_episode(spec, args.out, fps=args.fps)
     print(f"wrote {args.out}")
     return 0

@@ -30,6 +30,7 @@ def plot_training(runs: list[str], out: str) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from mabench._io import save_figure_atomic
     from mabench.training import read_progress
 
     fig, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
@@ -49,9 +50,7 @@ def plot_training(runs: list[str], out: str) -> str:
             ax.set_xlabel("environment steps")
             ax.grid(alpha=0.3)
     axes[0, 0].legend()
-    tmp = out + ".tmp.png"
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, out)
+    save_figure_atomic(fig, out, dpi=110)
     return out
 
 

@@ -1,0 +1,65 @@
+"""Atomic file writes: every result, board, plot and checkpoint is written to a temporary file
+in its own directory and renamed into place, so a reader (or a killed run) never sees half a file."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from mabench.errors import MabenchError
+
+
+def write_atomic(path: str, write: Callable[[str], Any], suffix: str = "") -> None:
+    """Call ``write(tmp_path)`` on a fresh temporary path beside ``path``, then rename it to
+    ``path``. ``suffix`` keeps a file type for writers that go by the name (``.png``)."""
+    directory = os.path.dirname(os.path.abspath(path)) or "."
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=suffix)
+    os.close(fd)
+    try:
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; results are ordinary files
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_text_atomic(path: str, text: str) -> None:
+    def write(tmp):
+        with open(tmp, "w") as fh:
+            fh.write(text)
+
+    write_atomic(path, write)
+
+
+def write_json_atomic(path: str, data: Any) -> None:
+    """JSON with one-space indentation and a final newline."""
+    write_text_atomic(path, json.dumps(data, indent=1, sort_keys=False) + "\n")
+
+
+def write_lines_atomic(path: str, records: Iterable[dict]) -> None:
+    """JSON Lines: one record per line."""
+    write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in records))
+
+
+def save_figure_atomic(fig, path: str, dpi: int = 100) -> None:
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=dpi), suffix=os.path.splitext(path)[1])
+
+
+def check_writable(path: str, flag: str = "--out") -> None:
+    """Fail early (before any episode) if ``path`` cannot be written."""
+    directory = os.path.dirname(os.path.abspath(path)) or "."
+    if os.path.isdir(path):
+        raise MabenchError(f"{flag} {path!r} is a directory; expected a file path")
+    if not os.path.isdir(directory):
+        raise MabenchError(f"{flag} {path!r}: directory {directory!r} does not exist")
+    try:
+        with tempfile.NamedTemporaryFile(dir=directory, prefix=".mabench-check-"):
+            pass
+    except OSError as exc:
+        raise MabenchError(f"{flag} {path!r} is not writable: {exc.strerror}") from None

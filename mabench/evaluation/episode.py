@@ -1,0 +1,116 @@
+"""One seeded episode: the run specification and the episode runner every command shares.
+
+Episode ``seed`` resets the scenario and every agent with ``seed``, so its outcome depends on
+the seed only, never on the process that ran it or on the episodes run before it. Agent
+compute time is measured around the ego's ``act`` only.
+"""
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Any
+
+from mabench.errors import MabenchError
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What to run. ``traffic_agent`` drives agents other than the ego (default: ``agent``)."""
+
+    agent: str
+    scenario: str
+    episodes: int = 100
+    seed: int = 0
+    controlled_vehicles: int = 1
+    traffic_agent: str | None = None
+    agent_options: dict[str, Any] = field(default_factory=dict)
+    traffic_options: dict[str, Any] = field(default_factory=dict)
+    scenario_options: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> None:
+        """Check names and options by making the scenario and agents once (before any episode)."""
+        if not isinstance(self.episodes, int) or self.episodes < 1:
+            raise MabenchError(f"episodes must be a positive integer, got {self.episodes!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise MabenchError(f"seed must be an integer >= 0 (episode i uses seed + i), got {self.seed!r}")
+        if isinstance(self.controlled_vehicles, bool) or not isinstance(self.controlled_vehicles, int) or self.controlled_vehicles < 1:
+            raise MabenchError(f"controlled_vehicles must be a positive integer, got {self.controlled_vehicles!r}")
+        if "controlled_vehicles" in self.scenario_options:
+            raise MabenchError("controlled_vehicles is set by --controlled-vehicles K (RunSpec.controlled_vehicles), "
+                               f"not as a scenario option (got controlled_vehicles={self.scenario_options['controlled_vehicles']!r})")
+        EpisodeRunner(self)
+
+
+class EpisodeRunner:
+    """One process's scenario and agents, built once and reused for every episode.
+
+    ``episode(seed)`` runs one seeded episode and returns its record; ``mabench run``, the
+    leaderboard and ``mabench render`` (through ``on_step``) all run episodes through it.
+    """
+
+    def __init__(self, spec: RunSpec):
+        import mabench
+
+        self.spec = spec
+        self.env = mabench.make(spec.scenario, controlled_vehicles=spec.controlled_vehicles, **spec.scenario_options)
+        obs_space, act_space = self.env.observation_space("ego"), self.env.action_space("ego")
+        self.agents = {"ego": mabench.make_agent(spec.agent, obs_space, act_space, **spec.agent_options)}
+        traffic_name = spec.traffic_agent or spec.agent
+        traffic_options = spec.traffic_options if spec.traffic_agent else spec.agent_options
+        for agent_id in self.env.possible_agents[1:]:
+            self.agents[agent_id] = mabench.make_agent(
+                traffic_name, self.env.observation_space(agent_id), self.env.action_space(agent_id), **traffic_options
+            )
+
+    def episode(self, seed: int, on_step=None) -> dict[str, Any]:
+        """Run episode ``seed``; ``on_step(env, agents)`` (if given) is called after the reset
+        and after every step (``mabench render`` draws frames with it)."""
+        env, agents = self.env, self.agents
+        failures0 = {a: getattr(ag, "solver_failures", 0) for a, ag in agents.items()}
+        obs, infos = env.reset(seed=seed)
+        for agent_id, agent in agents.items():
+            agent.reset(agent_id, seed)
+        times: list[float] = []
+        record: dict[str, Any] = {"seed": seed, "outcome": None, "steps": 0, "return": 0.0}
+        cars: dict[str, dict[str, Any]] = {}
+        if on_step is not None:
+            on_step(env, agents)
+        try:
+            while env.agents:
+                actions = {}
+                for agent_id in env.agents:
+                    t0 = time.perf_counter()
+                    actions[agent_id] = agents[agent_id].act(obs[agent_id])
+                    if agent_id == "ego":
+                        times.append((time.perf_counter() - t0) * 1e3)
+                obs, rewards, terms, truncs, infos = env.step(actions)
+                if on_step is not None:
+                    on_step(env, agents)
+                for agent_id, info in infos.items():
+                    if info.get("outcome"):
+                        if agent_id == "ego":
+                            record.update(outcome=info["outcome"], steps=info["step"], **{"return": info["return"]})
+                        cars[agent_id] = {"outcome": info["outcome"], "steps": info["step"], "return": float(info["return"]),
+                                          "speed": info.get("speed")}
+                        if "collided_with" in info:
+                            cars[agent_id]["collided_with"] = info["collided_with"]
+        except MabenchError as exc:  # e.g. an agent returned a NaN action
+            record.update(outcome="error", error=str(exc), steps=env.t)
+        except Exception as exc:  # noqa: BLE001 -- an agent's bug must not stop the run
+            record.update(outcome="error", error=f"{type(exc).__name__}: {exc}", steps=env.t)
+            record["traceback"] = traceback.format_exc(limit=4)
+        if record["outcome"] != "error" and record["outcome"] is None:
+            record["outcome"] = "error"
+            record["error"] = "episode ended without an outcome for the ego"
+        record["return"] = float(env.returns.get("ego", 0.0)) if record["outcome"] == "error" else float(record["return"])
+        if len(env.possible_agents) > 1:
+            # every controlled car, the ego included (mabench.evaluation.marl); cars still
+            # driving when an episode failed are marked "error"
+            record["agents"] = {a: cars.get(a) or {"outcome": "error", "steps": env.t, "return": float(env.returns.get(a, 0.0)),
+                                                   "speed": None} for a in env.possible_agents}
+        failures = {a: getattr(ag, "solver_failures", 0) - failures0[a] for a, ag in agents.items()}
+        if hasattr(agents["ego"], "solver_failures"):
+            record["solver_failures"] = int(failures["ego"])
+        record["_times"] = times
+        return record

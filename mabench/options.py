@@ -1,0 +1,85 @@
+"""Option checks shared by scenarios and agents: unknown names with close matches, and values
+of the expected type and range (refused before any episode runs, never during one)."""
+from __future__ import annotations
+
+import difflib
+import inspect
+import numbers
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from mabench.errors import MabenchError, UnknownNameError
+
+
+def check_names(what: str, given: Iterable[str], valid: Iterable[str]) -> None:
+    """Raise :class:`UnknownNameError` (with the valid names and a close match) for the first
+    name in ``given`` that is not in ``valid``."""
+    valid = list(valid)
+    for name in given:
+        if name not in valid:
+            raise UnknownNameError(what, name, valid)
+
+
+def check_value(where: str, name: str, value: Any, kind: type, low: float | None = None, high: float | None = None,
+                choices: Iterable | None = None, positive: bool = False) -> Any:
+    """``value`` as ``kind`` (str, bool, int, float), or a :class:`MabenchError` saying what was
+    expected and what was given: NaN and infinities are refused for numbers, ``[low, high]``
+    is a closed range, ``positive`` asks for > 0."""
+    if kind is str:
+        if not isinstance(value, str):
+            raise MabenchError(f"{where}: option {name!r} expects a string, got {value!r} ({type(value).__name__})")
+        if choices is not None and value not in tuple(choices):
+            raise UnknownNameError(f"value of option {name!r} for {where}", value, tuple(choices))
+        return value
+    if kind is bool:
+        if not isinstance(value, bool) and not (hasattr(value, "dtype") and value.dtype == bool):
+            raise MabenchError(f"{where}: option {name!r} expects a bool (true/false), got {value!r}")
+        return bool(value)
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise MabenchError(f"{where}: option {name!r} expects an integer, got {value!r} ({type(value).__name__})")
+        value = int(value)
+    elif kind is float:
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise MabenchError(f"{where}: option {name!r} expects a number, got {value!r} ({type(value).__name__})")
+        value = float(value)
+        if value != value or value in (float("inf"), float("-inf")):
+            raise MabenchError(f"{where}: option {name!r} expects a finite number, got {value!r}")
+    else:
+        return value
+    if positive and not value > 0:
+        raise MabenchError(f"{where}: option {name!r} expects a value > 0, got {value!r}")
+    if (low is not None and value < low) or (high is not None and value > high):
+        span = f"[{'-inf' if low is None else low}, {'inf' if high is None else high}]"
+        raise MabenchError(f"{where}: option {name!r} expects a value in {span}, got {value!r}")
+    return value
+
+
+def check_signature_options(where: str, func: Callable, options: dict[str, Any], positive: Iterable[str] = (),
+                            choices: dict[str, Iterable] | None = None, skip: Iterable[str] = ()) -> None:
+    """Check ``options`` against the keyword defaults of ``func``: a numeric default asks for a
+    finite number >= 0 of that type (> 0 for the names in ``positive``), a bool for a bool, a
+    string for a string (one of ``choices[name]`` if given). Options without a typed default
+    (None, tuples) or named in ``skip`` are left to ``func``."""
+    choices = choices or {}
+    params = inspect.signature(func).parameters
+    for name, value in options.items():
+        p = params.get(name)
+        if p is None or name in skip or p.default is inspect.Parameter.empty:
+            continue
+        default = p.default
+        if isinstance(default, bool):
+            check_value(where, name, value, bool)
+        elif isinstance(default, int):
+            check_value(where, name, value, int, low=0, positive=name in positive)
+        elif isinstance(default, float):
+            if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+                value = float(value)
+            check_value(where, name, value, float, low=0, positive=name in positive)
+        elif isinstance(default, str):
+            check_value(where, name, value, str, choices=choices.get(name))
+
+
+def close_match(name: str, valid: Iterable[str]) -> str | None:
+    found = difflib.get_close_matches(str(name), list(valid), n=1)
+    return found[0] if found else None
