@@ -43,6 +43,11 @@ class ScenarioSpec:
         cls = self.load()
         return cls.describe(self.density)
 
+    def config(self, **options: Any):
+        """The scenario's validated config with ``options`` (without building a road)."""
+        cls = self.load()
+        return cls.Config.build({**cls.densities[self.density], **options}, self.id)
+
 
 @dataclass(frozen=True)
 class AgentSpec:

@@ -630,7 +630,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
                             "steps_per_s": (done - start) / wall if wall > 0 else None, **cpu}]
 
     if learning:
-        formats = ["csv"] + (["tensorboard"] if cfg.tensorboard and _has_tensorboard() else [])
+        formats = ["csv"] + (["tensorboard"] if cfg.tensorboard else [])
         model.set_logger(configure(cfg.out, formats))
         _write_run_json(cfg, segments + [segment])
     callback = _Progress(cfg, cfg.steps, start, cfg.checkpoint_every, with_segment)
@@ -667,14 +667,6 @@ def _write_run_json(cfg: TrainConfig, segments: list[dict[str, Any]]) -> None:
 
 def _agents(cfg: TrainConfig) -> list[str]:
     return ["ego"] + [f"agent_{i}" for i in range(1, cfg.controlled_vehicles)]
-
-
-def _has_tensorboard() -> bool:
-    try:
-        import tensorboard  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def read_progress(run_dir: str) -> dict[str, np.ndarray]:

@@ -61,7 +61,7 @@ def test_check_reports_differing_cells(tmp_path):
     board = lb.run_suite(TINY, str(tmp_path), workers=1, progress=False)
     changed = copy.deepcopy(board)
     changed["cells"][0]["counts"]["success"] += 1
-    changed["cells"][0]["step_time_ms"]["median"] = 123.0
+    changed["cells"][0]["step_time_ms"]["episode_median"] = 123.0
     diff = lb.diff_boards(changed, board)
     assert len(diff) == 1 and "Follow on intersection-easy" in diff[0]
     timing_only = copy.deepcopy(board)

@@ -12,6 +12,7 @@ attributes the runner reports when present: ``solver_failures`` (int) and ``last
 """
 from __future__ import annotations
 
+import os
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -27,24 +28,26 @@ class Agent(Protocol):
 
 
 def check_options(name: str, options: dict[str, Any], valid: dict[str, type]) -> dict[str, Any]:
-    """Validate agent options against ``{name: type}``; unknown names list the valid ones."""
-    from mabench.errors import UnknownNameError
+    """Validate agent options against ``{name: type}`` (``mabench.options``): unknown names list
+    the valid ones with a close match; numbers must be finite and of the type (an int is a
+    valid float); bools accept true/false, yes/no, on/off, 1/0."""
+    from mabench.options import check_names, check_value
 
+    check_names(f"option for agent {name!r}", options, valid)
     out = {}
     for key, value in options.items():
-        if key not in valid:
-            raise UnknownNameError(f"option for agent {name!r}", key, valid)
         kind = valid[key]
-        try:
-            out[key] = kind(value) if kind is not bool or isinstance(value, bool) else _bool(value)
-        except (TypeError, ValueError):
-            raise MabenchError(f"agent {name!r}: option {key!r} expects {kind.__name__}, got {value!r}") from None
+        if kind is bool and not isinstance(value, bool):
+            value = _bool(name, key, value)
+        if kind is str and isinstance(value, os.PathLike):
+            value = os.fspath(value)
+        out[key] = check_value(f"agent {name!r}", key, value, kind) if kind in (bool, int, float, str) else kind(value)
     return out
 
 
-def _bool(value: Any) -> bool:
+def _bool(name: str, key: str, value: Any) -> bool:
     if str(value).lower() in ("1", "true", "yes", "on"):
         return True
     if str(value).lower() in ("0", "false", "no", "off"):
         return False
-    raise ValueError(value)
+    raise MabenchError(f"agent {name!r}: option {key!r} expects a bool (true/false), got {value!r}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from mabench.agents.base import check_options
+from mabench.scenarios.base import ACTION_HIGH, ACTION_LOW
 
 L_WHEELBASE = 2.5  # [m] highway-env's kinematic Vehicle: LENGTH / 2
 
@@ -29,8 +30,7 @@ class LaneFollow:
         curvature = 2.0 * np.sin(alpha) / dist
         beta = np.arctan(curvature * L_WHEELBASE)
         steering = np.arctan(2.0 * np.tan(np.clip(beta, -0.7, 0.7)))
-        acceleration = np.clip(self.gain * (self.speed - v), -5.0, 5.0)
-        return np.array([acceleration, np.clip(steering, -np.pi / 3, np.pi / 3)])
+        return np.clip([self.gain * (self.speed - v), steering], ACTION_LOW, ACTION_HIGH)
 
 
 class Idle:
@@ -41,7 +41,7 @@ class Idle:
 
     def act(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         v = observation["state"][3]
-        return np.array([np.clip(-2.0 * v, -5.0, 5.0), 0.0])
+        return np.clip([-2.0 * v, 0.0], ACTION_LOW, ACTION_HIGH)
 
 
 def make_lane_follow(observation_space, action_space, **options) -> LaneFollow:

@@ -35,7 +35,7 @@ from mabench.evaluation import stats
 from mabench.agents.checkpoint import describe
 from mabench._io import save_figure_atomic, write_json_atomic, write_lines_atomic, write_text_atomic
 from mabench.evaluation.episode import EpisodeRunner, RunSpec
-from mabench.evaluation.runner import RESULT_OUTCOMES
+from mabench.evaluation.runner import RESULT_OUTCOMES, process_context
 from mabench.provenance import git_commit, platform_info, versions
 from mabench.evaluation.marl import EPISODE_METRICS, joint_stats
 from mabench.evaluation.suites import REPRODUCTION_CELLS, Suite, SuiteAgent, parse_cell
@@ -176,9 +176,7 @@ def execute(tasks, workers: int = 1, backend: str = "local", address: str | None
                 finally:  # the cache is the leaderboard's: not left on in the caller's process
                     set_reset_cache(previous)
             else:
-                import multiprocessing as mp
-
-                with mp.get_context("fork").Pool(workers, initializer=_init_pool_worker) as pool:
+                with process_context().Pool(workers, initializer=_init_pool_worker) as pool:
                     for record in pool.imap_unordered(_run_local_task, tasks, chunksize=max(int(group), 1)):
                         on_record(record)
                         bar.update(1)
@@ -322,7 +320,18 @@ def _save_wall(out_dir, suite, wall) -> None:
 
 
 # --- statistics ----------------------------------------------------------------------------------
-def _cell_stats(records: list[dict]) -> dict[str, Any]:
+def control_period(cell: str) -> float:
+    """The control period [s] of a cell's scenario (its ``policy_frequency``)."""
+    from mabench import registry
+
+    scenario, _ = parse_cell(cell)
+    try:
+        return 1.0 / registry.scenario_spec(scenario).config().policy_frequency
+    except MabenchError:  # a board of a scenario that is not installed here: mabench's default
+        return 0.1
+
+
+def _cell_stats(records: list[dict], dt: float = 0.1) -> dict[str, Any]:
     n = len(records)
     counts = {o: sum(r["outcome"] == o for r in records) for o in RESULT_OUTCOMES}
     rates = {o: {"rate": counts[o] / n if n else None, "ci95": list(stats.wilson(counts[o], n))} for o in RESULT_OUTCOMES}
@@ -333,20 +342,22 @@ def _cell_stats(records: list[dict]) -> dict[str, Any]:
         means, stds = np.array([t[1] for t in timing]), np.array([t[2] for t in timing])
         mean = float((ns * means).sum() / ns.sum())
         var = float((ns * (stds ** 2 + (means - mean) ** 2)).sum() / ns.sum())
-        step_time = {"mean": mean, "std": var ** 0.5, "median": float(np.median([t[3] for t in timing])),
-                     "p95": float(np.median([t[4] for t in timing])), "n": int(ns.sum())}
+        # mean and std are pooled over every step; a pooled median or p95 would need every
+        # sample, so the board gives the median over episodes of each episode's median / p95
+        step_time = {"mean": mean, "std": var ** 0.5, "episode_median": float(np.median([t[3] for t in timing])),
+                     "episode_p95": float(np.median([t[4] for t in timing])), "n": int(ns.sum())}
     else:
-        step_time = {"mean": None, "std": None, "median": None, "p95": None, "n": 0}
+        step_time = {"mean": None, "std": None, "episode_median": None, "episode_p95": None, "n": 0}
     return {
         "episodes": n,
         "counts": counts,
         "rates": rates,
         "mean_return": float(np.mean([r["return"] for r in records])) if n else None,
-        "mean_time_to_success_s": float(np.mean(succ)) / 10.0 if succ else None,
+        "mean_time_to_success_s": float(np.mean(succ)) * dt if succ else None,
         "step_time_ms": step_time,
         "solver_failures": int(sum(r.get("solver_failures", 0) for r in records)),
         "errors": sorted({r["error"] for r in records if r["outcome"] == "error"})[:5],
-        "joint": joint_stats(records, RESULT_OUTCOMES),
+        "joint": joint_stats(records, RESULT_OUTCOMES, dt),
     }
 
 
@@ -409,7 +420,7 @@ def build(suite: Suite, records: list[dict], wall_time: float | None = None, wor
     for agent in suite.agents:
         for cell in suite.cells:
             recs = sorted(grouped.get((agent.label, cell), []), key=lambda r: r["seed"])
-            s = _cell_stats(recs)
+            s = _cell_stats(recs, control_period(cell))
             by_cell[(agent.label, cell)] = s
             transfer = None if agent.trained_on is None else ("in-distribution" if cell == agent.trained_on else "zero-shot")
             cells.append({"agent": agent.label, "agent_name": agent.name, "trained_on": agent.trained_on,
@@ -468,7 +479,7 @@ def protocol_differences(suite: Suite, checkpoints: dict[str, Any] | None = None
         "Pure PPO's car and inputs: the published PPO drove highway-env's dynamic `BicycleVehicle` and read 80 "
         "kinematic values; ours drives the kinematic `Vehicle` that every agent drives and reads what its "
         "checkpoint records (v2 checkpoints: the 86 `features` plus `navigation`; the v1 checkpoint: `features`).",
-        f"Merge time limit: the published merge had none; `merge-paper` stops at {limit} steps ({limit // 10} s), "
+        f"Merge time limit: the published merge had none; `merge-paper` stops at {limit} steps ({limit * control_period('merge-paper'):.0f} s), "
         "which never binds.",
         "Merge density: the published merge reads no density, so the paper's three merge rows are one scenario, "
         "all compared here with the one `merge-paper` cell.",
@@ -685,12 +696,12 @@ def markdown(board: dict[str, Any]) -> str:
             for label, info in ckpts) + "."]
     out += ["", "Rates in %, with Wilson 95% intervals; success is the agent's own exit (a wrong exit is counted apart). "
             + ("The paper's numbers are in the reproduction table below, under its own scoring." if board.get("reproduction") else ""), ""]
-    out.append("| cell | agent | trained on | success | collision | wrong exit | off-road | timeout | error | act median / p95 [ms] |")
+    out.append("| cell | agent | trained on | success | collision | wrong exit | off-road | timeout | error | act [ms]: mean / episode p95 |")
     out.append("|---|---|---|---|---|---|---|---|---|---|")
     for c in board["cells"]:
         r = c["rates"]
         st = c["step_time_ms"]
-        t = f"{st['median']:.2f} / {st['p95']:.2f}" if st["median"] is not None else ""
+        t = f"{st['mean']:.2f} / {st['episode_p95']:.2f}" if st["mean"] is not None else ""
         trained = f"{c['trained_on']} ({c['transfer']})" if c["trained_on"] else "-"
         out.append(
             f"| {c['scenario']} | {c['agent']} | {trained} | {_pct(r['success']['rate'])} [{_pct(r['success']['ci95'][0])}, {_pct(r['success']['ci95'][1])}] "

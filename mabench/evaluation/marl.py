@@ -57,8 +57,9 @@ def episode_flags(record: dict[str, Any]) -> dict[str, bool]:
     }
 
 
-def joint_stats(records: list[dict[str, Any]], outcomes: tuple[str, ...]) -> dict[str, Any] | None:
-    """The joint metrics of a cell's multi-agent records (None if none has ``agents``)."""
+def joint_stats(records: list[dict[str, Any]], outcomes: tuple[str, ...], dt: float = 0.1) -> dict[str, Any] | None:
+    """The joint metrics of a cell's multi-agent records (None if none has ``agents``);
+    ``dt`` is the scenario's control period [s]."""
     records = [r for r in records if r.get("agents")]
     if not records:
         return None
@@ -71,7 +72,7 @@ def joint_stats(records: list[dict[str, Any]], outcomes: tuple[str, ...]) -> dic
     for r, _aid, c in cars:
         if c["outcome"] == "collision":
             hits[partner_kind(c.get("collided_with"), r["agents"])] += 1
-    times = [c["steps"] / 10.0 for _, _, c in cars if c["outcome"] == "success"]
+    times = [c["steps"] * dt for _, _, c in cars if c["outcome"] == "success"]
     return {
         "controlled_vehicles": max(len(r["agents"]) for r in records),
         "episodes": n_eps,

@@ -26,6 +26,15 @@ RUN_SCHEMA = "mabench.run/3"  #: /2: counts and rates carry ``wrong_exit``; /3: 
 _WORKER: EpisodeRunner | None = None
 
 
+def process_context():
+    """The multiprocessing context of every worker pool: ``fork`` on Linux (cheap, inherits
+    the imported libraries), ``spawn`` elsewhere (macOS and Windows, where forking a process
+    that has loaded these libraries is unsafe or impossible)."""
+    import multiprocessing as mp
+
+    return mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+
+
 def _init_worker(spec: RunSpec) -> None:
     global _WORKER
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's (it keeps finished episodes)
@@ -70,10 +79,7 @@ def run_episodes(spec: RunSpec, workers: int = 1, progress: bool = True, on_reco
             for seed in seeds:
                 collect(_run_one(seed))
         else:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
-            with ctx.Pool(workers, initializer=_init_worker, initargs=(spec,)) as pool:
+            with process_context().Pool(workers, initializer=_init_worker, initargs=(spec,)) as pool:
                 try:
                     for record in pool.imap_unordered(_run_one, seeds, chunksize=1):
                         collect(record)
@@ -120,10 +126,16 @@ def summarise(spec: RunSpec, records: list[dict], interrupted: bool = False, wal
         "workers": workers,
         "wall_time_s": wall_time,
         **provenance(),
-        "joint": joint_stats(records, RESULT_OUTCOMES) if spec.controlled_vehicles > 1 else None,
+        "joint": joint_stats(records, RESULT_OUTCOMES, _control_period(spec)) if spec.controlled_vehicles > 1 else None,
         "records": [{k: v for k, v in r.items() if not k.startswith("_")} for r in records],
     }
     return result
+
+
+def _control_period(spec: RunSpec) -> float:
+    from mabench import registry
+
+    return 1.0 / registry.scenario_spec(spec.scenario).config(**spec.scenario_options).policy_frequency
 
 
 def format_table(result: dict[str, Any]) -> str:

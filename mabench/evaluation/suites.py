@@ -55,10 +55,6 @@ class SuiteAgent:
     options: dict[str, Any] = field(default_factory=dict)
     trained_on: str | None = None  #: scenario id of its training data, None if not learned
 
-    @property
-    def key(self) -> str:
-        return self.label
-
 
 @dataclass(frozen=True)
 class Suite:

@@ -8,7 +8,6 @@ value says what was expected and what was given.
 from __future__ import annotations
 
 import dataclasses
-import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -52,10 +51,6 @@ class ScenarioConfig:
             )
 
     @classmethod
-    def docs(cls) -> dict[str, str]:
-        return {f.name: f.metadata.get("doc", "") for f in dataclasses.fields(cls)}
-
-    @classmethod
     def build(cls, overrides: dict[str, Any], where: str) -> "ScenarioConfig":
         """Validate ``overrides`` (user options) and return a config. ``where`` names the scenario."""
         fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -70,26 +65,6 @@ class ScenarioConfig:
 
 
 def _check(where: str, name: str, value: Any, kind: type, low, high, choices=None):
-    if kind is str:
-        if not isinstance(value, str):
-            raise MabenchError(f"{where}: option {name!r} expects a string, got {value!r} ({type(value).__name__})")
-        if choices is not None and value not in choices:
-            raise UnknownNameError(f"value of option {name!r} for {where}", value, choices)
-        return value
-    if kind is bool:
-        if not isinstance(value, (bool,)) and not (hasattr(value, "dtype") and value.dtype == bool):
-            raise MabenchError(f"{where}: option {name!r} expects a bool, got {value!r}")
-        return bool(value)
-    if kind is int:
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-            raise MabenchError(f"{where}: option {name!r} expects an integer, got {value!r} ({type(value).__name__})")
-        value = int(value)
-    elif kind is float:
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise MabenchError(f"{where}: option {name!r} expects a number, got {value!r} ({type(value).__name__})")
-        value = float(value)
-        if value != value:
-            raise MabenchError(f"{where}: option {name!r} expects a number, got NaN")
-    if low is not None and high is not None and not (low <= value <= high):
-        raise MabenchError(f"{where}: option {name!r} expects a value in [{low}, {high}], got {value!r}")
-    return value
+    from mabench.options import check_value
+
+    return check_value(where, name, value, kind, low, high, choices)

@@ -48,10 +48,6 @@ NAVIGATION_NAMES = ("lateral", "heading_error", "ahead5_x", "ahead5_y", "ahead10
                     "ahead20_x", "ahead20_y", "speed_limit_ahead")
 NAVIGATION_DIM = len(NAVIGATION_NAMES)  #: 9
 
-#: names of the six context features, in order
-CONTEXT_NAMES = ("speed", "progress", "nearest_distance", "conflict_distance", "visible", "time_remaining")
-
-
 def observation_space() -> spaces.Dict:
     """A fresh observation space (scenarios cache one per agent)."""
     f_low = -np.ones(FEATURES_DIM, dtype=np.float32)

@@ -10,6 +10,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from mabench.scenarios.base import ACTION_HIGH
+
 __all__ = [
     "TS", "N", "L", "L_R", "A_MAX", "DELTA_MAX", "V_MIN", "V_MAX",
     "f_d", "f_d_numpy", "rollout",
@@ -19,8 +21,8 @@ TS = 0.1  # sampling time [s]
 N = 16  # horizon [steps]
 L = 2.5  # wheelbase in the paper's equations [m]
 L_R = 1.25  # rear axle to centre of mass [m]
-A_MAX = 5.0  # |a| bound [m/s^2]
-DELTA_MAX = np.pi / 3  # |delta| bound [rad]
+A_MAX = float(ACTION_HIGH[0])  # |a| bound [m/s^2]: the scenarios' action space
+DELTA_MAX = float(ACTION_HIGH[1])  # |delta| bound [rad]
 V_MIN, V_MAX = 0.0, 30.0  # speed bounds [m/s]
 
 
