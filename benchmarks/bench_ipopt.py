@@ -19,6 +19,7 @@ largest difference from our solution (x, and the first input u_0 alone).
 
     python benchmarks/bench_ipopt.py [--seeds 3] [--rounds 2]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,7 +36,14 @@ import mabench  # noqa: E402
 from mabench.agents.mpc import controller as C  # noqa: E402
 from mabench.agents.mpc import problem as P  # noqa: E402
 
-SCENARIOS = ["intersection-easy", "intersection-moderate", "intersection-hard", "merge-easy", "merge-moderate", "merge-hard"]
+SCENARIOS = [
+    "intersection-easy",
+    "intersection-moderate",
+    "intersection-hard",
+    "merge-easy",
+    "merge-moderate",
+    "merge-hard",
+]
 
 
 def record(seeds: int) -> list[dict]:
@@ -85,7 +93,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     calls = record(args.seeds)
-    print(f"recorded {len(calls)} IPOPT calls: Pure MPC and MPC-RL, {args.seeds} episodes each in {len(SCENARIOS)} scenarios")
+    print(
+        f"recorded {len(calls)} IPOPT calls: Pure MPC and MPC-RL, {args.seeds} episodes each in {len(SCENARIOS)} scenarios"
+    )
     solvers = {n: C.BufferedSolver(P.make_problem(o).solver) for n, o in variants().items()}
     names = list(solvers)
     times = {n: [] for n in names}
@@ -108,14 +118,18 @@ def main(argv=None) -> int:
     t_ours = np.array(times[ours])
     for n in names:
         t, it = np.array(times[n]), np.array(iters[n])
-        print(f"{n:27s} median {np.median(t) * 1e3:.3f} ms  mean {t.mean() * 1e3:.3f} ms  iterations mean {it.mean():.2f} "
-              f"p95 {np.percentile(it, 95):.0f} max {it.max()} none {np.mean(it == 0) * 100:.0f} %  failures {fails[n]}")
+        print(
+            f"{n:27s} median {np.median(t) * 1e3:.3f} ms  mean {t.mean() * 1e3:.3f} ms  iterations mean {it.mean():.2f} "
+            f"p95 {np.percentile(it, 95):.0f} max {it.max()} none {np.mean(it == 0) * 100:.0f} %  failures {fails[n]}"
+        )
         if n != ours:
             same = sum(i == j for i, j in zip(iters[n], iters[ours]))
             dx = max(float(np.abs(x - y).max()) for x, y in zip(xs[n], xs[ours]))
             du = max(float(np.abs(x[:2] - y[:2]).max()) for x, y in zip(xs[n], xs[ours]))
-            print(f"  {n} / ours: median {np.median(t) / np.median(t_ours):.3f}, mean {t.mean() / t_ours.mean():.3f}; "
-                  f"same iteration count in {same} of {len(calls)} calls; largest |x difference| {dx:.1e}, |u_0| {du:.1e}")
+            print(
+                f"  {n} / ours: median {np.median(t) / np.median(t_ours):.3f}, mean {t.mean() / t_ours.mean():.3f}; "
+                f"same iteration count in {same} of {len(calls)} calls; largest |x difference| {dx:.1e}, |u_0| {du:.1e}"
+            )
     return 0
 
 

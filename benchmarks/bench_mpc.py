@@ -11,6 +11,7 @@ same ratio with both alternating step by step on one run (``time_alternating``).
 
     python benchmarks/bench_mpc.py [--anchor PATH] [--steps 200] [--anchor-steps 100]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,7 +27,7 @@ sys.path.insert(0, str(REPO))
 
 from mabench.agents.mpc import MPCAgent  # noqa: E402
 from mabench.agents.mpc.controller import sample_reference  # noqa: E402
-from mabench.agents.mpc.model import N, TS, f_d_numpy  # noqa: E402
+from mabench.agents.mpc.model import TS, N, f_d_numpy  # noqa: E402
 
 
 def load_anchor(path: pathlib.Path):
@@ -103,7 +104,7 @@ def replay(episodes, **options):
     return np.array(times), agent.solver_failures
 
 
-def with_ipopt_options(changes: dict | None = None, drop: tuple = ()) -> "MPCAgent":
+def with_ipopt_options(changes: dict | None = None, drop: tuple = ()) -> MPCAgent:
     """An MPCAgent whose IPOPT options are ours (``problem.ipopt_options``) with ``changes``
     applied and the options named in ``drop`` removed (back to IPOPT's defaults)."""
     from mabench.agents.mpc import problem as P
@@ -205,13 +206,15 @@ def ipopt_floor(episodes, calls: int = 300):
         agent.act(o)  # a realistic state, reference and warm start
     c = agent.controller
     pb = c.problem
-    args = dict(x0=c._z, lam_x0=c._lam_x, lam_g0=c._lam_g, p=c.last_params, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg)
+    args = dict(
+        x0=c._z, lam_x0=c._lam_x, lam_g0=c._lam_g, p=c.last_params, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg
+    )
     lines = []
     for max_iter in (0, 1, 100):
         # through the buffer, as the controller calls it (no NumPy <-> DM conversions)
         solver = BufferedSolver(build_problem(max_iter=max_iter).solver if max_iter != 100 else pb.solver)
 
-        def call():
+        def call(solver=solver):
             try:
                 solver(**args)
             except RuntimeError:  # error_on_fail: 0 / 1 iterations end "Maximum_Iterations_Exceeded"
@@ -226,21 +229,29 @@ def ipopt_floor(episodes, calls: int = 300):
             ts.append(time.perf_counter() - t0)
         st = solver.stats()
         evals = sum(v - before[k] for k, v in st.items() if k.startswith("t_wall_nlp_")) / calls
-        lines.append(f"  max_iter {max_iter:3d}: {st['iter_count']} iterations, median {np.median(ts) * 1e3:.3f} ms, "
-                     f"of which NLP function evaluations {evals * 1e3:.3f} ms")
+        lines.append(
+            f"  max_iter {max_iter:3d}: {st['iter_count']} iterations, median {np.median(ts) * 1e3:.3f} ms, "
+            f"of which NLP function evaluations {evals * 1e3:.3f} ms"
+        )
     return lines
 
 
 def fmt(label: str, t: np.ndarray, extra: str = "") -> str:
     ms = t * 1e3
-    return (f"{label:44s} median {np.median(ms):6.2f}  mean {np.mean(ms):6.2f}  "
-            f"p95 {np.percentile(ms, 95):6.2f}  max {ms.max():7.2f} ms  (n={len(ms)}){extra}")
+    return (
+        f"{label:44s} median {np.median(ms):6.2f}  mean {np.mean(ms):6.2f}  "
+        f"p95 {np.percentile(ms, 95):6.2f}  max {ms.max():7.2f} ms  (n={len(ms)}){extra}"
+    )
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--anchor", type=pathlib.Path, default=REPO / ".." / "shared" / "bench" / "paper_style_mpc.py",
-                        help="path to paper_style_mpc.py (defines solve_rebuilt)")
+    parser.add_argument(
+        "--anchor",
+        type=pathlib.Path,
+        default=REPO / ".." / "shared" / "bench" / "paper_style_mpc.py",
+        help="path to paper_style_mpc.py (defines solve_rebuilt)",
+    )
     parser.add_argument("--steps", type=int, default=200, help="observations to collect")
     parser.add_argument("--anchor-steps", type=int, default=100, help="anchor solves to time")
     parser.add_argument("--seed", type=int, default=0)
@@ -275,17 +286,28 @@ def main(argv=None) -> int:
 
         print("IPOPT options, interleaved replay (the agents act on every observation in turn, 3 rounds):")
         step_checks = {"ipopt.fast_step_computation": "no"}
-        labels = ["  ours", "  centred warm start", "  with IPOPT's step checks (fast_step no)",
-                  "  MUMPS's automatic scaling (IPOPT default)", "  before (294bb6b): centred + step checks"]
-        agents = [MPCAgent(), with_ipopt_options(CENTRED_WARM_START), with_ipopt_options(step_checks),
-                  with_ipopt_options(drop=("ipopt.mumps_scaling", "ipopt.mumps_permuting_scaling")),
-                  with_ipopt_options({**CENTRED_WARM_START, **step_checks})]
+        labels = [
+            "  ours",
+            "  centred warm start",
+            "  with IPOPT's step checks (fast_step no)",
+            "  MUMPS's automatic scaling (IPOPT default)",
+            "  before (294bb6b): centred + step checks",
+        ]
+        agents = [
+            MPCAgent(),
+            with_ipopt_options(CENTRED_WARM_START),
+            with_ipopt_options(step_checks),
+            with_ipopt_options(drop=("ipopt.mumps_scaling", "ipopt.mumps_permuting_scaling")),
+            with_ipopt_options({**CENTRED_WARM_START, **step_checks}),
+        ]
         runs = replay_interleaved(episodes, agents)
         for label, t in zip(labels, runs):
             print(fmt(label, t))
         for label, t in zip(labels[1:], runs[1:]):
-            print(f"  {label.strip()} / ours: ratio of medians {np.median(t) / np.median(runs[0]):.3f}, "
-                  f"of means {t.mean() / runs[0].mean():.3f}")
+            print(
+                f"  {label.strip()} / ours: ratio of medians {np.median(t) / np.median(runs[0]):.3f}, "
+                f"of means {t.mean() / runs[0].mean():.3f}"
+            )
 
     check, reference = time_parts(episodes)
     print("outside the solver (timed alone on the same observations):")

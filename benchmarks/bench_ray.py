@@ -9,6 +9,7 @@ timed separately and not counted in episodes/s (a cluster is started once per ru
 episode). Prints episodes/s per backend and worker count, the 2-vs-1 speed-up, and checks
 that every configuration produced the same outcomes.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -53,8 +54,10 @@ def main(argv=None) -> int:
     suite = get_suite(args.suite)
     ids = lb._checkpoint_ids(suite)
     tasks = [(a, c, s, ids[a.label]) for a, c, s in suite.tasks()[: args.episodes]]
-    print(f"{len(tasks)} episodes: the first tasks of the {suite.name!r} suite "
-          f"({len({t[1] for t in tasks})} cells x {len({t[0].label for t in tasks})} agents, seed-major)")
+    print(
+        f"{len(tasks)} episodes: the first tasks of the {suite.name!r} suite "
+        f"({len({t[1] for t in tasks})} cells x {len({t[0].label for t in tasks})} agents, seed-major)"
+    )
     results, reference = {}, None
     for backend in args.backends:
         for w in args.workers:
@@ -63,8 +66,11 @@ def main(argv=None) -> int:
             same = reference is None or outcomes == reference
             reference = reference or outcomes
             extra = f"  (ray start-up {startup:.1f} s, not counted)" if backend == "ray" else ""
-            print(f"{backend:5s} workers {w}: {wall:7.1f} s  {len(tasks) / wall:6.2f} episodes/s  "
-                  f"outcomes {'identical' if same else 'DIFFER'}{extra}", flush=True)
+            print(
+                f"{backend:5s} workers {w}: {wall:7.1f} s  {len(tasks) / wall:6.2f} episodes/s  "
+                f"outcomes {'identical' if same else 'DIFFER'}{extra}",
+                flush=True,
+            )
     for backend in args.backends:
         if (backend, 1) in results and (backend, 2) in results:
             print(f"{backend}: 2 workers / 1 worker = {results[(backend, 2)] / results[(backend, 1)]:.2f}x")

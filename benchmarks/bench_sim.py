@@ -22,6 +22,7 @@ markdown table for the README. Each (scenario, mode) runs in its own fresh subpr
 peak memory is that process's ``ru_maxrss``; ``+sim`` is its growth over the same process
 right after the imports.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -61,7 +62,9 @@ def _stock_env(scenario_id: str):
         "action": {"type": "ContinuousAction", "longitudinal": True, "lateral": True},
     }
     if scenario_id.startswith("intersection"):
-        config.update(initial_vehicle_count=density["initial_vehicle_count"], spawn_probability=density["spawn_probability"])
+        config.update(
+            initial_vehicle_count=density["initial_vehicle_count"], spawn_probability=density["spawn_probability"]
+        )
         return gymnasium.make("intersection-v0", config=config), 10**9
     if STOCK_MERGE_ID not in gymnasium.registry:
         gymnasium.register(STOCK_MERGE_ID, entry_point=_ContinuousMergeEnv)
@@ -126,7 +129,9 @@ def measure(scenario_id: str, seeds: list[int], repeat: int) -> dict[str, dict[s
     procs = {
         mode: subprocess.Popen(
             [sys.executable, __file__, "--worker", scenario_id, mode, "--seeds", str(len(seeds))],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
         )
         for mode in MODES
     }
@@ -178,19 +183,27 @@ def main(argv=None) -> None:
             )
         print(f"{'':24s} fast / reference: {r['fast']['steps_per_s'] / r['reference']['steps_per_s']:.2f}x", flush=True)
     print()
-    print("merge-* stock = highway-env merge-v0 (3 highway vehicles + 1 ramp vehicle, ego on the highway): different traffic")
+    print(
+        "merge-* stock = highway-env merge-v0 (3 highway vehicles + 1 ramp vehicle, ego on the highway): different traffic"
+    )
     print()
-    print(f"Command: `python benchmarks/bench_sim.py --seeds {args.seeds} --repeat {args.repeat}`"
-          + (f" `--ids {' '.join(ids)}`" if args.ids else ""))
+    print(
+        f"Command: `python benchmarks/bench_sim.py --seeds {args.seeds} --repeat {args.repeat}`"
+        + (f" `--ids {' '.join(ids)}`" if args.ids else "")
+    )
     print()
-    print("| scenario | stock highway-env [steps/s] | mabench reference [steps/s] | mabench fast [steps/s] "
-          "| fast / stock | fast / reference | peak RSS stock / fast [MB] |")
+    print(
+        "| scenario | stock highway-env [steps/s] | mabench reference [steps/s] | mabench fast [steps/s] "
+        "| fast / stock | fast / reference | peak RSS stock / fast [MB] |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|")
     for sid, r in results.items():
         s, ref, f = (r[m]["steps_per_s"] for m in ("stock", "reference", "fast"))
         note = " (merge-v0 traffic)" if sid.startswith("merge") else ""
-        print(f"| {sid} | {s:.0f}{note} | {ref:.0f} | {f:.0f} | {f / s:.1f}x | {f / ref:.1f}x "
-              f"| {r['stock']['rss_mb']:.0f} / {r['fast']['rss_mb']:.0f} |")
+        print(
+            f"| {sid} | {s:.0f}{note} | {ref:.0f} | {f:.0f} | {f / s:.1f}x | {f / ref:.1f}x "
+            f"| {r['stock']['rss_mb']:.0f} / {r['fast']['rss_mb']:.0f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ start-up included), the cores the run's processes got and the load of the rest o
 (``others`` = cores busy with other processes, from /proc/stat minus ours). Printed per round,
 then the median of the rounds, then the ratios to the anchor.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -50,8 +51,17 @@ import tempfile
 import time
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-HP = {"n_steps": 4096, "batch_size": 64, "n_epochs": 10, "learning_rate": 1e-4, "gamma": 0.99, "gae_lambda": 0.95,
-      "clip_range": 0.2, "max_grad_norm": 0.5, "ent_coef": 0.0}
+HP = {
+    "n_steps": 4096,
+    "batch_size": 64,
+    "n_epochs": 10,
+    "learning_rate": 1e-4,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "clip_range": 0.2,
+    "max_grad_norm": 0.5,
+    "ent_coef": 0.0,
+}
 METRICS = ("train_steps_per_s", "total_steps_per_s", "model_steps_per_s")
 VARIANTS = {
     "anchor": None,
@@ -124,15 +134,28 @@ def run_anchor(scenario: str, steps: int, seed: int, threads: int) -> dict:
     torch.set_num_threads(threads)
     t0 = time.perf_counter()
     venv = make_vec_env(Ego, n_envs=1, seed=seed)
-    model = PPO("MlpPolicy", venv, **HP, policy_kwargs={"net_arch": {"pi": [512, 256], "vf": [512, 256]}},
-                seed=seed, device="cpu", verbose=0)
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        **HP,
+        policy_kwargs={"net_arch": {"pi": [512, 256], "vf": [512, 256]}},
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
     split = Split()
     t1, c1 = time.perf_counter(), time.process_time()
     model.learn(steps, callback=split)
     venv.close()
     t2, c2 = time.perf_counter(), time.process_time()
-    return {"steps": int(model.num_timesteps), "setup_s": t1 - t0, "wall_time_s": t2 - t1, "main_cpu_s": c2 - c1,
-            **split.totals, "mean_return": float(np.mean([e["r"] for e in model.ep_info_buffer])) if model.ep_info_buffer else None}
+    return {
+        "steps": int(model.num_timesteps),
+        "setup_s": t1 - t0,
+        "wall_time_s": t2 - t1,
+        "main_cpu_s": c2 - c1,
+        **split.totals,
+        "mean_return": float(np.mean([e["r"] for e in model.ep_info_buffer])) if model.ep_info_buffer else None,
+    }
 
 
 def _cpu_jiffies() -> tuple[int, int]:
@@ -149,17 +172,45 @@ def run_variant(name: str, scenario: str, steps: int, seed: int, threads: int) -
     hz = os.sysconf("SC_CLK_TCK")
     with tempfile.TemporaryDirectory(prefix="bench_train_") as tmp:
         if VARIANTS[name] is None:
-            cmd = [sys.executable, __file__, "--run-anchor", "--scenario", scenario, "--steps", str(steps),
-                   "--seed", str(seed), "--threads", str(threads), "--json", os.path.join(tmp, "anchor.json")]
+            cmd = [
+                sys.executable,
+                __file__,
+                "--run-anchor",
+                "--scenario",
+                scenario,
+                "--steps",
+                str(steps),
+                "--seed",
+                str(seed),
+                "--threads",
+                str(threads),
+                "--json",
+                os.path.join(tmp, "anchor.json"),
+            ]
         else:
-            cmd = [sys.executable, "-m", "mabench", "train", *VARIANTS[name], "--scenario", scenario, "--steps", str(steps),
-                   "--seed", str(seed), "--out", os.path.join(tmp, "run"), "--checkpoint-every", str(10 ** 9)]
+            cmd = [
+                sys.executable,
+                "-m",
+                "mabench",
+                "train",
+                *VARIANTS[name],
+                "--scenario",
+                scenario,
+                "--steps",
+                str(steps),
+                "--seed",
+                str(seed),
+                "--out",
+                os.path.join(tmp, "run"),
+                "--checkpoint-every",
+                str(10**9),
+            ]
         env = {**os.environ, "SDL_VIDEODRIVER": "dummy"}
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         busy0, total0 = _cpu_jiffies()
         load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
-        proc = subprocess.run(cmd, cwd=str(REPO), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.run(cmd, cwd=str(REPO), env=env, capture_output=True, text=True)
         wall = time.perf_counter() - t0
         busy1, total1 = _cpu_jiffies()
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -188,12 +239,23 @@ def run_variant(name: str, scenario: str, steps: int, seed: int, threads: int) -
     if not workers and segment.get("envs", 1) > 1:
         model_s = None  # worker processes whose CPU time the run does not report (SuperSuit's)
     return {
-        "variant": name, "steps": done, "train_steps_per_s": done / train_s, "total_steps_per_s": done / wall,
-        "wall_s": wall, "train_s": train_s, "cpu_s": cpu, "cpu_cores_used": cpu / wall,
-        "others_cores": max(machine_busy - cpu, 0.0) / wall, "machine_cores": cores,
+        "variant": name,
+        "steps": done,
+        "train_steps_per_s": done / train_s,
+        "total_steps_per_s": done / wall,
+        "wall_s": wall,
+        "train_s": train_s,
+        "cpu_s": cpu,
+        "cpu_cores_used": cpu / wall,
+        "others_cores": max(machine_busy - cpu, 0.0) / wall,
+        "machine_cores": cores,
         "loadavg_1min": [load0, os.getloadavg()[0]],
-        "rollout_wall_s": segment["rollout_wall_s"], "update_wall_s": segment["update_wall_s"], "update_cpu_s": update_cpu,
-        "rollout_cpu_s": rollout_cpu, "workers_cpu_s": workers, "cpu_ms_per_step": 1e3 * cpu / done,
+        "rollout_wall_s": segment["rollout_wall_s"],
+        "update_wall_s": segment["update_wall_s"],
+        "update_cpu_s": update_cpu,
+        "rollout_cpu_s": rollout_cpu,
+        "workers_cpu_s": workers,
+        "cpu_ms_per_step": 1e3 * cpu / done,
         "model_steps_per_s": done / model_s if model_s else float("nan"),
     }
 
@@ -204,12 +266,14 @@ def _median(values) -> float:
 
 
 def _fmt(r: dict) -> str:
-    return (f"{r['variant']:<17} train {r['train_steps_per_s']:5.0f}  total {r['total_steps_per_s']:5.0f}  "
-            f"model {r['model_steps_per_s']:5.0f} steps/s | rollout {r['rollout_wall_s']:5.1f} s, update {r['update_wall_s']:4.1f} s "
-            f"(cpu {r['update_cpu_s']:4.1f}); cpu/step {r['cpu_ms_per_step']:.2f} ms"
-            f"{' (workers ' + ', '.join(f'{w:.1f}' for w in r['workers_cpu_s']) + ' s)' if r['workers_cpu_s'] else ''}; "
-            f"process cpu {r['cpu_cores_used']:.2f} cores, others {r['others_cores']:.2f} cores, "
-            f"load {r['loadavg_1min'][0]:.1f}->{r['loadavg_1min'][1]:.1f}")
+    return (
+        f"{r['variant']:<17} train {r['train_steps_per_s']:5.0f}  total {r['total_steps_per_s']:5.0f}  "
+        f"model {r['model_steps_per_s']:5.0f} steps/s | rollout {r['rollout_wall_s']:5.1f} s, update {r['update_wall_s']:4.1f} s "
+        f"(cpu {r['update_cpu_s']:4.1f}); cpu/step {r['cpu_ms_per_step']:.2f} ms"
+        f"{' (workers ' + ', '.join(f'{w:.1f}' for w in r['workers_cpu_s']) + ' s)' if r['workers_cpu_s'] else ''}; "
+        f"process cpu {r['cpu_cores_used']:.2f} cores, others {r['others_cores']:.2f} cores, "
+        f"load {r['loadavg_1min'][0]:.1f}->{r['loadavg_1min'][1]:.1f}"
+    )
 
 
 def thread_check() -> str:
@@ -266,10 +330,14 @@ def main() -> None:
         print(line, flush=True)
         lines.append(line)
 
-    say(f"bench_train: {args.scenario}, {args.steps} steps per run, seed {args.seed}, {args.rounds} round(s), "
-        f"{os.cpu_count()} CPUs, {time.strftime('%Y-%m-%d %H:%M:%S')}")
-    say(f"git {subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=REPO, stdout=subprocess.PIPE, text=True).stdout.strip()}"
-        f"{' (+ uncommitted changes)' if subprocess.run(['git', 'diff', '--quiet', 'HEAD', '--', 'mabench'], cwd=REPO).returncode else ''}")
+    say(
+        f"bench_train: {args.scenario}, {args.steps} steps per run, seed {args.seed}, {args.rounds} round(s), "
+        f"{os.cpu_count()} CPUs, {time.strftime('%Y-%m-%d %H:%M:%S')}"
+    )
+    say(
+        f"git {subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=REPO, stdout=subprocess.PIPE, text=True).stdout.strip()}"
+        f"{' (+ uncommitted changes)' if subprocess.run(['git', 'diff', '--quiet', 'HEAD', '--', 'mabench'], cwd=REPO).returncode else ''}"
+    )
     if not args.no_thread_check:
         say(thread_check())
     results: dict[str, list[dict]] = {v: [] for v in variants}
@@ -280,14 +348,23 @@ def main() -> None:
             results[v].append(res)
             say("  " + _fmt(res))
         anchor = results["anchor"][-1]
-        say("  ratios to this round's anchor (train / total / model): " + ", ".join(
-            f"{v} " + " / ".join(f"{results[v][-1][m] / anchor[m]:.2f}x" for m in METRICS) for v in variants if v != "anchor"))
+        say(
+            "  ratios to this round's anchor (train / total / model): "
+            + ", ".join(
+                f"{v} " + " / ".join(f"{results[v][-1][m] / anchor[m]:.2f}x" for m in METRICS)
+                for v in variants
+                if v != "anchor"
+            )
+        )
     say(f"median of {args.rounds} round(s) [steps/s]:")
     for v in variants:
         rs = results[v]
-        say(f"  {v:<17} " + "  ".join(f"{m.split('_')[0]} {_median(x[m] for x in rs):5.0f}" for m in METRICS)
+        say(
+            f"  {v:<17} "
+            + "  ".join(f"{m.split('_')[0]} {_median(x[m] for x in rs):5.0f}" for m in METRICS)
             + f"  cpu/step {_median(x['cpu_ms_per_step'] for x in rs):.2f} ms; process cpu "
-            f"{statistics.median(x['cpu_cores_used'] for x in rs):.2f} cores, others {statistics.median(x['others_cores'] for x in rs):.2f} cores")
+            f"{statistics.median(x['cpu_cores_used'] for x in rs):.2f} cores, others {statistics.median(x['others_cores'] for x in rs):.2f} cores"
+        )
     say("ratios to the anchor of the same round, median (each round):")
     for v in variants:
         if v == "anchor":

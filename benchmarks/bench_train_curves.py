@@ -11,6 +11,7 @@ path). The two paths draw different random numbers (SB3 samples the action noise
 step, the workers path a rollout's noise at its start), so the runs differ episode by episode;
 what should match is the distribution of the curves.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,10 +32,36 @@ PATHS = ("supersuit", "workers")
 
 
 def run(agent: str, scenario: str, seed: int, steps: int, rollout: str, envs: int, out: str) -> dict[str, np.ndarray]:
-    cmd = [sys.executable, "-m", "mabench", "train", "--agent", agent, "--scenario", scenario, "--steps", str(steps),
-           "--seed", str(seed), "--envs", str(envs), "--rollout", rollout, "--out", out, "--checkpoint-every", str(10 ** 9)]
-    subprocess.run(cmd, cwd=str(REPO), env={**os.environ, "SDL_VIDEODRIVER": "dummy"}, check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    cmd = [
+        sys.executable,
+        "-m",
+        "mabench",
+        "train",
+        "--agent",
+        agent,
+        "--scenario",
+        scenario,
+        "--steps",
+        str(steps),
+        "--seed",
+        str(seed),
+        "--envs",
+        str(envs),
+        "--rollout",
+        rollout,
+        "--out",
+        out,
+        "--checkpoint-every",
+        str(10**9),
+    ]
+    subprocess.run(
+        cmd,
+        cwd=str(REPO),
+        env={**os.environ, "SDL_VIDEODRIVER": "dummy"},
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     return read_progress(out)
 
 
@@ -51,10 +78,13 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="curves_") as tmp:
         for seed in args.seeds:
             for path in PATHS:
-                curves[(path, seed)] = run(args.agent, args.scenario, seed, args.steps, path, args.envs,
-                                           os.path.join(tmp, f"{path}_{seed}"))
-    lines = [f"learning curves: {args.agent} on {args.scenario}, --envs {args.envs}, {args.steps} steps, seeds {args.seeds}; "
-             "per update: mean return / success rate / rollout steps/s"]
+                curves[(path, seed)] = run(
+                    args.agent, args.scenario, seed, args.steps, path, args.envs, os.path.join(tmp, f"{path}_{seed}")
+                )
+    lines = [
+        f"learning curves: {args.agent} on {args.scenario}, --envs {args.envs}, {args.steps} steps, seeds {args.seeds}; "
+        "per update: mean return / success rate / rollout steps/s"
+    ]
     n = min(len(c["rollout/mean_return"]) for c in curves.values())
     header = "update  " + "  ".join(f"{p[:9]:>9} s{s}" + " " * 12 for s in args.seeds for p in PATHS)
     lines.append(header)
@@ -63,27 +93,40 @@ def main() -> None:
         for seed in args.seeds:
             for path in PATHS:
                 c = curves[(path, seed)]
-                row.append(f"{c['rollout/mean_return'][u]:7.1f} / {c['rollout/success_rate'][u]:.2f} / {c['time/steps_per_s'][u]:4.0f}  ")
+                row.append(
+                    f"{c['rollout/mean_return'][u]:7.1f} / {c['rollout/success_rate'][u]:.2f} / {c['time/steps_per_s'][u]:4.0f}  "
+                )
         lines.append("".join(row))
     means = {p: np.mean([curves[(p, s)]["rollout/mean_return"][:n] for s in args.seeds], axis=0) for p in PATHS}
     succ = {p: np.mean([curves[(p, s)]["rollout/success_rate"][:n] for s in args.seeds], axis=0) for p in PATHS}
     lines.append("mean over seeds, per update (return | success):")
     for p in PATHS:
-        lines.append(f"  {p:<10} " + " ".join(f"{x:6.1f}" for x in means[p]) + "  |  " + " ".join(f"{x:.2f}" for x in succ[p]))
+        lines.append(
+            f"  {p:<10} " + " ".join(f"{x:6.1f}" for x in means[p]) + "  |  " + " ".join(f"{x:.2f}" for x in succ[p])
+        )
     # Paths against seed noise: the mean |difference| of the per-update returns between the two
     # paths at the same seed, against that between two seeds of the same path.
     ret = {key: c["rollout/mean_return"][:n] for key, c in curves.items()}
     between_paths = np.mean([np.abs(ret[("workers", s)] - ret[("supersuit", s)]).mean() for s in args.seeds])
-    pairs = [(a, b) for i, a in enumerate(args.seeds) for b in args.seeds[i + 1:]]
-    between_seeds = {p: np.mean([np.abs(ret[(p, a)] - ret[(p, b)]).mean() for a, b in pairs]) for p in PATHS} if pairs else {}
+    pairs = [(a, b) for i, a in enumerate(args.seeds) for b in args.seeds[i + 1 :]]
+    between_seeds = (
+        {p: np.mean([np.abs(ret[(p, a)] - ret[(p, b)]).mean() for a, b in pairs]) for p in PATHS} if pairs else {}
+    )
     late = slice(n // 2, n)
     diff = np.mean([ret[("workers", s)] - ret[("supersuit", s)] for s in args.seeds])
-    lines.append(f"mean return, workers - supersuit: {diff:+.2f} over all updates; second half: workers "
-                 f"{means['workers'][late].mean():.1f}, supersuit {means['supersuit'][late].mean():.1f}; success in the last "
-                 f"update: workers {succ['workers'][-1]:.2f}, supersuit {succ['supersuit'][-1]:.2f}")
-    lines.append(f"mean |difference| of the per-update return: between the paths at the same seed {between_paths:.1f}; "
-                 + ("between seeds of the same path " + ", ".join(f"{p} {v:.1f}" for p, v in between_seeds.items())
-                    if between_seeds else "(one seed: no seed-to-seed reference)"))
+    lines.append(
+        f"mean return, workers - supersuit: {diff:+.2f} over all updates; second half: workers "
+        f"{means['workers'][late].mean():.1f}, supersuit {means['supersuit'][late].mean():.1f}; success in the last "
+        f"update: workers {succ['workers'][-1]:.2f}, supersuit {succ['supersuit'][-1]:.2f}"
+    )
+    lines.append(
+        f"mean |difference| of the per-update return: between the paths at the same seed {between_paths:.1f}; "
+        + (
+            "between seeds of the same path " + ", ".join(f"{p} {v:.1f}" for p, v in between_seeds.items())
+            if between_seeds
+            else "(one seed: no seed-to-seed reference)"
+        )
+    )
     text = "\n".join(lines)
     print(text)
     if args.out:

@@ -5,6 +5,7 @@
 >>> obs, infos = env.reset(seed=0)
 >>> obs["ego"]["state"]                          # [x, y, heading, speed] on the on-ramp
 """
+
 from __future__ import annotations
 
 from typing import Any

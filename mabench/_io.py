@@ -1,5 +1,6 @@
 """Atomic file writes: every result, board, plot and checkpoint is written to a temporary file
 in its own directory and renamed into place, so a reader (or a killed run) never sees half a file."""
+
 from __future__ import annotations
 
 import json

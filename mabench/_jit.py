@@ -1,4 +1,5 @@
 """numba compilation of mabench's per-step kernels (conflict check, reference sampling)."""
+
 from __future__ import annotations
 
 import warnings
@@ -18,7 +19,10 @@ def njit(fn):
     except RuntimeError as exc:  # "cannot cache function ...: no locator available"
         if "cannot cache" not in str(exc):
             raise
-        warnings.warn(f"mabench: numba cannot cache {fn.__qualname__} ({exc}); it is compiled in each "
-                      "process. Set NUMBA_CACHE_DIR to a writable directory to cache it.", RuntimeWarning,
-                      stacklevel=2)
+        warnings.warn(
+            f"mabench: numba cannot cache {fn.__qualname__} ({exc}); it is compiled in each "
+            "process. Set NUMBA_CACHE_DIR to a writable directory to cache it.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
         return numba.njit(fn)

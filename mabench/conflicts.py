@@ -37,6 +37,7 @@ farther than ``d_min`` from every waypoint (about 94 % of them on the paper's ce
 first by an exact point-to-segment test; the rest are tested sample by sample, so dropping them
 changes nothing (a test checks it, and another compares the kernel with the NumPy broadcast).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -156,9 +157,22 @@ def predict_conflicts(
     if n == 0 or len(path) == 0:
         return _empty(n)
     v0 = max(float(ego_speed), float(min_speed))
-    return Conflicts(*_conflicts_kernel(
-        path, nb, int(round(horizon / dt)) + 1, float(dt), float(time_gap), float(radius), float(d_min),
-        v0, float(ego_accel), float(ego_cruise), bool(ignore_followers), _PREFILTER))
+    return Conflicts(
+        *_conflicts_kernel(
+            path,
+            nb,
+            int(round(horizon / dt)) + 1,
+            float(dt),
+            float(time_gap),
+            float(radius),
+            float(d_min),
+            v0,
+            float(ego_accel),
+            float(ego_cruise),
+            bool(ignore_followers),
+            _PREFILTER,
+        )
+    )
 
 
 #: [m] a neighbour is dropped only if its swept segment clears ``d_min`` by this much: far above
@@ -170,8 +184,7 @@ _PREFILTER = True
 
 
 @njit
-def _conflicts_kernel(path, nb, m, dt, time_gap, radius, d_min, v0, ego_accel, ego_cruise,
-                      ignore_followers, prefilter):
+def _conflicts_kernel(path, nb, m, dt, time_gap, radius, d_min, v0, ego_accel, ego_cruise, ignore_followers, prefilter):
     """``predict_conflicts``'s work (its doc), compiled: the fields of ``Conflicts`` in order.
 
     ``path`` (K, 2) and ``nb`` (n, 6) are C-contiguous float64 with K, n >= 1; ``m`` time

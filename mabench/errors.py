@@ -3,6 +3,7 @@
 Every error a user can cause by a typo or a bad value is a :class:`MabenchError`: the CLI turns
 it into a one-line message and exit status 2, never a traceback.
 """
+
 from __future__ import annotations
 
 import difflib
@@ -20,9 +21,7 @@ class UnknownNameError(MabenchError, KeyError):
         valid = sorted(valid)
         close = difflib.get_close_matches(str(given), valid, n=3, cutoff=0.4)
         hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
-        super().__init__(
-            f"unknown {kind} {given!r}.{hint} Expected one of: {', '.join(valid)}."
-        )
+        super().__init__(f"unknown {kind} {given!r}.{hint} Expected one of: {', '.join(valid)}.")
         self.kind, self.given, self.valid, self.close = kind, given, valid, close
 
     def __str__(self) -> str:  # KeyError would otherwise repr() the message

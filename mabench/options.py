@@ -1,5 +1,6 @@
 """Option checks shared by scenarios and agents: unknown names with close matches, and values
 of the expected type and range (refused before any episode runs, never during one)."""
+
 from __future__ import annotations
 
 import difflib
@@ -20,8 +21,16 @@ def check_names(what: str, given: Iterable[str], valid: Iterable[str]) -> None:
             raise UnknownNameError(what, name, valid)
 
 
-def check_value(where: str, name: str, value: Any, kind: type, low: float | None = None, high: float | None = None,
-                choices: Iterable | None = None, positive: bool = False) -> Any:
+def check_value(
+    where: str,
+    name: str,
+    value: Any,
+    kind: type,
+    low: float | None = None,
+    high: float | None = None,
+    choices: Iterable | None = None,
+    positive: bool = False,
+) -> Any:
     """``value`` as ``kind`` (str, bool, int, float), or a :class:`MabenchError` saying what was
     expected and what was given: NaN and infinities are refused for numbers, ``[low, high]``
     is a closed range, ``positive`` asks for > 0."""
@@ -55,8 +64,14 @@ def check_value(where: str, name: str, value: Any, kind: type, low: float | None
     return value
 
 
-def check_signature_options(where: str, func: Callable, options: dict[str, Any], positive: Iterable[str] = (),
-                            choices: dict[str, Iterable] | None = None, skip: Iterable[str] = ()) -> None:
+def check_signature_options(
+    where: str,
+    func: Callable,
+    options: dict[str, Any],
+    positive: Iterable[str] = (),
+    choices: dict[str, Iterable] | None = None,
+    skip: Iterable[str] = (),
+) -> None:
     """Check ``options`` against the keyword defaults of ``func``: a numeric default asks for a
     finite number >= 0 of that type (> 0 for the names in ``positive``), a bool for a bool, a
     string for a string (one of ``choices[name]`` if given). Options without a typed default

@@ -1,4 +1,5 @@
 """Where a result comes from: package versions, the mabench commit, the machine."""
+
 from __future__ import annotations
 
 import os
@@ -23,16 +24,26 @@ def versions() -> dict[str, str | None]:
 def git_commit() -> str | None:
     """The commit of the mabench checkout, if it is one."""
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                             cwd=os.path.dirname(os.path.abspath(__file__)))
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=os.path.dirname(os.path.abspath(__file__)),
+        )
     except (OSError, subprocess.CalledProcessError):
         return None
     return out.stdout.strip() or None
 
 
 def platform_info() -> dict[str, str | int | None]:
-    return {"python": platform.python_version(), "machine": platform.machine(), "system": platform.system(),
-            "cpus": os.cpu_count(), "processor": platform.processor() or None}
+    return {
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "system": platform.system(),
+        "cpus": os.cpu_count(),
+        "processor": platform.processor() or None,
+    }
 
 
 def provenance() -> dict[str, object]:

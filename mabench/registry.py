@@ -11,6 +11,7 @@ Gymnasium 1.0) and only once:
 
 The built-ins are registered the same way, by mabench's own ``pyproject.toml``.
 """
+
 from __future__ import annotations
 
 import functools

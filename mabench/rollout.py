@@ -28,6 +28,7 @@ step t, in order) with ``locals`` ``rewards`` (before the bootstrap), ``dones``,
 counted as in SB3, then ``on_rollout_end``. An ``on_step`` returning False ends training before
 the update, as in SB3.
 """
+
 from __future__ import annotations
 
 import math
@@ -35,8 +36,9 @@ import multiprocessing as mp
 import os
 import signal
 import traceback
+from collections.abc import Callable
 from multiprocessing.connection import wait as wait_connections
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from stable_baselines3 import PPO
@@ -48,6 +50,7 @@ __all__ = ["ProcVecEnv", "WorkerPPO", "policy_weights"]
 
 
 # ---------------------------------------------------------------- the policy, in NumPy
+
 
 def policy_weights(policy) -> dict[str, Any] | None:
     """The actor's and critic's weights of an SB3 ``MlpPolicy`` (tanh or identity layers, flat
@@ -66,8 +69,13 @@ def policy_weights(policy) -> dict[str, Any] | None:
         out = []
         for m in net + [head]:
             if isinstance(m, nn.Linear):
-                out.append([m.weight.detach().numpy().T.astype(np.float32, order="C"),
-                            m.bias.detach().numpy().astype(np.float32), False])
+                out.append(
+                    [
+                        m.weight.detach().numpy().T.astype(np.float32, order="C"),
+                        m.bias.detach().numpy().astype(np.float32),
+                        False,
+                    ]
+                )
             elif out:
                 out[-1][2] = True
             else:
@@ -79,8 +87,12 @@ def policy_weights(policy) -> dict[str, Any] | None:
         if pi is None or vf is None:
             return None
         log_std = policy.log_std.detach().numpy().astype(np.float64).reshape(-1)
-    return {"pi": pi, "vf": vf, "std": np.exp(log_std).astype(np.float32),
-            "log_norm": float(-np.sum(log_std) - 0.5 * log_std.size * math.log(2.0 * math.pi))}
+    return {
+        "pi": pi,
+        "vf": vf,
+        "std": np.exp(log_std).astype(np.float32),
+        "log_norm": float(-np.sum(log_std) - 0.5 * log_std.size * math.log(2.0 * math.pi)),
+    }
 
 
 def _mlp(x: np.ndarray, layers) -> np.ndarray:
@@ -99,6 +111,7 @@ def evaluate(weights: dict[str, Any], obs: np.ndarray, value_only: bool = False)
 
 
 # ---------------------------------------------------------------- one copy
+
 
 class _Copy:
     """One environment copy and its running state (last observation, episode starts)."""
@@ -157,7 +170,9 @@ class _Copy:
             for j in np.flatnonzero(dones):
                 info = infos[j]
                 if info.get("terminal_observation") is not None and info.get("TimeLimit.truncated", False):
-                    bootstrapped[j] += gamma * evaluate(weights, np.asarray(info["terminal_observation"])[None], True)[1][0]
+                    bootstrapped[j] += (
+                        gamma * evaluate(weights, np.asarray(info["terminal_observation"])[None], True)[1][0]
+                    )
             out["rewards"][t] = bootstrapped
             out["dones"][t] = dones
             out["infos"].append(infos)
@@ -424,10 +439,16 @@ class WorkerPPO(PPO):
         T, n = n_rollout_steps, env.num_envs
         a_dim = int(np.prod(self.action_space.shape))
         noise = torch.randn((T, n, a_dim)).numpy()  # torch's global generator, as SB3's sampling
-        base = {"weights": weights, "gamma": float(self.gamma), "action_shape": tuple(self.action_space.shape),
-                "low": self.action_space.low.reshape(-1).astype(np.float32),
-                "high": self.action_space.high.reshape(-1).astype(np.float32)}
-        parts = env.rollouts([{**base, "noise": np.ascontiguousarray(noise[:, env.slots_of(c)])} for c in range(env.n_copies)])
+        base = {
+            "weights": weights,
+            "gamma": float(self.gamma),
+            "action_shape": tuple(self.action_space.shape),
+            "low": self.action_space.low.reshape(-1).astype(np.float32),
+            "high": self.action_space.high.reshape(-1).astype(np.float32),
+        }
+        parts = env.rollouts(
+            [{**base, "noise": np.ascontiguousarray(noise[:, env.slots_of(c)])} for c in range(env.n_copies)]
+        )
 
         def joined(key: str) -> np.ndarray:
             return np.concatenate([p[key] for p in parts], axis=1)
@@ -448,11 +469,17 @@ class WorkerPPO(PPO):
             self.num_timesteps += n
             infos = [info for p in parts for info in p["infos"][t]]
             dones = dones_all[t]
-            callback.update_locals({
-                "rewards": raw[t].copy(), "dones": dones, "infos": infos, "actions": buf.actions[t].copy(),
-                "clipped_actions": clipped[t], "values": torch.from_numpy(buf.values[t].copy()),
-                "log_probs": torch.from_numpy(buf.log_probs[t].copy()),
-            })
+            callback.update_locals(
+                {
+                    "rewards": raw[t].copy(),
+                    "dones": dones,
+                    "infos": infos,
+                    "actions": buf.actions[t].copy(),
+                    "clipped_actions": clipped[t],
+                    "values": torch.from_numpy(buf.values[t].copy()),
+                    "log_probs": torch.from_numpy(buf.log_probs[t].copy()),
+                }
+            )
             if not callback.on_step():
                 return False
             self._update_info_buffer(infos, dones)

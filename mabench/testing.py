@@ -4,6 +4,7 @@
 >>> check_scenario("my-scenario-easy")            # PettingZoo API, seeding, observation contract
 >>> check_agent("my_agent", "intersection-easy")  # protocol, action shape/bounds, determinism
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -21,7 +22,9 @@ def check_observation(env, agent: str, observation: dict[str, np.ndarray]) -> No
         assert value.dtype == sub.dtype, f"{key}: dtype {value.dtype}, expected {sub.dtype}"
         assert np.all(np.isfinite(value)), f"{key}: non-finite values"
         assert sub.contains(value), f"{key}: values outside the declared bounds"
-    assert observation["neighbours"][:, 0].tolist() == sorted(observation["neighbours"][:, 0].tolist(), reverse=True), "present neighbours come first"
+    assert observation["neighbours"][:, 0].tolist() == sorted(observation["neighbours"][:, 0].tolist(), reverse=True), (
+        "present neighbours come first"
+    )
     spacing = np.linalg.norm(np.diff(observation["route"][:, :2], axis=0), axis=1)
     assert np.all(spacing <= 1.0 + 1e-6), "route waypoints are at most 1 m apart"
 
@@ -52,7 +55,7 @@ def check_scenario(scenario_id: str, controlled_vehicles: int = 1, cycles: int =
     parallel_seed_test(make, num_cycles=cycles)
     env = make()
     obs, _ = env.reset(seed=1)
-    for t in range(cycles):
+    for _t in range(cycles):
         for agent, o in obs.items():
             check_observation(env, agent, o)
         if not env.agents:
@@ -60,7 +63,9 @@ def check_scenario(scenario_id: str, controlled_vehicles: int = 1, cycles: int =
         obs, *_ = env.step({a: np.zeros(2) for a in env.agents})
 
 
-def check_agent(name: str, scenario_id: str = "intersection-easy", episodes: int = 2, seed: int = 0, **options: Any) -> None:
+def check_agent(
+    name: str, scenario_id: str = "intersection-easy", episodes: int = 2, seed: int = 0, **options: Any
+) -> None:
     """An agent follows the protocol, returns finite in-bound actions and is deterministic per seed."""
     import mabench
 
@@ -78,7 +83,8 @@ def check_agent(name: str, scenario_id: str = "intersection-easy", episodes: int
                 assert np.all(np.isfinite(action)), "non-finite action"
                 space = env.action_space("ego")
                 assert np.all(action >= space.low) and np.all(action <= space.high), (
-                    f"action {action.tolist()} outside the action space [{space.low.tolist()}, {space.high.tolist()}]")
+                    f"action {action.tolist()} outside the action space [{space.low.tolist()}, {space.high.tolist()}]"
+                )
                 actions.append(action)
                 obs, *_ = env.step({"ego": action})
         runs.append(np.array(actions))

@@ -57,6 +57,7 @@ pickle, no ``model.zip``), written at the end of every run (also after Ctrl-C) a
   interrupt cut short (the state is the last update's, with that update's step count; an
   interrupt in the middle of an update keeps the partly updated networks).
 """
+
 from __future__ import annotations
 
 import csv
@@ -93,8 +94,16 @@ PAPER_HYPERPARAMETERS = {
 #: what each trainable agent reads, drives and avoids with
 AGENTS: dict[str, dict[str, Any]] = {
     "ppo": {"observation_fields": ["features", "navigation"], "avoidance": None, "v_ref_scaling": None},
-    "mpc_rl": {"observation_fields": ["features", "navigation"], "avoidance": "published", "v_ref_scaling": "speed_limit"},
-    "mpc_rl_plus": {"observation_fields": ["features", "navigation"], "avoidance": "plus", "v_ref_scaling": "speed_limit"},
+    "mpc_rl": {
+        "observation_fields": ["features", "navigation"],
+        "avoidance": "published",
+        "v_ref_scaling": "speed_limit",
+    },
+    "mpc_rl_plus": {
+        "observation_fields": ["features", "navigation"],
+        "avoidance": "plus",
+        "v_ref_scaling": "speed_limit",
+    },
 }
 
 STATE_FORMAT = "mabench.train-state/1"
@@ -121,8 +130,14 @@ class PolicyActionEnv(BaseParallelWrapper):
     For MPC-RL each agent has its own MPC (warm start and conflict memory are per car).
     """
 
-    def __init__(self, env, agent: str, observation_fields: list[str] | None = None, avoidance: str | None = None,
-                 mpc_options: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        env,
+        agent: str,
+        observation_fields: list[str] | None = None,
+        avoidance: str | None = None,
+        mpc_options: dict[str, Any] | None = None,
+    ):
         super().__init__(env)
         spec = _check_agent(agent)
         self.kind = agent
@@ -283,7 +298,13 @@ class _Progress:
         class Callback(BaseCallback):
             def __init__(self, cfg, total, start, checkpoint_every, state_extra):
                 super().__init__()
-                self.cfg, self.run_dir, self.total, self.start, self.every = cfg, cfg.out, total, start, checkpoint_every
+                self.cfg, self.run_dir, self.total, self.start, self.every = (
+                    cfg,
+                    cfg.out,
+                    total,
+                    start,
+                    checkpoint_every,
+                )
                 self.state_extra = state_extra
                 self.outcomes: list[str] = []
                 self.returns: list[float] = []
@@ -298,7 +319,14 @@ class _Progress:
             def _on_training_start(self):
                 from tqdm import tqdm
 
-                self.bar = tqdm(total=self.total, initial=self.start, unit="step", desc=f"train {os.path.basename(self.run_dir)}", smoothing=0.05, mininterval=2.0)
+                self.bar = tqdm(
+                    total=self.total,
+                    initial=self.start,
+                    unit="step",
+                    desc=f"train {os.path.basename(self.run_dir)}",
+                    smoothing=0.05,
+                    mininterval=2.0,
+                )
 
             def _on_step(self) -> bool:
                 n = self.training_env.num_envs
@@ -315,7 +343,9 @@ class _Progress:
                 elapsed = time.perf_counter() - self.rollout_t0
                 self.logger.record("rollout/episodes", n)
                 self.logger.record("rollout/success_rate", self.outcomes.count("success") / n if n else float("nan"))
-                self.logger.record("rollout/collision_rate", self.outcomes.count("collision") / n if n else float("nan"))
+                self.logger.record(
+                    "rollout/collision_rate", self.outcomes.count("collision") / n if n else float("nan")
+                )
                 self.logger.record("rollout/mean_return", float(np.mean(self.returns)) if n else float("nan"))
                 self.logger.record("time/steps_per_s", (self.num_timesteps - self.steps0) / max(elapsed, 1e-9))
                 self.logger.record("time/rollout_s", elapsed)
@@ -355,6 +385,7 @@ class _Progress:
 
 # ---------------------------------------------------------------- resumable state (no pickle)
 
+
 def _jsonable(value):
     import torch
 
@@ -377,7 +408,13 @@ def rng_states() -> dict[str, Any]:
     kind, keys, pos, has_gauss, cached = np.random.get_state()
     return {
         "python": [py[0], list(py[1]), py[2]],
-        "numpy": {"kind": kind, "keys": keys.tolist(), "pos": int(pos), "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+        "numpy": {
+            "kind": kind,
+            "keys": keys.tolist(),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "cached_gaussian": float(cached),
+        },
         "torch": torch.get_rng_state().tolist(),
     }
 
@@ -388,7 +425,9 @@ def set_rng_states(states: dict[str, Any]) -> None:
     py = states["python"]
     random.setstate((py[0], tuple(py[1]), py[2]))
     n = states["numpy"]
-    np.random.set_state((n["kind"], np.asarray(n["keys"], dtype=np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"]))
+    np.random.set_state(
+        (n["kind"], np.asarray(n["keys"], dtype=np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+    )
     torch.set_rng_state(torch.tensor(states["torch"], dtype=torch.uint8))
 
 
@@ -424,16 +463,19 @@ def save_state(model, cfg: TrainConfig, num_timesteps: int | None = None, segmen
         "config": {**asdict(cfg), "out": None},
         "n_steps": int(model.n_steps),
         "n_envs": int(model.n_envs),
-        "optimizer": {"class": type(model.policy.optimizer).__name__, "param_groups": _jsonable(opt["param_groups"]),
-                      "state_keys": {str(i): sorted(s) for i, s in opt["state"].items()}},
+        "optimizer": {
+            "class": type(model.policy.optimizer).__name__,
+            "param_groups": _jsonable(opt["param_groups"]),
+            "state_keys": {str(i): sorted(s) for i, s in opt["state"].items()},
+        },
         "rng": rng_states(),
         "env_seed_on_resume": int(cfg.seed + steps),
         "segments": segments or [],
         "git_commit": git_commit(),
         "saved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "restores": "policy/value networks, optimizer, num_timesteps, n_updates, hyper-parameters, RNG states "
-                    "(python, numpy, torch); not the running episodes or the environments' generators: "
-                    "a resumed run starts new episodes seeded seed + num_timesteps",
+        "(python, numpy, torch); not the running episodes or the environments' generators: "
+        "a resumed run starts new episodes seeded seed + num_timesteps",
     }
     path = os.path.join(directory, "state.json")
     write_json_atomic(path, meta)
@@ -447,7 +489,11 @@ def read_state(run_dir: str) -> dict[str, Any]:
     """The JSON of a run's resumable state (verified: format and the tensors' hash)."""
     path = os.path.join(run_dir, STATE_DIR, "state.json")
     if not os.path.exists(path):
-        hint = " (it has a model.zip: SB3's pickled state, which mabench no longer loads)" if os.path.exists(os.path.join(run_dir, "model.zip")) else ""
+        hint = (
+            " (it has a model.zip: SB3's pickled state, which mabench no longer loads)"
+            if os.path.exists(os.path.join(run_dir, "model.zip"))
+            else ""
+        )
         raise MabenchError(f"--resume {run_dir!r}: no resumable state {path!r}{hint}")
     with open(path) as fh:
         meta = json.load(fh)
@@ -465,7 +511,7 @@ def load_state(model, run_dir: str) -> dict[str, Any]:
 
     meta = read_state(run_dir)
     tensors = load_file(os.path.join(run_dir, STATE_DIR, meta["tensors"]))
-    policy = {k[len("policy."):]: v for k, v in tensors.items() if k.startswith("policy.")}
+    policy = {k[len("policy.") :]: v for k, v in tensors.items() if k.startswith("policy.")}
     try:
         model.policy.load_state_dict(policy, strict=True)
     except RuntimeError as exc:
@@ -488,6 +534,7 @@ def load_state(model, run_dir: str) -> dict[str, Any]:
 
 # ---------------------------------------------------------------- export
 
+
 def actor_layers(model) -> list[tuple[np.ndarray, np.ndarray]]:
     """The deterministic actor of an SB3 MlpPolicy: policy_net Linear layers + action_net."""
     import torch
@@ -506,12 +553,17 @@ def _throughput(segments: list[dict[str, Any]]) -> tuple[float | None, float | N
     return float(sum(s["steps_done"] for s in timed)) / wall, wall
 
 
-def export(model, cfg: TrainConfig, run_dir: str, steps: int, throughput: float | None,
-           segments: list[dict[str, Any]] | None = None) -> str:
+def export(
+    model,
+    cfg: TrainConfig,
+    run_dir: str,
+    steps: int,
+    throughput: float | None,
+    segments: list[dict[str, Any]] | None = None,
+) -> str:
+    import mabench
     from mabench.agents.checkpoint import export_actor, space_meta
     from mabench.provenance import git_commit, versions
-
-    import mabench
 
     spec = _check_agent(cfg.agent)
     obs_space = mabench.make(cfg.scenario, **cfg.scenario_options).observation_space("ego")
@@ -536,13 +588,16 @@ def export(model, cfg: TrainConfig, run_dir: str, steps: int, throughput: float 
         "git_commit": git_commit(),
         "train_steps_per_s": overall if overall is not None else throughput,
         "train_wall_time_s": wall,
-        "train_segments": [{k: s.get(k) for k in ("from_steps", "to_steps", "steps_done", "envs", "wall_time_s", "steps_per_s")}
-                           for s in (segments or [])],
+        "train_segments": [
+            {k: s.get(k) for k in ("from_steps", "to_steps", "steps_done", "envs", "wall_time_s", "steps_per_s")}
+            for s in (segments or [])
+        ],
     }
     return export_actor(actor_layers(model), os.path.join(run_dir, "policy"), meta)
 
 
 # ---------------------------------------------------------------- train
+
 
 def config_from_state(run_dir: str, **changes: Any) -> TrainConfig:
     """The configuration a run was started with (from its resumable state), with ``changes``
@@ -570,11 +625,21 @@ def _build_model(cfg: TrainConfig, venv):
         # a sixth less time per minibatch than the per-tensor loop on [512, 256]
         policy_kwargs["optimizer_kwargs"] = {"eps": 1e-5, "fused": True}
     return algorithm(
-        "MlpPolicy", venv, n_steps=n_steps, batch_size=hp["batch_size"], n_epochs=hp["n_epochs"],
-        learning_rate=hp["learning_rate"], gamma=hp["gamma"], gae_lambda=hp["gae_lambda"],
-        clip_range=hp["clip_range"], max_grad_norm=hp["max_grad_norm"], ent_coef=hp["ent_coef"],
+        "MlpPolicy",
+        venv,
+        n_steps=n_steps,
+        batch_size=hp["batch_size"],
+        n_epochs=hp["n_epochs"],
+        learning_rate=hp["learning_rate"],
+        gamma=hp["gamma"],
+        gae_lambda=hp["gae_lambda"],
+        clip_range=hp["clip_range"],
+        max_grad_norm=hp["max_grad_norm"],
+        ent_coef=hp["ent_coef"],
         policy_kwargs=policy_kwargs,
-        seed=cfg.seed, device="cpu", verbose=0,
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
     )
 
 
@@ -598,9 +663,13 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         saved = state["config"]
         for key in ("agent", "scenario", "seed", "controlled_vehicles", "hyperparameters", "scenario_options"):
             if saved.get(key) != getattr(cfg, key):
-                raise MabenchError(f"--resume {cfg.out!r}: the run has {key} {saved.get(key)!r}, not {getattr(cfg, key)!r}")
+                raise MabenchError(
+                    f"--resume {cfg.out!r}: the run has {key} {saved.get(key)!r}, not {getattr(cfg, key)!r}"
+                )
         if list(saved.get("observation_fields") or AGENTS[cfg.agent]["observation_fields"]) != cfg.fields():
-            raise MabenchError(f"--resume {cfg.out!r}: the run reads {saved.get('observation_fields')}, not {cfg.fields()}")
+            raise MabenchError(
+                f"--resume {cfg.out!r}: the run reads {saved.get('observation_fields')}, not {cfg.fields()}"
+            )
     os.makedirs(cfg.out, exist_ok=True)
     torch.set_num_threads(1)
     venv = make_vec_env(cfg)
@@ -617,8 +686,12 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
     if learning and resume and os.path.exists(progress):
         # SB3's CSV logger truncates its file: keep each segment (read_progress joins them).
         os.replace(progress, os.path.join(cfg.out, f"progress.{start:010d}.csv"))
-    segment = {"from_steps": start, "to_steps": cfg.steps, "envs": cfg.envs,
-               "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    segment = {
+        "from_steps": start,
+        "to_steps": cfg.steps,
+        "envs": cfg.envs,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
     t0, cpu0 = time.perf_counter(), time.process_time()
 
     def with_segment(done: int) -> list[dict[str, Any]]:
@@ -626,8 +699,15 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         cpu = {"main_cpu_s": time.process_time() - cpu0, **callback.totals}
         if getattr(venv, "workers_cpu_s", None):
             cpu["env_workers_cpu_s"] = venv.workers_cpu_s
-        return segments + [{**segment, "steps_done": done - start, "wall_time_s": wall,
-                            "steps_per_s": (done - start) / wall if wall > 0 else None, **cpu}]
+        return segments + [
+            {
+                **segment,
+                "steps_done": done - start,
+                "wall_time_s": wall,
+                "steps_per_s": (done - start) / wall if wall > 0 else None,
+                **cpu,
+            }
+        ]
 
     if learning:
         formats = ["csv"] + (["tensorboard"] if cfg.tensorboard else [])
@@ -655,8 +735,15 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         rates = read_progress(cfg.out).get("time/steps_per_s") if os.path.exists(progress) else None
         throughput = float(np.nanmean(rates)) if rates is not None and np.isfinite(rates).any() else None
     policy = export(model, cfg, cfg.out, done, throughput, segments)
-    return {"run_dir": cfg.out, "steps": done, "policy": policy, "steps_per_s": throughput, "wall_time_s": elapsed,
-            "interrupted": interrupted, "state": os.path.join(cfg.out, STATE_DIR, "state.json")}
+    return {
+        "run_dir": cfg.out,
+        "steps": done,
+        "policy": policy,
+        "steps_per_s": throughput,
+        "wall_time_s": elapsed,
+        "interrupted": interrupted,
+        "state": os.path.join(cfg.out, STATE_DIR, "state.json"),
+    }
 
 
 def _write_run_json(cfg: TrainConfig, segments: list[dict[str, Any]]) -> None:

@@ -1,4 +1,5 @@
 """Policy checkpoints: export/load round trip, refusal of corrupt or mismatched files."""
+
 import json
 
 import numpy as np
@@ -16,9 +17,15 @@ def _obs_space():
 
 def _export(tmp_path, action_space=PPO_ACTION_SPACE, out=2):
     rng = np.random.default_rng(0)
-    layers = [(rng.normal(size=(16, 86)).astype(np.float32), rng.normal(size=16).astype(np.float32)),
-              (rng.normal(size=(out, 16)).astype(np.float32), rng.normal(size=out).astype(np.float32))]
-    meta = {"agent": "ppo", "observation_space": space_meta(_obs_space()["features"]), "action_space": space_meta(action_space)}
+    layers = [
+        (rng.normal(size=(16, 86)).astype(np.float32), rng.normal(size=16).astype(np.float32)),
+        (rng.normal(size=(out, 16)).astype(np.float32), rng.normal(size=out).astype(np.float32)),
+    ]
+    meta = {
+        "agent": "ppo",
+        "observation_space": space_meta(_obs_space()["features"]),
+        "action_space": space_meta(action_space),
+    }
     return export_actor(layers, str(tmp_path / "policy"), meta), layers
 
 
@@ -71,12 +78,19 @@ def _export_fields(tmp_path, fields, shapes=None, out=2, agent="ppo", **extra):
     space = _obs_space()
     dim = sum(int(np.prod(space[f].shape)) for f in fields)
     rng = np.random.default_rng(0)
-    layers = [(rng.normal(size=(16, dim)).astype(np.float32), rng.normal(size=16).astype(np.float32)),
-              (rng.normal(size=(out, 16)).astype(np.float32), rng.normal(size=out).astype(np.float32))]
+    layers = [
+        (rng.normal(size=(16, dim)).astype(np.float32), rng.normal(size=16).astype(np.float32)),
+        (rng.normal(size=(out, 16)).astype(np.float32), rng.normal(size=out).astype(np.float32)),
+    ]
     action_space = PPO_ACTION_SPACE if out == 2 else MPC_RL_ACTION_SPACE
-    meta = {"agent": agent, "observation_fields": list(fields),
-            "observation_field_shapes": shapes or {f: list(space[f].shape) for f in fields},
-            "observation_space": space_meta(concat_space(space, fields)), "action_space": space_meta(action_space), **extra}
+    meta = {
+        "agent": agent,
+        "observation_fields": list(fields),
+        "observation_field_shapes": shapes or {f: list(space[f].shape) for f in fields},
+        "observation_space": space_meta(concat_space(space, fields)),
+        "action_space": space_meta(action_space),
+        **extra,
+    }
     return export_actor(layers, str(tmp_path / "policy"), meta), layers
 
 
@@ -93,7 +107,10 @@ def test_a_checkpoint_whose_inputs_the_observation_lacks_is_refused(tmp_path):
     path, _ = _export_fields(tmp_path, ["features", "navigation"])
     without = spaces.Dict({k: v for k, v in _obs_space().spaces.items() if k != "navigation"})
     for name in ("ppo",):
-        with pytest.raises(CheckpointError, match=r"reads the observation fields \[features \[86\], navigation \[9\]\].*navigation \(missing\)"):
+        with pytest.raises(
+            CheckpointError,
+            match=r"reads the observation fields \[features \[86\], navigation \[9\]\].*navigation \(missing\)",
+        ):
             mabench.make_agent(name, without, None, checkpoint=path)
     # a recorded shape the observation does not have
     path, _ = _export_fields(tmp_path, ["features", "navigation"], shapes={"features": [86], "navigation": [8]})
@@ -102,8 +119,9 @@ def test_a_checkpoint_whose_inputs_the_observation_lacks_is_refused(tmp_path):
 
 
 def test_mpc_rl_refuses_inputs_it_cannot_supply(tmp_path):
-    path, _ = _export_fields(tmp_path, ["features", "navigation"], out=1, agent="mpc_rl", avoidance="published",
-                             v_ref_scaling="speed_limit")
+    path, _ = _export_fields(
+        tmp_path, ["features", "navigation"], out=1, agent="mpc_rl", avoidance="published", v_ref_scaling="speed_limit"
+    )
     without = spaces.Dict({k: v for k, v in _obs_space().spaces.items() if k != "navigation"})
     with pytest.raises(CheckpointError, match="navigation"):
         mabench.make_agent("mpc_rl", without, None, checkpoint=path)
@@ -112,8 +130,9 @@ def test_mpc_rl_refuses_inputs_it_cannot_supply(tmp_path):
 def test_mpc_rl_uses_the_checkpoints_rule_and_scaling_unless_told(tmp_path):
     from mabench.agents.learned import v_ref_from_alpha
 
-    path, _ = _export_fields(tmp_path, ["features", "navigation"], out=1, agent="mpc_rl", avoidance="published",
-                             v_ref_scaling="speed_limit")
+    path, _ = _export_fields(
+        tmp_path, ["features", "navigation"], out=1, agent="mpc_rl", avoidance="published", v_ref_scaling="speed_limit"
+    )
     env = mabench.make("merge-easy")
     obs, _ = env.reset(seed=0)
     agent = mabench.make_agent("mpc_rl_plus", env.observation_space("ego"), None, checkpoint=path)
@@ -122,7 +141,9 @@ def test_mpc_rl_uses_the_checkpoints_rule_and_scaling_unless_told(tmp_path):
     agent.act(obs["ego"])
     alpha = float(agent.actor(agent.actor.input(obs["ego"]))[0])
     assert obs["ego"]["route"][0, 3] == 20.0  # the merge road's limit
-    assert agent.last_v_ref == pytest.approx(1.5 * 20.0 * (alpha + 1) / 2) == v_ref_from_alpha(alpha, "speed_limit", 20.0)
+    assert (
+        agent.last_v_ref == pytest.approx(1.5 * 20.0 * (alpha + 1) / 2) == v_ref_from_alpha(alpha, "speed_limit", 20.0)
+    )
     told = mabench.make_agent("mpc_rl", env.observation_space("ego"), None, checkpoint=path, avoidance="plus")
     assert told.avoidance == told.mpc.avoidance == "plus"
     with pytest.raises(mabench.MabenchError, match="v_max"):
@@ -144,7 +165,11 @@ def test_shipped_legacy_checkpoints_act_as_before():
     assert ppo.observation_fields == ["features"]
     assert np.array_equal(ppo.act(o), np.asarray(ppo.actor(o["features"]), dtype=np.float64) * [5.0, np.pi / 3])
     rl = mabench.make_agent("mpc_rl", env.observation_space("ego"), env.action_space("ego"))
-    assert rl.observation_fields == ["features"] and rl.avoidance == rl.mpc.avoidance == "cautious" and rl.v_ref_scaling == "v_max"
+    assert (
+        rl.observation_fields == ["features"]
+        and rl.avoidance == rl.mpc.avoidance == "cautious"
+        and rl.v_ref_scaling == "v_max"
+    )
     rl.reset("ego", 0)
     rl.act(o)
     assert rl.last_v_ref == pytest.approx(15.0 * (float(rl.actor(o["features"])[0]) + 1) / 2)

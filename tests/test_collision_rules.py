@@ -1,5 +1,6 @@
 """The two collision rules behind one option: the published rule (facts of the authors' code),
 mabench's own (``plus``), route speed limits as the MPC's nominal speed, and the option errors."""
+
 import numpy as np
 import pytest
 
@@ -30,7 +31,7 @@ def test_ego_prediction_accelerates_at_3_5_up_to_max_v_10():
     assert path.shape == (P.EGO_STEPS + 1, 2)
     t = P.DT * np.arange(P.EGO_STEPS + 1)
     t_acc = (10.0 - 4.0) / 3.5
-    s = np.where(t < t_acc, 4.0 * t + 1.75 * t ** 2, 4.0 * t_acc + 1.75 * t_acc ** 2 + 10.0 * (t - t_acc))
+    s = np.where(t < t_acc, 4.0 * t + 1.75 * t**2, 4.0 * t_acc + 1.75 * t_acc**2 + 10.0 * (t - t_acc))
     assert np.allclose(path[:, 0], s, atol=1e-9)
     fast = P.ego_prediction(route, 14.0)  # above 10 m/s: constant speed
     assert np.allclose(np.diff(fast[:, 0]), 1.4)
@@ -121,8 +122,22 @@ def test_avoidance_option_selects_the_rule_and_refuses_bad_names():
 def test_bad_avoidance_from_the_cli_is_a_clear_error(capsys):
     from mabench.cli import main
 
-    code = main(["run", "--agent", "mpc", "--scenario", "intersection-easy", "--episodes", "1",
-                 "--agent-option", "avoidance=publshed", "--no-progress", "--out", "/dev/null"])
+    code = main(
+        [
+            "run",
+            "--agent",
+            "mpc",
+            "--scenario",
+            "intersection-easy",
+            "--episodes",
+            "1",
+            "--agent-option",
+            "avoidance=publshed",
+            "--no-progress",
+            "--out",
+            "/dev/null",
+        ]
+    )
     err = capsys.readouterr().err
     assert code != 0 and "published" in err and "Traceback" not in err
 

@@ -1,4 +1,5 @@
 """Exact unit tests of mabench.conflicts (predicted crossings and the stopping ramp)."""
+
 import numpy as np
 import pytest
 
@@ -46,15 +47,18 @@ def test_time_gap_decides_which_crossings_are_conflicts():
     # against k >= 17, 18, 19); y0 = -9 has (j, k) = (12, 19). Other too late: y0 = -31 has
     # (28, 21) (y = -3), y0 = -32 needs k >= 24 or j <= 28, impossible.
     conflicting = [
-        y0 for y0 in range(-45, 0)
-        if predict_conflicts(straight_route(), 10.0, neighbours((20.0, float(y0), 0.0, 10.0)),
-                             horizon=5.0, time_gap=0.75).is_conflict[0]
+        y0
+        for y0 in range(-45, 0)
+        if predict_conflicts(
+            straight_route(), 10.0, neighbours((20.0, float(y0), 0.0, 10.0)), horizon=5.0, time_gap=0.75
+        ).is_conflict[0]
     ]
     assert conflicting == list(range(-31, -8))
     # Every one of them still crosses the route (a crossing, not a conflict).
     for y0 in (-40, -32, -8, -5):
-        c = predict_conflicts(straight_route(), 10.0, neighbours((20.0, float(y0), 0.0, 10.0)),
-                              horizon=5.0, time_gap=0.75)
+        c = predict_conflicts(
+            straight_route(), 10.0, neighbours((20.0, float(y0), 0.0, 10.0)), horizon=5.0, time_gap=0.75
+        )
         assert c.has_crossing[0] and c.s[0] == pytest.approx(17.0) and not c.is_conflict[0]
         assert c.nearest_distance == np.inf and c.min_ttc == np.inf
 
@@ -146,8 +150,9 @@ def test_accelerating_ego_prediction():
     assert predict_conflicts(straight_route(), 0.0, nb, ego_accel=4.0, ego_cruise=10.0).is_conflict[0]
 
 
-def broadcast_oracle(path, ego_speed, nb, horizon=3.0, dt=0.1, time_gap=0.8, radius=100.0, d_min=3.5,
-                     ego_accel=0.0, ego_cruise=0.0):
+def broadcast_oracle(
+    path, ego_speed, nb, horizon=3.0, dt=0.1, time_gap=0.8, radius=100.0, d_min=3.5, ego_accel=0.0, ego_cruise=0.0
+):
     """The module doc's definition as one NumPy broadcast over (neighbours x time x waypoints),
     every neighbour kept (the implementation this package had before its compiled kernel)."""
     path = np.asarray(path, dtype=float)[:, :2]
@@ -172,9 +177,13 @@ def broadcast_oracle(path, ego_speed, nb, horizon=3.0, dt=0.1, time_gap=0.8, rad
     sync = np.abs(t_ego[None, :] - t[:, None]) < time_gap
     inf = np.full(n, np.inf)
     return {
-        "has_crossing": found, "s": np.where(found, s_path[k_in], inf), "t_ego": np.where(found, t_ego[k_in], inf),
-        "t_other": np.where(found, t[j_in], inf), "is_conflict": (close & sync[None]).any(axis=(1, 2)),
-        "points": np.where(found[:, None], path[k_in], np.nan), "on_path": near_t[:, 0],
+        "has_crossing": found,
+        "s": np.where(found, s_path[k_in], inf),
+        "t_ego": np.where(found, t_ego[k_in], inf),
+        "t_other": np.where(found, t[j_in], inf),
+        "is_conflict": (close & sync[None]).any(axis=(1, 2)),
+        "points": np.where(found[:, None], path[k_in], np.nan),
+        "on_path": near_t[:, 0],
     }
 
 

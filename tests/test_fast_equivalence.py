@@ -12,6 +12,7 @@ Every seed compares at least ``MIN_STEPS`` control steps: an intersection episod
 CI runs 3 seeds per id; the 20-seed check of issue 4 is marked ``slow`` and runs with
 ``pytest -m slow tests/test_fast_equivalence.py``.
 """
+
 from __future__ import annotations
 
 import math
@@ -99,7 +100,9 @@ def _assert_same(reference, candidate, where: str) -> None:
         assert obs_r.keys() == obs_f.keys(), at
         for agent in obs_r:
             for key in obs_r[agent]:
-                np.testing.assert_allclose(obs_f[agent][key], obs_r[agent][key], rtol=0, atol=1e-6, err_msg=f"{at} {agent} {key}")
+                np.testing.assert_allclose(
+                    obs_f[agent][key], obs_r[agent][key], rtol=0, atol=1e-6, err_msg=f"{at} {agent} {key}"
+                )
         if out_r is not None:
             rewards_r, term_r, trunc_r, infos_r = out_r
             rewards_f, term_f, trunc_f, infos_f = out_f
@@ -222,7 +225,9 @@ def test_known_coordinates_are_the_lane_coordinates_and_go_stale_when_the_positi
         known = network.known_coordinates(lane, position)
         assert known is not None and known == lane.local_coordinates(position)  # the very numbers
         hits += 1
-        far_lane = network.get_lane(("o2", "ir2", 0)) if index[:2] != ("o2", "ir2") else network.get_lane(("o0", "ir0", 0))
+        far_lane = (
+            network.get_lane(("o2", "ir2", 0)) if index[:2] != ("o2", "ir2") else network.get_lane(("o0", "ir0", 0))
+        )
         known_far = network.known_coordinates(far_lane, position)
         assert known_far is None or known_far == far_lane.local_coordinates(position)
         saved = position.copy()

@@ -1,4 +1,5 @@
 """Leaderboard: paired suites, reproducibility across workers/backends, schema, check, resume."""
+
 import copy
 import json
 
@@ -8,11 +9,15 @@ from mabench.agents.checkpoint import default_checkpoint
 from mabench.errors import MabenchError, UnknownNameError
 from mabench.evaluation import leaderboard as lb
 from mabench.evaluation import stats
-from mabench.evaluation.suites import SUITES, Suite, SuiteAgent, get_suite
+from mabench.evaluation.suites import Suite, SuiteAgent, get_suite
 
 TINY = Suite(
     "tiny",
-    (SuiteAgent("lane_follow", "Follow", {"speed": 12.0}), SuiteAgent("idle", "Idle"), SuiteAgent("ppo", "PPO?", {"checkpoint": "/nonexistent/policy"}, "intersection-hard")),
+    (
+        SuiteAgent("lane_follow", "Follow", {"speed": 12.0}),
+        SuiteAgent("idle", "Idle"),
+        SuiteAgent("ppo", "PPO?", {"checkpoint": "/nonexistent/policy"}, "intersection-hard"),
+    ),
     ("intersection-easy", "merge-easy"),
     2,
     base_seed=5,
@@ -27,9 +32,19 @@ def test_builtin_suites():
     paper = get_suite("paper")
     assert len(paper.tasks()) == 4 * 7 * 1000
     assert [(a.name, a.label) for a in paper.agents] == [
-        ("mpc", "Pure MPC"), ("ppo", "Pure PPO"), ("mpc_rl", "MPC-RL"), ("mpc_plus", "MPC+ (mabench)")]
-    assert paper.cells[:6] == ("intersection-easy", "intersection-moderate", "intersection-hard",
-                               "merge-easy", "merge-moderate", "merge-hard") and paper.cells[6:] == ("merge-paper",)
+        ("mpc", "Pure MPC"),
+        ("ppo", "Pure PPO"),
+        ("mpc_rl", "MPC-RL"),
+        ("mpc_plus", "MPC+ (mabench)"),
+    ]
+    assert paper.cells[:6] == (
+        "intersection-easy",
+        "intersection-moderate",
+        "intersection-hard",
+        "merge-easy",
+        "merge-moderate",
+        "merge-hard",
+    ) and paper.cells[6:] == ("merge-paper",)
     ci = get_suite("ci")
     assert ci.cells[:7] == paper.cells and ci.agents == paper.agents and ci.episodes < 10
     # paired: every agent sees the same seeds in every cell
@@ -98,12 +113,16 @@ def test_resume_does_not_redo_finished_episodes(tmp_path, monkeypatch):
 
 def test_resume_reruns_episodes_of_another_checkpoint(tmp_path, monkeypatch):
     out = tmp_path / "b"
-    monkeypatch.setattr(lb, "_checkpoint_ids", lambda suite: {a.label: ("old" if a.label == "Follow" else None) for a in suite.agents})
+    monkeypatch.setattr(
+        lb, "_checkpoint_ids", lambda suite: {a.label: ("old" if a.label == "Follow" else None) for a in suite.agents}
+    )
     first = lb.run_suite(TINY, str(out), workers=1, progress=False)
     lines = [json.loads(x) for x in (out / "tiny.episodes.jsonl").read_text().splitlines()]
     assert {r.get("checkpoint") for r in lines if r["agent"] == "Follow"} == {"old"}
     # a new policy is shipped for "Follow": its episodes are run again, the others are kept
-    monkeypatch.setattr(lb, "_checkpoint_ids", lambda suite: {a.label: ("new" if a.label == "Follow" else None) for a in suite.agents})
+    monkeypatch.setattr(
+        lb, "_checkpoint_ids", lambda suite: {a.label: ("new" if a.label == "Follow" else None) for a in suite.agents}
+    )
     ran = []
     real = lb.run_task
     monkeypatch.setattr(lb, "run_task", lambda *t: ran.append(t) or real(*t))
@@ -153,9 +172,19 @@ def test_comparisons_put_the_later_agent_first_like_the_paper():
             by_cell[(a.label, c)] = {"episodes": 100, "counts": {"success": k, "collision": 100 - k}}
     rows = lb._comparisons(paper, by_cell)
     pairs = {(r["a"], r["b"]) for r in rows}
-    assert pairs == {("Pure PPO", "Pure MPC"), ("MPC-RL", "Pure MPC"), ("MPC-RL", "Pure PPO"),
-                     ("MPC+ (mabench)", "Pure MPC"), ("MPC+ (mabench)", "Pure PPO"), ("MPC+ (mabench)", "MPC-RL")}
-    row = next(r for r in rows if (r["a"], r["b"], r["metric"], r["scope"]) == ("MPC-RL", "Pure MPC", "success", "intersection (pooled)"))
+    assert pairs == {
+        ("Pure PPO", "Pure MPC"),
+        ("MPC-RL", "Pure MPC"),
+        ("MPC-RL", "Pure PPO"),
+        ("MPC+ (mabench)", "Pure MPC"),
+        ("MPC+ (mabench)", "Pure PPO"),
+        ("MPC+ (mabench)", "MPC-RL"),
+    }
+    row = next(
+        r
+        for r in rows
+        if (r["a"], r["b"], r["metric"], r["scope"]) == ("MPC-RL", "Pure MPC", "success", "intersection (pooled)")
+    )
     assert row["a_rate"] == pytest.approx(0.6) and row["b_rate"] == pytest.approx(0.5)
     assert row["relative_change"] == pytest.approx(0.2)
     assert 0 < row["p"] <= row["p_holm"] <= 1
@@ -181,13 +210,25 @@ def test_in_process_run_leaves_the_callers_reset_cache_as_it_was():
 # --- wrong_exit and the reproduction table, on boards built from hand-made records ---------------------
 def records_for(label, cell, outcomes, base_seed=0):
     """Hand-made episode records: one per outcome, seeds base_seed, base_seed + 1, ..."""
-    return [{"agent": label, "scenario": cell, "seed": base_seed + i, "outcome": o, "steps": 50, "return": 1.0,
-             "act_ms": [50, 1.0, 0.1, 1.0, 1.2]} for i, o in enumerate(outcomes)]
+    return [
+        {
+            "agent": label,
+            "scenario": cell,
+            "seed": base_seed + i,
+            "outcome": o,
+            "steps": 50,
+            "return": 1.0,
+            "act_ms": [50, 1.0, 0.1, 1.0, 1.2],
+        }
+        for i, o in enumerate(outcomes)
+    ]
 
 
 def test_wrong_exit_counts_rates_markdown_and_plots(tmp_path):
     suite = Suite("we", (SuiteAgent("lane_follow", "Follow"),), ("intersection-easy", "merge-easy"), 10, base_seed=0)
-    records = records_for("Follow", "intersection-easy", ["success"] * 5 + ["wrong_exit"] * 3 + ["collision", "timeout"])
+    records = records_for(
+        "Follow", "intersection-easy", ["success"] * 5 + ["wrong_exit"] * 3 + ["collision", "timeout"]
+    )
     records += records_for("Follow", "merge-easy", ["success"] * 9 + ["offroad"])
     board = lb.build(suite, records)
     lb.validate(board)
@@ -213,16 +254,33 @@ def test_wrong_exit_counts_rates_markdown_and_plots(tmp_path):
         lb.validate(old)
 
 
-REPRO = Suite("repro", (SuiteAgent("mpc", "Pure MPC"), SuiteAgent("ppo", "Pure PPO", trained_on="intersection-hard"),
-                        SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"), SuiteAgent("mpc_plus", "MPC+ (mabench)")),
-              ("intersection-easy", "intersection-hard", "merge-easy", "merge-paper"), 100)
+REPRO = Suite(
+    "repro",
+    (
+        SuiteAgent("mpc", "Pure MPC"),
+        SuiteAgent("ppo", "Pure PPO", trained_on="intersection-hard"),
+        SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"),
+        SuiteAgent("mpc_plus", "MPC+ (mabench)"),
+    ),
+    ("intersection-easy", "intersection-hard", "merge-easy", "merge-paper"),
+    100,
+)
 
 
 def repro_board():
     plan = {  # (label, cell): {outcome: count}, 100 episodes each
-        ("Pure MPC", "intersection-easy"): {"success": 85, "wrong_exit": 5, "collision": 10},  # 90 / 10: paper 89.4 / 10.5 inside
+        ("Pure MPC", "intersection-easy"): {
+            "success": 85,
+            "wrong_exit": 5,
+            "collision": 10,
+        },  # 90 / 10: paper 89.4 / 10.5 inside
         ("MPC-RL", "intersection-easy"): {"success": 60, "collision": 40},  # paper 94.8 / 5.2: both outside
-        ("Pure PPO", "intersection-easy"): {"success": 70, "wrong_exit": 13, "collision": 6, "timeout": 11},  # 83 / 6: inside
+        ("Pure PPO", "intersection-easy"): {
+            "success": 70,
+            "wrong_exit": 13,
+            "collision": 6,
+            "timeout": 11,
+        },  # 83 / 6: inside
         ("Pure MPC", "intersection-hard"): {"success": 50, "wrong_exit": 12, "collision": 38},  # 62 / 38: inside
         ("MPC-RL", "intersection-hard"): {"success": 67, "collision": 33},
         ("Pure PPO", "intersection-hard"): {"offroad": 100},
@@ -248,9 +306,13 @@ def test_reproduction_table_uses_the_papers_scoring_and_marks_values_outside_our
     rows = rep["rows"]
     assert len(rows) == 18 and {r["agent"] for r in rows} == {"Pure MPC", "Pure PPO", "MPC-RL"}  # not mabench's own
     assert [(r["paper_cell"], r["cell"]) for r in rows[::3]] == [
-        ("intersection-easy", "intersection-easy"), ("intersection-moderate", "intersection-moderate"),
-        ("intersection-hard", "intersection-hard"), ("merge-easy", "merge-paper"), ("merge-moderate", "merge-paper"),
-        ("merge-hard", "merge-paper")]
+        ("intersection-easy", "intersection-easy"),
+        ("intersection-moderate", "intersection-moderate"),
+        ("intersection-hard", "intersection-hard"),
+        ("merge-easy", "merge-paper"),
+        ("merge-moderate", "merge-paper"),
+        ("merge-hard", "merge-paper"),
+    ]
     n_marks = 0
     for r in rows:
         if r["cell"] not in REPRO.cells:  # intersection-moderate: not run, never marked
@@ -272,7 +334,11 @@ def test_reproduction_table_uses_the_papers_scoring_and_marks_values_outside_our
     assert by[("intersection-easy", "Pure MPC")]["ours"]["success"]["rate"] == pytest.approx(0.90)
     assert not any(by[("intersection-easy", "Pure MPC")]["outside"].values())
     assert all(by[("intersection-easy", "MPC-RL")]["outside"].values())
-    assert [by[(c, "Pure MPC")]["outside"]["success"] for c in ("merge-easy", "merge-moderate", "merge-hard")] == [False, False, True]
+    assert [by[(c, "Pure MPC")]["outside"]["success"] for c in ("merge-easy", "merge-moderate", "merge-hard")] == [
+        False,
+        False,
+        True,
+    ]
     assert by[("merge-hard", "Pure MPC")]["ours"] == by[("merge-easy", "Pure MPC")]["ours"]  # one cell, three rows
 
     md = lb.reproduction_markdown(board)
@@ -282,8 +348,14 @@ def test_reproduction_table_uses_the_papers_scoring_and_marks_values_outside_our
     assert row.count(lb.OUTSIDE_MARK) == 2
     row = next(line for line in table if line.startswith("| intersection-easy | Pure MPC"))
     assert lb.OUTSIDE_MARK not in row and "| 90.0 [" in row
-    for words in ("BicycleVehicle", "time limit", "5/0.3, medium 10/0.6, hard 15/0.9",
-                  "any exit", "slower traffic", "merge-paper"):
+    for words in (
+        "BicycleVehicle",
+        "time limit",
+        "5/0.3, medium 10/0.6, hard 15/0.9",
+        "any exit",
+        "slower traffic",
+        "merge-paper",
+    ):
         assert words in md
     assert len(rep["differences"]) >= 6 and all("\n" not in d for d in rep["differences"])
     assert md.rstrip("\n") in lb.markdown(board)  # the board's page carries it
@@ -292,8 +364,11 @@ def test_reproduction_table_uses_the_papers_scoring_and_marks_values_outside_our
 
 def test_merge_paper_is_not_pooled_with_the_merges():
     suite = get_suite("paper")
-    by_cell = {(a.label, c): {"episodes": 100, "counts": {"success": 100 if c == "merge-paper" else 50, "collision": 0}}
-               for a in suite.agents for c in suite.cells}
+    by_cell = {
+        (a.label, c): {"episodes": 100, "counts": {"success": 100 if c == "merge-paper" else 50, "collision": 0}}
+        for a in suite.agents
+        for c in suite.cells
+    }
     rows = lb._comparisons(suite, by_cell)
     pooled = [r for r in rows if r["scope"] == "merge (pooled)"]
     assert pooled and all(r["a_rate"] == pytest.approx(0.5) for r in pooled if r["metric"] == "success")
@@ -304,11 +379,25 @@ def test_merge_paper_is_not_pooled_with_the_merges():
 
 def test_claims_verdicts_follow_direction_and_holm_p():
     def row(metric, a_rate, b_rate, p_holm):
-        return {"a": "MPC-RL", "b": "Pure MPC", "scope": "intersection (pooled)", "metric": metric, "a_rate": a_rate,
-                "b_rate": b_rate, "relative_change": (a_rate - b_rate) / b_rate, "p": p_holm / 10, "p_holm": p_holm}
+        return {
+            "a": "MPC-RL",
+            "b": "Pure MPC",
+            "scope": "intersection (pooled)",
+            "metric": metric,
+            "a_rate": a_rate,
+            "b_rate": b_rate,
+            "relative_change": (a_rate - b_rate) / b_rate,
+            "p": p_holm / 10,
+            "p_holm": p_holm,
+        }
 
-    verdicts = {c["metric"]: c["verdict"] for c in lb.claims([row("success", 0.8, 0.7, 0.001), row("collision", 0.3, 0.2, 0.01)])}
+    verdicts = {
+        c["metric"]: c["verdict"]
+        for c in lb.claims([row("success", 0.8, 0.7, 0.001), row("collision", 0.3, 0.2, 0.01)])
+    }
     assert verdicts == {"success": "supported", "collision": "contradicted"}
-    verdicts = {c["metric"]: c["verdict"] for c in lb.claims([row("success", 0.8, 0.7, 0.2), row("collision", 0.1, 0.2, 0.049)])}
+    verdicts = {
+        c["metric"]: c["verdict"] for c in lb.claims([row("success", 0.8, 0.7, 0.2), row("collision", 0.1, 0.2, 0.049)])
+    }
     assert verdicts == {"success": "not significant", "collision": "supported"}
     assert lb.claims([]) == []

@@ -1,4 +1,5 @@
 """The multi-agent track: per-car outcomes, collision attribution, joint metrics, marl cells."""
+
 import json
 
 import numpy as np
@@ -78,11 +79,26 @@ def car(outcome, steps=50, speed=8.0, hit=None):
 def test_joint_metrics_on_hand_made_records():
     records = [
         {"seed": 0, "outcome": "success", "agents": {"ego": car("success", 80), "agent_1": car("success", 60)}},
-        {"seed": 1, "outcome": "collision", "agents": {"ego": car("collision", hit="agent_1"),
-                                                        "agent_1": car("collision", hit="ego")}},
-        {"seed": 2, "outcome": "timeout", "agents": {"ego": car("timeout", 130, 0.2), "agent_1": car("timeout", 130, 0.0)}},
-        {"seed": 3, "outcome": "success", "agents": {"ego": car("success", 100), "agent_1": car("collision", hit="traffic")}},
-        {"seed": 4, "outcome": "timeout", "agents": {"ego": car("timeout", 130, 6.0), "agent_1": car("timeout", 130, 0.0)}},
+        {
+            "seed": 1,
+            "outcome": "collision",
+            "agents": {"ego": car("collision", hit="agent_1"), "agent_1": car("collision", hit="ego")},
+        },
+        {
+            "seed": 2,
+            "outcome": "timeout",
+            "agents": {"ego": car("timeout", 130, 0.2), "agent_1": car("timeout", 130, 0.0)},
+        },
+        {
+            "seed": 3,
+            "outcome": "success",
+            "agents": {"ego": car("success", 100), "agent_1": car("collision", hit="traffic")},
+        },
+        {
+            "seed": 4,
+            "outcome": "timeout",
+            "agents": {"ego": car("timeout", 130, 6.0), "agent_1": car("timeout", 130, 0.0)},
+        },
     ]
     j = joint_stats(records, RESULT_OUTCOMES)
     assert j["episodes"] == 5 and j["cars"] == 10 and j["controlled_vehicles"] == 2
@@ -103,8 +119,25 @@ def test_run_records_every_controlled_car(tmp_path):
     from mabench.cli import main
 
     out = tmp_path / "k.json"
-    assert main(["run", "--agent", "lane_follow", "--scenario", "intersection-hard", "--episodes", "2", "--controlled-vehicles", "4",
-                 "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--agent",
+                "lane_follow",
+                "--scenario",
+                "intersection-hard",
+                "--episodes",
+                "2",
+                "--controlled-vehicles",
+                "4",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     result = json.loads(out.read_text())
     for record in result["records"]:
         assert set(record["agents"]) == {"ego", "agent_1", "agent_2", "agent_3"}
@@ -131,14 +164,18 @@ def test_marl_suite_and_its_ci_cells():
 
 
 def test_marl_board_has_joint_cells_and_episode_level_tests(tmp_path):
-    suite = Suite("tiny", (SuiteAgent("lane_follow", "LF"), SuiteAgent("idle", "Idle")), ("merge-hard", "merge-hard@3"), 2)
+    suite = Suite(
+        "tiny", (SuiteAgent("lane_follow", "LF"), SuiteAgent("idle", "Idle")), ("merge-hard", "merge-hard@3"), 2
+    )
     board = run_suite(suite, str(tmp_path), workers=1, progress=False)
     cells = {(c["agent"], c["scenario"]): c for c in board["cells"]}
     assert cells[("LF", "merge-hard")]["joint"] is None and cells[("LF", "merge-hard@3")]["controlled_vehicles"] == 3
     assert cells[("Idle", "merge-hard@3")]["joint"]["cars"] == 6
     metrics = {(r["scope"], r["metric"]) for r in board["comparisons"]}
     assert ("merge-hard@3", "all_success") in metrics and ("merge-hard", "all_success") not in metrics
-    assert not any(r["scope"].startswith("merge (pooled)") and r["metric"] == "all_success" for r in board["comparisons"])
+    assert not any(
+        r["scope"].startswith("merge (pooled)") and r["metric"] == "all_success" for r in board["comparisons"]
+    )
     assert (tmp_path / "tiny_joint.png").exists()
     assert "every car succeeds" in (tmp_path / "tiny.md").read_text()
     # the board is a function of its records

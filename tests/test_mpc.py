@@ -1,4 +1,5 @@
 """The MPC agent on synthetic observations, closed loop with the NumPy bicycle (no env)."""
+
 import dataclasses
 
 import numpy as np
@@ -137,7 +138,9 @@ def test_compiled_reference_matches_numpy():
             position = route[rng.integers(len(route)), :2] + rng.normal(0.0, 1.5, 2)
             v = [np.full(N + 1, 10.0), np.zeros(N + 1), np.linspace(12.0, 0.0, N + 1), rng.uniform(-1.0, 30.0, N + 1)]
             for v_ref in v:
-                np.testing.assert_array_equal(sample_reference(route, position, v_ref), numpy_reference(route, position, v_ref))
+                np.testing.assert_array_equal(
+                    sample_reference(route, position, v_ref), numpy_reference(route, position, v_ref)
+                )
 
 
 @pytest.mark.parametrize("track", ["straight", "curved"])
@@ -265,8 +268,14 @@ def test_buffered_solver_equals_the_plain_call_to_the_bit(method):
     # cold start (no multipliers given): the buffer takes the solver's default inputs
     solver = buffered.problem.solver
     call = BufferedSolver(solver)
-    args = dict(x0=np.zeros(buffered.problem.n_z), p=buffered.last_params, lbx=buffered.problem.lbx,
-                ubx=buffered.problem.ubx, lbg=buffered.problem.lbg, ubg=buffered.problem.ubg)
+    args = dict(
+        x0=np.zeros(buffered.problem.n_z),
+        p=buffered.last_params,
+        lbx=buffered.problem.lbx,
+        ubx=buffered.problem.ubx,
+        lbg=buffered.problem.lbg,
+        ubg=buffered.problem.ubg,
+    )
     ref = solver(**args)
     out = call(**args)
     x_first = out["x"].copy()
@@ -321,9 +330,14 @@ def test_failures_raise_from_the_buffer_and_match_the_reported_status():
     assert_same_closed_loop(first, second)
     assert 0 < second.solver_failures < 12 and second._call.raises_on_failure
     with pytest.raises(RuntimeError, match="process failed"):  # a failure does raise
-        MPCController(max_iter=0)._solver()(x0=np.zeros(second.problem.n_z), p=second.last_params,
-                                             lbx=second.problem.lbx, ubx=second.problem.ubx,
-                                             lbg=second.problem.lbg, ubg=second.problem.ubg)
+        MPCController(max_iter=0)._solver()(
+            x0=np.zeros(second.problem.n_z),
+            p=second.last_params,
+            lbx=second.problem.lbx,
+            ubx=second.problem.ubx,
+            lbg=second.problem.lbg,
+            ubg=second.problem.ubg,
+        )
 
 
 def test_a_solver_that_does_not_raise_is_judged_by_its_stats():

@@ -1,4 +1,5 @@
 """Per-agent outcomes in their documented order: collision, success, wrong_exit, offroad, timeout."""
+
 import numpy as np
 import pytest
 

@@ -1,5 +1,6 @@
 """The workers rollout of ``mabench train`` (mabench.rollout): what it stores is what SB3's own
 collect_rollouts stores, runs are reproducible with worker processes, and workers stop cleanly."""
+
 import json
 import time
 
@@ -16,7 +17,15 @@ TINY = {**PAPER_HYPERPARAMETERS, "n_steps_total": 64, "batch_size": 32, "n_epoch
 
 
 def _cfg(tmp_path, **kw):
-    base = dict(agent="ppo", scenario="intersection-easy", steps=64, seed=0, envs=1, out=str(tmp_path / "run"), hyperparameters=TINY)
+    base = dict(
+        agent="ppo",
+        scenario="intersection-easy",
+        steps=64,
+        seed=0,
+        envs=1,
+        out=str(tmp_path / "run"),
+        hyperparameters=TINY,
+    )
     return TrainConfig(**{**base, **kw})
 
 
@@ -66,7 +75,7 @@ def test_runs_with_worker_processes_are_reproducible(tmp_path):
     hashes = []
     for i in range(2):
         out = tmp_path / f"run{i}"
-        summary = train(_cfg(tmp_path, envs=2, steps=128, out=str(out), checkpoint_every=10 ** 9))
+        summary = train(_cfg(tmp_path, envs=2, steps=128, out=str(out), checkpoint_every=10**9))
         assert summary["steps"] == 128
         hashes.append(json.loads((out / "policy.json").read_text())["sha256"])
         segment = json.loads((out / "run.json").read_text())["segments"][-1]
@@ -92,8 +101,14 @@ def test_close_stops_a_rollout_in_flight(tmp_path):
     venv = make_vec_env(cfg)
     model = _build_model(cfg, venv)
     venv.reset()
-    spec = {"weights": policy_weights(model.policy), "gamma": 0.99, "action_shape": (2,),
-            "low": -np.ones(2, np.float32), "high": np.ones(2, np.float32), "noise": np.zeros((100_000, 1, 2), np.float32)}
+    spec = {
+        "weights": policy_weights(model.policy),
+        "gamma": 0.99,
+        "action_shape": (2,),
+        "low": -np.ones(2, np.float32),
+        "high": np.ones(2, np.float32),
+        "noise": np.zeros((100_000, 1, 2), np.float32),
+    }
     for c in venv.copies:
         c.request("rollout", spec)
     time.sleep(0.5)
@@ -115,8 +130,10 @@ def test_a_failing_worker_is_reported(tmp_path):
 def test_agent_slots_step_as_the_supersuit_path(tmp_path, k):
     """Step for step, the workers path's vector env gives what SuperSuit's (with mabench's marks)
     gives: observations, rewards, dones, truncation marks, final observations, outcomes."""
-    venvs = [make_vec_env(_cfg(tmp_path, controlled_vehicles=k, rollout=r, scenario_options={"episode_steps": 7}))
-             for r in ("supersuit", "workers")]
+    venvs = [
+        make_vec_env(_cfg(tmp_path, controlled_vehicles=k, rollout=r, scenario_options={"episode_steps": 7}))
+        for r in ("supersuit", "workers")
+    ]
     rng = np.random.default_rng(0)
     for venv in venvs:
         venv.seed(3)

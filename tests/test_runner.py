@@ -1,4 +1,5 @@
 """Runner and CLI: determinism across workers, counts, bad input, errors, plugins."""
+
 import json
 import os
 import subprocess
@@ -22,15 +23,46 @@ def test_same_seeds_same_outcomes_for_1_and_2_workers(tmp_path):
     runs = []
     for workers in (1, 2):
         out = tmp_path / f"w{workers}.json"
-        assert main(["run", "--agent", "mpc", "--scenario", "intersection-moderate", "--episodes", "4", "--seed", "7",
-                     "--workers", str(workers), "--out", str(out), "--no-progress"]) == 0
+        assert (
+            main(
+                [
+                    "run",
+                    "--agent",
+                    "mpc",
+                    "--scenario",
+                    "intersection-moderate",
+                    "--episodes",
+                    "4",
+                    "--seed",
+                    "7",
+                    "--workers",
+                    str(workers),
+                    "--out",
+                    str(out),
+                    "--no-progress",
+                ]
+            )
+            == 0
+        )
         runs.append(json.loads(out.read_text()))
     a, b = runs
     assert outcomes(a) == outcomes(b)
     assert a["counts"] == b["counts"]
     assert sum(a["counts"].values()) == a["episodes"] == 4
     assert [r["seed"] for r in a["records"]] == [7, 8, 9, 10]
-    for key in ("agent", "scenario", "episodes", "seed", "counts", "rates", "mean_return", "step_time_ms", "solver_failures", "versions", "records"):
+    for key in (
+        "agent",
+        "scenario",
+        "episodes",
+        "seed",
+        "counts",
+        "rates",
+        "mean_return",
+        "step_time_ms",
+        "solver_failures",
+        "versions",
+        "records",
+    ):
         assert key in a
     assert set(a["step_time_ms"]) >= {"mean", "std", "median", "p95"}
     lo, hi = a["rates"]["success"]["ci95"]
@@ -39,25 +71,68 @@ def test_same_seeds_same_outcomes_for_1_and_2_workers(tmp_path):
 
 def test_traffic_agents_are_recorded(tmp_path):
     out = tmp_path / "k.json"
-    assert main(["run", "--agent", "lane_follow", "--scenario", "intersection-easy", "--episodes", "2", "--controlled-vehicles", "3",
-                 "--traffic-agent", "idle", "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--agent",
+                "lane_follow",
+                "--scenario",
+                "intersection-easy",
+                "--episodes",
+                "2",
+                "--controlled-vehicles",
+                "3",
+                "--traffic-agent",
+                "idle",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     result = json.loads(out.read_text())
     for record in result["records"]:
         assert set(record["agents"]) == {"ego", "agent_1", "agent_2"}
     assert result["traffic_agent"] == "idle"
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--agent", "mcp", "--scenario", "merge-easy"], "Did you mean 'mpc'"),
-    (["--agent", "mpc", "--scenario", "merge-hrad"], "Did you mean 'merge-hard'"),
-    (["--agent", "mpc", "--scenario", "merge-easy", "--out", "/nonexistent-dir/x.json"], "does not exist"),
-    (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "horizn=3"], "horizon"),
-    (["--agent", "mpc", "--scenario", "merge-easy", "--scenario-option", "controlled_vehicles=abc"], "--controlled-vehicles"),
-    (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "avoidance=plus", "--agent-option", "horizon=nan"], "finite"),
-    (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "max_iter=0"], "> 0"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--agent", "mcp", "--scenario", "merge-easy"], "Did you mean 'mpc'"),
+        (["--agent", "mpc", "--scenario", "merge-hrad"], "Did you mean 'merge-hard'"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--out", "/nonexistent-dir/x.json"], "does not exist"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "horizn=3"], "horizon"),
+        (
+            ["--agent", "mpc", "--scenario", "merge-easy", "--scenario-option", "controlled_vehicles=abc"],
+            "--controlled-vehicles",
+        ),
+        (
+            [
+                "--agent",
+                "mpc",
+                "--scenario",
+                "merge-easy",
+                "--agent-option",
+                "avoidance=plus",
+                "--agent-option",
+                "horizon=nan",
+            ],
+            "finite",
+        ),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "max_iter=0"], "> 0"),
+    ],
+)
 def test_user_mistakes_exit_2_with_one_line(argv, message, capsys, tmp_path):
-    assert main(["run", *argv, "--episodes", "1", "--no-progress"] + ([] if "--out" in argv else ["--out", str(tmp_path / "x.json")])) == 2
+    assert (
+        main(
+            ["run", *argv, "--episodes", "1", "--no-progress"]
+            + ([] if "--out" in argv else ["--out", str(tmp_path / "x.json")])
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
@@ -92,7 +167,9 @@ class Flaky:
 
 
 def test_an_agent_that_raises_is_recorded_as_error_and_the_run_goes_on(monkeypatch):
-    monkeypatch.setattr(registry, "agent_spec", lambda name: type("S", (), {"load": lambda self: (lambda o, a, **k: Flaky())})())
+    monkeypatch.setattr(
+        registry, "agent_spec", lambda name: type("S", (), {"load": lambda self: lambda o, a, **k: Flaky()})()
+    )
     spec = RunSpec(agent="flaky", scenario="merge-easy", episodes=4, seed=0, scenario_options={"episode_steps": 10})
     records, interrupted = run_episodes(spec, workers=1, progress=False)
     result = summarise(spec, records)
@@ -147,11 +224,33 @@ def test_third_party_agent_through_an_installed_distribution(tmp_path):
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: mabench-brake\nVersion: 0.1\n")
     (dist / "entry_points.txt").write_text("[mabench.agents]\nbrake = mabench_brake:factory\n")
     env = {**os.environ, "PYTHONPATH": str(site) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    listed = subprocess.run([sys.executable, "-m", "mabench", "list"], capture_output=True, text=True, env=env, check=True).stdout
+    listed = subprocess.run(
+        [sys.executable, "-m", "mabench", "list"], capture_output=True, text=True, env=env, check=True
+    ).stdout
     assert "brake" in listed and "mabench-brake" in listed
     out = tmp_path / "brake.json"
-    run = subprocess.run([sys.executable, "-m", "mabench", "run", "--agent", "brake", "--scenario", "merge-easy", "--episodes", "2",
-                          "--scenario-option", "episode_steps=8", "--out", str(out), "--no-progress"], capture_output=True, text=True, env=env)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mabench",
+            "run",
+            "--agent",
+            "brake",
+            "--scenario",
+            "merge-easy",
+            "--episodes",
+            "2",
+            "--scenario-option",
+            "episode_steps=8",
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     assert run.returncode == 0, run.stderr
     assert json.loads(out.read_text())["counts"]["timeout"] == 2
 
@@ -159,7 +258,8 @@ def test_third_party_agent_through_an_installed_distribution(tmp_path):
 def test_scenario_plugin_by_subclassing(tmp_path, monkeypatch):
     site = tmp_path / "site"
     (site / "my_scenarios").mkdir(parents=True)
-    (site / "my_scenarios" / "__init__.py").write_text(textwrap.dedent('''
+    (site / "my_scenarios" / "__init__.py").write_text(
+        textwrap.dedent('''
         from mabench.scenarios.merge import MergeScenario
 
         class QuietMerge(MergeScenario):
@@ -167,7 +267,8 @@ def test_scenario_plugin_by_subclassing(tmp_path, monkeypatch):
             family = "quietmerge"
             description = "merge with no traffic"
             densities = {"default": {"highway_vehicles": 0}}
-    '''))
+    ''')
+    )
     dist = site / "my_scenarios-0.1.dist-info"
     dist.mkdir()
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my-scenarios\nVersion: 0.1\n")
@@ -213,8 +314,10 @@ def test_summary_counts_wrong_exit_and_prints_the_papers_any_exit_success():
     from mabench.evaluation.runner import RESULT_OUTCOMES, RunSpec, format_table, summarise
 
     assert RESULT_OUTCOMES == ("success", "collision", "wrong_exit", "offroad", "timeout", "error")
-    records = [{"seed": i, "outcome": o, "steps": 10, "return": 0.0}
-               for i, o in enumerate(["success", "wrong_exit", "wrong_exit", "collision"])]
+    records = [
+        {"seed": i, "outcome": o, "steps": 10, "return": 0.0}
+        for i, o in enumerate(["success", "wrong_exit", "wrong_exit", "collision"])
+    ]
     result = summarise(RunSpec("idle", "intersection-easy", 4), records)
     assert result["schema"] == "mabench.run/3"
     assert result["counts"]["wrong_exit"] == 2 and result["rates"]["wrong_exit"]["rate"] == 0.5

@@ -1,4 +1,5 @@
 """Scenario suite: PettingZoo contract, outcomes, geometry, observation, bad input."""
+
 import numpy as np
 import pytest
 from highway_env.vehicle.objects import Obstacle
@@ -14,7 +15,14 @@ IDS = list(registry.scenario_specs())
 
 
 def test_builtin_scenarios_are_registered():
-    for sid in ["intersection-easy", "intersection-moderate", "intersection-hard", "merge-easy", "merge-moderate", "merge-hard"]:
+    for sid in [
+        "intersection-easy",
+        "intersection-moderate",
+        "intersection-hard",
+        "merge-easy",
+        "merge-moderate",
+        "merge-hard",
+    ]:
         assert sid in mabench.list_scenarios()
         assert mabench.list_scenarios()[sid]
 
@@ -50,9 +58,13 @@ def test_densities_and_timing(sid):
     c = env.config
     assert (c.policy_frequency, c.simulation_frequency) == (10, 30)
     expected = {
-        "intersection-easy": (130, 2, 0.1), "intersection-moderate": (130, 5, 0.3),
-        "intersection-hard": (130, 10, 0.6), "intersection-extreme": (130, 15, 0.9),
-        "merge-easy": (200, 1), "merge-moderate": (200, 2), "merge-hard": (200, 4),
+        "intersection-easy": (130, 2, 0.1),
+        "intersection-moderate": (130, 5, 0.3),
+        "intersection-hard": (130, 10, 0.6),
+        "intersection-extreme": (130, 15, 0.9),
+        "merge-easy": (200, 1),
+        "merge-moderate": (200, 2),
+        "merge-hard": (200, 4),
         "merge-paper": (600, 6),
     }[sid]
     if sid.startswith("intersection"):
@@ -66,7 +78,11 @@ def test_densities_and_timing(sid):
 def clear_traffic(env):
     ego = env.vehicles["ego"]
     env.world.road.vehicles = [v for v in env.world.road.vehicles if v in env.vehicles.values()]
-    env.config = type(env.config)(**{**env.config.__dict__, "spawn_probability": 0.0}) if hasattr(env.config, "spawn_probability") else env.config
+    env.config = (
+        type(env.config)(**{**env.config.__dict__, "spawn_probability": 0.0})
+        if hasattr(env.config, "spawn_probability")
+        else env.config
+    )
     return ego
 
 
@@ -172,13 +188,15 @@ def test_route_waypoints_on_centrelines_and_evenly_spaced(sid):
         route = obs["ego"]["route"]
         spacing = np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1)
         assert np.allclose(spacing, 1.0, atol=0.01)
-        for x, y, h, limit in route:
-            lanes = [l for l in network.lanes_list() if l.on_lane(np.array([x, y]), margin=0.5)]
+        for x, y, _h, limit in route:
+            lanes = [ln for ln in network.lanes_list() if ln.on_lane(np.array([x, y]), margin=0.5)]
             # the waypoint's speed limit is the one its lane declares (10 m/s / 20 m/s on the two roads)
-            assert limit in {l.speed_limit for l in lanes} and limit == (10.0 if sid.startswith("intersection") else 20.0)
+            assert limit in {ln.speed_limit for ln in lanes} and limit == (
+                10.0 if sid.startswith("intersection") else 20.0
+            )
             if sid.startswith("merge") and 230 <= x <= 310:
                 continue  # the documented ramp-to-lane blend along b->c
-            lat = min(abs(l.local_coordinates(np.array([x, y]))[1]) for l in lanes)
+            lat = min(abs(ln.local_coordinates(np.array([x, y]))[1]) for ln in lanes)
             assert lat < 0.02
         obs, *_ = env.step({"ego": LaneFollow(10).act(obs["ego"])})
         if not env.agents:
@@ -227,26 +245,32 @@ def test_unknown_scenario_suggests_close_matches():
         mabench.make("intersection-hrad")
 
 
-@pytest.mark.parametrize("options, match", [
-    ({"controled_vehicles": 2}, "controlled_vehicles"),
-    ({"controlled_vehicles": -1}, r"in \[1, 8\], got -1"),
-    ({"controlled_vehicles": 2.5}, "expects an integer"),
-    ({"spawn_probability": 1.5}, r"in \[0.0, 1.0\], got 1.5"),
-    ({"initial_vehicle_count": -3}, "got -3"),
-    ({"simulation_frequency": 25}, "multiple of policy_frequency"),
-    ({"render_mode": "window"}, "render_mode"),
-])
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        ({"controled_vehicles": 2}, "controlled_vehicles"),
+        ({"controlled_vehicles": -1}, r"in \[1, 8\], got -1"),
+        ({"controlled_vehicles": 2.5}, "expects an integer"),
+        ({"spawn_probability": 1.5}, r"in \[0.0, 1.0\], got 1.5"),
+        ({"initial_vehicle_count": -3}, "got -3"),
+        ({"simulation_frequency": 25}, "multiple of policy_frequency"),
+        ({"render_mode": "window"}, "render_mode"),
+    ],
+)
 def test_bad_options(options, match):
     with pytest.raises(MabenchError, match=match):
         mabench.make("intersection-easy", **options)
 
 
-@pytest.mark.parametrize("action, match", [
-    (np.zeros(3), r"expected shape \(2,\).*got shape \(3,\)"),
-    (np.array([np.nan, 0.0]), "finite"),
-    (np.array([np.inf, 0.0]), "finite"),
-    ("fast", "expected 2 numbers"),
-])
+@pytest.mark.parametrize(
+    "action, match",
+    [
+        (np.zeros(3), r"expected shape \(2,\).*got shape \(3,\)"),
+        (np.array([np.nan, 0.0]), "finite"),
+        (np.array([np.inf, 0.0]), "finite"),
+        ("fast", "expected 2 numbers"),
+    ],
+)
 def test_bad_actions(action, match):
     env = mabench.make("merge-easy")
     env.reset(seed=0)
@@ -292,8 +316,14 @@ def test_reset_cache_restores_the_same_episode_to_the_bit(sid):
             if not env.agents:
                 break
             obs, rewards, terms, truncs, infos = env.step({"ego": agent.act(obs["ego"])})
-            trace.append((obs.get("ego"), rewards.get("ego"), infos["ego"].get("outcome"),
-                          [(tuple(v.position), v.heading, v.speed) for v in env.world.road.vehicles]))
+            trace.append(
+                (
+                    obs.get("ego"),
+                    rewards.get("ego"),
+                    infos["ego"].get("outcome"),
+                    [(tuple(v.position), v.heading, v.speed) for v in env.world.road.vehicles],
+                )
+            )
         return trace
 
     def same(a, b):

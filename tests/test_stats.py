@@ -1,4 +1,5 @@
 """Statistics against known values."""
+
 import pytest
 
 from mabench.evaluation import stats

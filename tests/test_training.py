@@ -1,5 +1,6 @@
 """Training: episode ends reach SB3 correctly, tiny runs of each learned agent export a checkpoint
 that loads and acts, and a run resumes from its non-pickle state."""
+
 import glob
 import json
 import os
@@ -10,15 +11,32 @@ import pytest
 import mabench
 from mabench.cli.plot import plot_training
 from mabench.training import (
-    AGENTS, PAPER_HYPERPARAMETERS, TrainConfig, _build_model, config_from_state, load_state, make_vec_env, read_state, train,
+    AGENTS,
+    PAPER_HYPERPARAMETERS,
+    TrainConfig,
+    _build_model,
+    config_from_state,
+    load_state,
+    make_vec_env,
+    read_state,
+    train,
 )
 
 TINY = {**PAPER_HYPERPARAMETERS, "n_steps_total": 64, "batch_size": 32, "n_epochs": 1, "net_arch": [32, 32]}
 
 
 def _vec(tmp_path, agent="ppo", k=1, **scenario_options):
-    cfg = TrainConfig(agent=agent, scenario="intersection-easy", steps=64, seed=0, envs=1, controlled_vehicles=k,
-                      out=str(tmp_path / "run"), hyperparameters=TINY, scenario_options=scenario_options)
+    cfg = TrainConfig(
+        agent=agent,
+        scenario="intersection-easy",
+        steps=64,
+        seed=0,
+        envs=1,
+        controlled_vehicles=k,
+        out=str(tmp_path / "run"),
+        hyperparameters=TINY,
+        scenario_options=scenario_options,
+    )
     return cfg, make_vec_env(cfg)
 
 
@@ -93,7 +111,9 @@ def test_sb3_bootstraps_timeouts_and_not_terminations(tmp_path):
 
         def _on_step(self):
             self.raw.append(np.array(self.locals["rewards"], copy=True))  # SB3 adds the bootstrap after this
-            self.truncated.append([d and i.get("TimeLimit.truncated", False) for d, i in zip(self.locals["dones"], self.locals["infos"])])
+            self.truncated.append(
+                [d and i.get("TimeLimit.truncated", False) for d, i in zip(self.locals["dones"], self.locals["infos"])]
+            )
             return True
 
     rec = Record()
@@ -109,8 +129,17 @@ def test_sb3_bootstraps_timeouts_and_not_terminations(tmp_path):
 @pytest.mark.parametrize("agent,k", [("ppo", 2), ("mpc_rl", 1), ("mpc_rl_plus", 1)])
 def test_tiny_training_run_exports_a_loadable_policy(agent, k, tmp_path):
     out = tmp_path / agent
-    cfg = TrainConfig(agent=agent, scenario="intersection-easy", steps=128, seed=0, envs=1, controlled_vehicles=k,
-                      out=str(out), checkpoint_every=64, hyperparameters=TINY)
+    cfg = TrainConfig(
+        agent=agent,
+        scenario="intersection-easy",
+        steps=128,
+        seed=0,
+        envs=1,
+        controlled_vehicles=k,
+        out=str(out),
+        checkpoint_every=64,
+        hyperparameters=TINY,
+    )
     summary = train(cfg)
     assert summary["steps"] >= 128
     meta = json.loads((out / "policy.json").read_text())
@@ -130,7 +159,9 @@ def test_tiny_training_run_exports_a_loadable_policy(agent, k, tmp_path):
     assert read_state(str(out))["num_timesteps"] == summary["steps"]
 
     env = mabench.make("intersection-easy")
-    policy = mabench.make_agent(agent, env.observation_space("ego"), env.action_space("ego"), checkpoint=str(out / "policy.json"))
+    policy = mabench.make_agent(
+        agent, env.observation_space("ego"), env.action_space("ego"), checkpoint=str(out / "policy.json")
+    )
     obs, _ = env.reset(seed=0)
     policy.reset("ego", 0)
     a1 = policy.act(obs["ego"])
@@ -159,8 +190,16 @@ def test_resume_restores_networks_optimizer_counters_and_rngs(tmp_path):
     from safetensors.torch import load_file
 
     out = tmp_path / "ppo"
-    cfg = TrainConfig(agent="ppo", scenario="intersection-easy", steps=128, seed=3, envs=1, out=str(out),
-                      checkpoint_every=10_000, hyperparameters=TINY)
+    cfg = TrainConfig(
+        agent="ppo",
+        scenario="intersection-easy",
+        steps=128,
+        seed=3,
+        envs=1,
+        out=str(out),
+        checkpoint_every=10_000,
+        hyperparameters=TINY,
+    )
     train(cfg)
     state = read_state(str(out))
     saved = load_file(str(out / "resume" / state["tensors"]))
@@ -178,7 +217,10 @@ def test_resume_restores_networks_optimizer_counters_and_rngs(tmp_path):
     for index, entries in opt["state"].items():
         for name, value in entries.items():
             assert torch.equal(value, saved[f"optimizer.{index}.{name}"]), (index, name)
-    assert opt["param_groups"][0]["lr"] == TINY["learning_rate"] and tuple(opt["param_groups"][0]["betas"]) == (0.9, 0.999)
+    assert opt["param_groups"][0]["lr"] == TINY["learning_rate"] and tuple(opt["param_groups"][0]["betas"]) == (
+        0.9,
+        0.999,
+    )
     assert model.num_timesteps == 128 and model._n_updates == state["n_updates"] == 2
     assert torch.get_rng_state().tolist() == state["rng"]["torch"]
     assert np.random.get_state()[1].tolist() == state["rng"]["numpy"]["keys"]
@@ -191,7 +233,11 @@ def test_cli_resume_uses_the_runs_configuration(tmp_path, capsys):
     from mabench.cli import main
 
     out = tmp_path / "ppo"
-    train(TrainConfig(agent="ppo", scenario="intersection-easy", steps=64, seed=0, envs=1, out=str(out), hyperparameters=TINY))
+    train(
+        TrainConfig(
+            agent="ppo", scenario="intersection-easy", steps=64, seed=0, envs=1, out=str(out), hyperparameters=TINY
+        )
+    )
     assert main(["train", "--resume", str(out), "--steps", "128"]) == 0
     meta = json.loads((out / "policy.json").read_text())
     assert meta["steps"] == 128 and meta["hyperparameters"] == TINY and meta["scenario"] == "intersection-easy"
@@ -217,7 +263,9 @@ def test_an_interrupted_run_saves_the_last_updates_state_and_resumes(tmp_path, m
 
     monkeypatch.setattr(PPO, "train", train_then_interrupt)
     out = tmp_path / "ppo"
-    cfg = TrainConfig(agent="ppo", scenario="intersection-easy", steps=256, seed=0, envs=1, out=str(out), hyperparameters=TINY)
+    cfg = TrainConfig(
+        agent="ppo", scenario="intersection-easy", steps=256, seed=0, envs=1, out=str(out), hyperparameters=TINY
+    )
     summary = train(cfg)
     assert summary["interrupted"] and summary["steps"] == 64  # the second rollout was not learned from
     state = read_state(str(out))

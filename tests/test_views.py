@@ -1,4 +1,5 @@
 """Training views: single-agent gymnasium env and SuperSuit vector env."""
+
 import warnings
 
 import numpy as np

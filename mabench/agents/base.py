@@ -10,6 +10,7 @@ entry point in the group ``mabench.agents`` names. The runner sees only this pro
 attributes the runner reports when present: ``solver_failures`` (int) and ``last_plan``
 ((n, >=2) array of planned positions, drawn by ``mabench render``).
 """
+
 from __future__ import annotations
 
 import os

@@ -1,4 +1,5 @@
 """Simple reference agents: a sanity floor for the leaderboard and a tool for tests."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -27,6 +27,7 @@ with the recorded shape), and refuses anything else with a :class:`CheckpointErr
 The actor is SB3's deterministic PPO actor: ``tanh`` hidden layers then a linear head giving
 the Gaussian mean, clipped to [-1, 1] (what ``model.predict(obs, deterministic=True)`` does).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -100,8 +101,13 @@ def sha256(path: str) -> str:
 
 def space_meta(space) -> dict[str, Any]:
     """A JSON description of a Box space (shape, dtype, bounds)."""
-    return {"type": "Box", "shape": list(space.shape), "dtype": str(space.dtype),
-            "low": np.asarray(space.low).ravel().tolist(), "high": np.asarray(space.high).ravel().tolist()}
+    return {
+        "type": "Box",
+        "shape": list(space.shape),
+        "dtype": str(space.dtype),
+        "low": np.asarray(space.low).ravel().tolist(),
+        "high": np.asarray(space.high).ravel().tolist(),
+    }
 
 
 @dataclass
@@ -141,8 +147,13 @@ def export_actor(layers: list[tuple[np.ndarray, np.ndarray]], path: str, meta: d
         tensors[f"layer{i}.weight"] = np.ascontiguousarray(w, dtype=np.float32)
         tensors[f"layer{i}.bias"] = np.ascontiguousarray(b, dtype=np.float32)
     write_atomic(base + ".safetensors", lambda tmp: save_file(tensors, tmp))
-    meta = {**meta, "format": FORMAT, "weights": os.path.basename(base) + ".safetensors",
-            "sha256": sha256(base + ".safetensors"), "layers": [[list(w.shape), list(b.shape)] for w, b in layers]}
+    meta = {
+        **meta,
+        "format": FORMAT,
+        "weights": os.path.basename(base) + ".safetensors",
+        "sha256": sha256(base + ".safetensors"),
+        "layers": [[list(w.shape), list(b.shape)] for w, b in layers],
+    }
     write_json_atomic(base + ".json", meta)
     return base + ".json"
 
@@ -174,7 +185,9 @@ def load_actor(path: str, observation_space=None, action_space=None) -> MLPActor
         raise CheckpointError(f"{meta_path!r}: expected format {FORMAT!r}, got {meta.get('format')!r}")
     actual = sha256(weights_path)
     if actual != meta.get("sha256"):
-        raise CheckpointError(f"{weights_path!r} is corrupt or was changed: sha256 {actual[:12]}..., the metadata expects {str(meta.get('sha256'))[:12]}...")
+        raise CheckpointError(
+            f"{weights_path!r} is corrupt or was changed: sha256 {actual[:12]}..., the metadata expects {str(meta.get('sha256'))[:12]}..."
+        )
     try:
         tensors = load_file(weights_path)
     except (SafetensorError, OSError, ValueError) as exc:
@@ -191,7 +204,12 @@ def load_actor(path: str, observation_space=None, action_space=None) -> MLPActor
         if space is None:
             continue
         expected, stored = space_meta(space), meta.get(name)
-        if stored is None or stored["shape"] != expected["shape"] or not np.allclose(stored["low"], expected["low"]) or not np.allclose(stored["high"], expected["high"]):
+        if (
+            stored is None
+            or stored["shape"] != expected["shape"]
+            or not np.allclose(stored["low"], expected["low"])
+            or not np.allclose(stored["high"], expected["high"])
+        ):
             what = f" (fields {observation_fields(meta)})" if name == "observation_space" else ""
             raise CheckpointError(
                 f"{meta_path!r} was trained with {name}{what} shape {stored and stored['shape']} "
@@ -244,5 +262,9 @@ def describe(agent: str, options: dict[str, Any] | None = None) -> dict[str, Any
             meta = json.load(fh)
     except (OSError, json.JSONDecodeError):
         return None
-    return {"file": os.path.basename(base + ".json"), "sha256": meta.get("sha256"), "steps": meta.get("steps"),
-            "scenario": meta.get("scenario")}
+    return {
+        "file": os.path.basename(base + ".json"),
+        "sha256": meta.get("sha256"),
+        "steps": meta.get("steps"),
+        "scenario": meta.get("scenario"),
+    }

@@ -19,6 +19,7 @@ with a :class:`CheckpointError` naming the fields and shapes.
 All take ``checkpoint=PATH`` (a ``.json`` written by ``mabench train``); the default is the
 checkpoint shipped in ``mabench/checkpoints/``.
 """
+
 from __future__ import annotations
 
 import os
@@ -98,8 +99,9 @@ class MPCRLAgent:
     :param v_max: [m/s] of the legacy ``"v_max"`` scaling
     """
 
-    def __init__(self, actor, avoidance: str | None = None, v_ref_scaling: str | None = None, v_max: float = V_MAX,
-                 **mpc_options):
+    def __init__(
+        self, actor, avoidance: str | None = None, v_ref_scaling: str | None = None, v_max: float = V_MAX, **mpc_options
+    ):
         from mabench.agents.mpc import make_mpc
 
         self.actor = actor
@@ -149,8 +151,10 @@ def _make_mpc_rl(name: str, observation_space, options) -> MPCRLAgent:
     opts = check_options(name, options, {"checkpoint": str, "v_max": float, "avoidance": str})
     actor = _load(name, opts.pop("checkpoint", None), observation_space, MPC_RL_ACTION_SPACE)
     if "v_max" in opts and ckpt.v_ref_scaling(actor.meta) != "v_max":
-        raise MabenchError(f"agent {name!r}: option 'v_max' applies to checkpoints with v_ref_scaling 'v_max'; "
-                           f"this one scales by {ckpt.v_ref_scaling(actor.meta)!r}")
+        raise MabenchError(
+            f"agent {name!r}: option 'v_max' applies to checkpoints with v_ref_scaling 'v_max'; "
+            f"this one scales by {ckpt.v_ref_scaling(actor.meta)!r}"
+        )
     return MPCRLAgent(actor, **opts)
 
 
@@ -164,5 +168,15 @@ def make_mpc_rl_plus(observation_space, action_space, **options) -> MPCRLAgent:
     return _make_mpc_rl("mpc_rl_plus", observation_space, options)
 
 
-__all__ = ["PPOAgent", "MPCRLAgent", "make_ppo", "make_mpc_rl", "make_mpc_rl_plus", "v_ref_from_alpha", "route_speed_limit",
-           "PPO_ACTION_SPACE", "MPC_RL_ACTION_SPACE", "V_MAX"]
+__all__ = [
+    "PPOAgent",
+    "MPCRLAgent",
+    "make_ppo",
+    "make_mpc_rl",
+    "make_mpc_rl_plus",
+    "v_ref_from_alpha",
+    "route_speed_limit",
+    "PPO_ACTION_SPACE",
+    "MPC_RL_ACTION_SPACE",
+    "V_MAX",
+]

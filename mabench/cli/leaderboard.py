@@ -1,4 +1,5 @@
 """``mabench leaderboard --suite NAME``: run a suite, write the leaderboard, or check it."""
+
 from __future__ import annotations
 
 import os
@@ -14,9 +15,17 @@ def add_parser(sub, help_text: str) -> None:
     p.add_argument("--address", default=None, help="address of an existing Ray cluster (ray backend)")
     p.add_argument("--resume", action="store_true", help="continue from <out>/<suite>.episodes.jsonl")
     p.add_argument("--out", default="leaderboards", help="output directory")
-    p.add_argument("--check", action="store_true", help="regenerate in a temporary directory and compare outcome counts with <out>/<suite>.json")
-    p.add_argument("--agents", default=None, help="comma-separated rows to run (agent names, e.g. mpc,mpc_plus; default all); "
-                   "the board covers the whole suite and is complete once every row has run (--resume adds rows)")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="regenerate in a temporary directory and compare outcome counts with <out>/<suite>.json",
+    )
+    p.add_argument(
+        "--agents",
+        default=None,
+        help="comma-separated rows to run (agent names, e.g. mpc,mpc_plus; default all); "
+        "the board covers the whole suite and is complete once every row has run (--resume adds rows)",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(handler=cmd_leaderboard)
 
@@ -35,7 +44,10 @@ def cmd_leaderboard(args) -> int:
             fresh = lb.run_suite(suite, tmp, args.workers, args.backend, args.address, progress=not args.no_progress)
         diff = lb.diff_boards(committed, fresh)
         if diff:
-            print(f"leaderboard {suite.name!r} differs from {os.path.join(args.out, suite.name + '.json')}:", file=sys.stderr)
+            print(
+                f"leaderboard {suite.name!r} differs from {os.path.join(args.out, suite.name + '.json')}:",
+                file=sys.stderr,
+            )
             for line in diff:
                 print(f"  {line}", file=sys.stderr)
             return 1
@@ -45,11 +57,21 @@ def cmd_leaderboard(args) -> int:
     try:
         agents = [a.strip() for a in args.agents.split(",") if a.strip()] if args.agents else None
         lb.select_agents(suite, agents)  # unknown names fail before any episode
-        board = lb.run_suite(suite, args.out, args.workers, args.backend, args.address, resume=args.resume,
-                             progress=not args.no_progress, agents=agents)
+        board = lb.run_suite(
+            suite,
+            args.out,
+            args.workers,
+            args.backend,
+            args.address,
+            resume=args.resume,
+            progress=not args.no_progress,
+            agents=agents,
+        )
     except KeyboardInterrupt as exc:
         print(f"interrupted: {exc}", file=sys.stderr)
         return 130
-    print(f"wrote {os.path.join(args.out, suite.name)}.json/.md and plots "
-          f"({board['episodes_run']} episodes{'' if board['complete'] else ', incomplete'}, {board['run']['wall_time_s']:.0f} s)")
+    print(
+        f"wrote {os.path.join(args.out, suite.name)}.json/.md and plots "
+        f"({board['episodes_run']} episodes{'' if board['complete'] else ', incomplete'}, {board['run']['wall_time_s']:.0f} s)"
+    )
     return 0

@@ -6,6 +6,7 @@
 
 A user mistake (unknown name, bad value, unwritable path) prints one line and exits with 2.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -59,7 +60,9 @@ def _seed(text: str) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mabench", description="Multi-agent driving benchmark: scenarios, agents, leaderboards.")
+    p = argparse.ArgumentParser(
+        prog="mabench", description="Multi-agent driving benchmark: scenarios, agents, leaderboards."
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     sub.add_parser("list", help="show every registered scenario and agent, and where it comes from")
@@ -67,9 +70,21 @@ def _parser() -> argparse.ArgumentParser:
     def common(q):
         q.add_argument("--agent", required=True, help="agent name (see `mabench list`)")
         q.add_argument("--scenario", required=True, help="scenario id, e.g. intersection-hard")
-        q.add_argument("--agent-option", action="append", metavar="KEY=VALUE", help="option passed to the agent factory (repeatable)")
-        q.add_argument("--scenario-option", action="append", metavar="KEY=VALUE", help="scenario parameter override (repeatable)")
-        q.add_argument("--controlled-vehicles", type=_positive_int, default=1, help="1 = ego only; K > 1: ego plus K-1 traffic agents")
+        q.add_argument(
+            "--agent-option",
+            action="append",
+            metavar="KEY=VALUE",
+            help="option passed to the agent factory (repeatable)",
+        )
+        q.add_argument(
+            "--scenario-option", action="append", metavar="KEY=VALUE", help="scenario parameter override (repeatable)"
+        )
+        q.add_argument(
+            "--controlled-vehicles",
+            type=_positive_int,
+            default=1,
+            help="1 = ego only; K > 1: ego plus K-1 traffic agents",
+        )
         q.add_argument("--traffic-agent", default=None, help="agent driving the K-1 traffic agents (default: --agent)")
 
     r = sub.add_parser("run", help="evaluate an agent on a scenario")
@@ -148,7 +163,10 @@ def cmd_run(args) -> int:
         return 130
     if result["counts"]["error"]:
         errors = [r for r in result["records"] if r["outcome"] == "error"]
-        print(f"error: {len(errors)} episode(s) ended with an agent error, e.g. seed {errors[0]['seed']}: {errors[0]['error']}", file=sys.stderr)
+        print(
+            f"error: {len(errors)} episode(s) ended with an agent error, e.g. seed {errors[0]['seed']}: {errors[0]['error']}",
+            file=sys.stderr,
+        )
         return 1
     return 0
 

@@ -1,8 +1,8 @@
 """``mabench plot training RUN_DIR [RUN_DIR ...]``: loss curves side by side (paper Fig. 5)."""
+
 from __future__ import annotations
 
 import os
-
 
 PANELS = [
     ("train/loss", "total loss"),

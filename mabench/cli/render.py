@@ -1,4 +1,5 @@
 """Record one episode as an animated GIF: road, traffic, routes and the agent's plan."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -30,5 +31,7 @@ def render_episode(spec, out: str, fps: int = 10) -> list[np.ndarray]:
     record = EpisodeRunner(spec).episode(spec.seed, on_step=draw)
     if record["outcome"] == "error":
         raise MabenchError(f"episode {spec.seed} ended with an agent error: {record.get('error')}")
-    write_atomic(out, lambda tmp: imageio.mimsave(tmp, frames, duration=1000 / fps, loop=0, format="GIF"), suffix=".gif")
+    write_atomic(
+        out, lambda tmp: imageio.mimsave(tmp, frames, duration=1000 / fps, loop=0, format="GIF"), suffix=".gif"
+    )
     return frames

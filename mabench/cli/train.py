@@ -1,4 +1,5 @@
 """``mabench train`` and ``mabench plot training`` subcommands."""
+
 from __future__ import annotations
 
 import os
@@ -7,27 +8,66 @@ import os
 def add_parser(sub, help_text: str) -> None:
     from mabench.training import AGENTS, TrainConfig
 
-    t = sub.add_parser("train", help=help_text, description=(
-        "Train a PPO or MPC-RL policy (SB3 PPO, paper Table III). The run directory gets progress.csv, "
-        "run.json, the resumable state resume/ (safetensors + JSON, no pickle; saved every "
-        "--checkpoint-every steps and at the end) and the exported policy.json + policy.safetensors. "
-        "--resume DIR continues a run with its own configuration (agent, scenario, seed, hyper-parameters); "
-        "only --steps, --envs and --checkpoint-every may change."))
+    t = sub.add_parser(
+        "train",
+        help=help_text,
+        description=(
+            "Train a PPO or MPC-RL policy (SB3 PPO, paper Table III). The run directory gets progress.csv, "
+            "run.json, the resumable state resume/ (safetensors + JSON, no pickle; saved every "
+            "--checkpoint-every steps and at the end) and the exported policy.json + policy.safetensors. "
+            "--resume DIR continues a run with its own configuration (agent, scenario, seed, hyper-parameters); "
+            "only --steps, --envs and --checkpoint-every may change."
+        ),
+    )
     d = TrainConfig()
-    t.add_argument("--agent", default=None, choices=sorted(AGENTS), help=f"policy to train (default {d.agent}; with --resume: the run's)")
-    t.add_argument("--scenario", default=None, help=f"scenario id to train on (default {d.scenario}; with --resume: the run's)")
-    t.add_argument("--steps", type=int, default=None, help=f"environment steps in total (default {d.steps}; a resumed run continues to this total, default the run's)")
+    t.add_argument(
+        "--agent",
+        default=None,
+        choices=sorted(AGENTS),
+        help=f"policy to train (default {d.agent}; with --resume: the run's)",
+    )
+    t.add_argument(
+        "--scenario", default=None, help=f"scenario id to train on (default {d.scenario}; with --resume: the run's)"
+    )
+    t.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help=f"environment steps in total (default {d.steps}; a resumed run continues to this total, default the run's)",
+    )
     t.add_argument("--seed", type=int, default=None, help=f"default {d.seed}")
     t.add_argument("--envs", type=int, default=None, help=f"parallel environment processes (default {d.envs})")
-    t.add_argument("--controlled-vehicles", type=int, default=None, help=f"agents per environment sharing the policy (default {d.controlled_vehicles})")
-    t.add_argument("--observation-fields", default=None, help="comma-separated observation fields of the policy input (default: features,navigation)")
+    t.add_argument(
+        "--controlled-vehicles",
+        type=int,
+        default=None,
+        help=f"agents per environment sharing the policy (default {d.controlled_vehicles})",
+    )
+    t.add_argument(
+        "--observation-fields",
+        default=None,
+        help="comma-separated observation fields of the policy input (default: features,navigation)",
+    )
     t.add_argument("--out", default=None, help="run directory (default runs/<agent>_<scenario>)")
     t.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR from its resumable state")
-    t.add_argument("--checkpoint-every", type=int, default=None, help=f"steps between resumable saves (default {d.checkpoint_every})")
-    t.add_argument("--tensorboard", action="store_true", help="also write TensorBoard event files (not needed: progress.csv has the curves)")
-    t.add_argument("--rollout", default=None, choices=["workers", "supersuit"],
-                   help="rollout collection: workers (default: each env copy runs its share of every rollout on its own, "
-                        "in its own process) or supersuit (the previous SuperSuit vector env + SB3's lockstep loop, for comparisons)")
+    t.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=None,
+        help=f"steps between resumable saves (default {d.checkpoint_every})",
+    )
+    t.add_argument(
+        "--tensorboard",
+        action="store_true",
+        help="also write TensorBoard event files (not needed: progress.csv has the curves)",
+    )
+    t.add_argument(
+        "--rollout",
+        default=None,
+        choices=["workers", "supersuit"],
+        help="rollout collection: workers (default: each env copy runs its share of every rollout on its own, "
+        "in its own process) or supersuit (the previous SuperSuit vector env + SB3's lockstep loop, for comparisons)",
+    )
     t.set_defaults(handler=cmd_train)
 
 
@@ -44,10 +84,21 @@ def cmd_train(args) -> int:
     if args.resume:
         if args.out and os.path.abspath(args.out) != os.path.abspath(args.resume):
             raise MabenchError("--resume DIR continues the run in DIR; --out cannot name another directory")
-        cfg = config_from_state(args.resume, steps=args.steps, envs=args.envs, checkpoint_every=args.checkpoint_every,
-                                tensorboard=args.tensorboard or None, rollout=args.rollout)
-        given = {"agent": args.agent, "scenario": args.scenario, "seed": args.seed,
-                 "controlled_vehicles": args.controlled_vehicles, "observation_fields": fields}
+        cfg = config_from_state(
+            args.resume,
+            steps=args.steps,
+            envs=args.envs,
+            checkpoint_every=args.checkpoint_every,
+            tensorboard=args.tensorboard or None,
+            rollout=args.rollout,
+        )
+        given = {
+            "agent": args.agent,
+            "scenario": args.scenario,
+            "seed": args.seed,
+            "controlled_vehicles": args.controlled_vehicles,
+            "observation_fields": fields,
+        }
         for key, value in given.items():
             if value is not None and value != getattr(cfg, key):
                 raise MabenchError(f"--resume {args.resume!r} is a run with {key} {getattr(cfg, key)!r}, not {value!r}")
@@ -55,14 +106,23 @@ def cmd_train(args) -> int:
         d = TrainConfig()
         agent, scenario = args.agent or d.agent, args.scenario or d.scenario
         cfg = TrainConfig(
-            agent=agent, scenario=scenario, steps=args.steps or d.steps, seed=d.seed if args.seed is None else args.seed,
-            envs=args.envs or d.envs, controlled_vehicles=args.controlled_vehicles or d.controlled_vehicles,
-            out=args.out or os.path.join("runs", f"{agent}_{scenario}"), checkpoint_every=args.checkpoint_every or d.checkpoint_every,
-            observation_fields=fields, tensorboard=args.tensorboard, rollout=args.rollout or d.rollout,
+            agent=agent,
+            scenario=scenario,
+            steps=args.steps or d.steps,
+            seed=d.seed if args.seed is None else args.seed,
+            envs=args.envs or d.envs,
+            controlled_vehicles=args.controlled_vehicles or d.controlled_vehicles,
+            out=args.out or os.path.join("runs", f"{agent}_{scenario}"),
+            checkpoint_every=args.checkpoint_every or d.checkpoint_every,
+            observation_fields=fields,
+            tensorboard=args.tensorboard,
+            rollout=args.rollout or d.rollout,
         )
     registry.scenario_spec(cfg.scenario)
     summary = train(cfg, resume=bool(args.resume))
     rate = f"{summary['steps_per_s']:.0f} steps/s" if summary["steps_per_s"] else "n/a"
-    print(f"trained {summary['steps']} steps in {summary['wall_time_s']:.0f} s ({rate}); policy: {summary['policy']}; "
-          f"resume with: mabench train --resume {cfg.out} --steps N")
+    print(
+        f"trained {summary['steps']} steps in {summary['wall_time_s']:.0f} s ({rate}); policy: {summary['policy']}; "
+        f"resume with: mabench train --resume {cfg.out} --steps N"
+    )
     return 0

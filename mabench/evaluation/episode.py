@@ -4,6 +4,7 @@ Episode ``seed`` resets the scenario and every agent with ``seed``, so its outco
 the seed only, never on the process that ran it or on the episodes run before it. Agent
 compute time is measured around the ego's ``act`` only.
 """
+
 from __future__ import annotations
 
 import time
@@ -34,11 +35,17 @@ class RunSpec:
             raise MabenchError(f"episodes must be a positive integer, got {self.episodes!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise MabenchError(f"seed must be an integer >= 0 (episode i uses seed + i), got {self.seed!r}")
-        if isinstance(self.controlled_vehicles, bool) or not isinstance(self.controlled_vehicles, int) or self.controlled_vehicles < 1:
+        if (
+            isinstance(self.controlled_vehicles, bool)
+            or not isinstance(self.controlled_vehicles, int)
+            or self.controlled_vehicles < 1
+        ):
             raise MabenchError(f"controlled_vehicles must be a positive integer, got {self.controlled_vehicles!r}")
         if "controlled_vehicles" in self.scenario_options:
-            raise MabenchError("controlled_vehicles is set by --controlled-vehicles K (RunSpec.controlled_vehicles), "
-                               f"not as a scenario option (got controlled_vehicles={self.scenario_options['controlled_vehicles']!r})")
+            raise MabenchError(
+                "controlled_vehicles is set by --controlled-vehicles K (RunSpec.controlled_vehicles), "
+                f"not as a scenario option (got controlled_vehicles={self.scenario_options['controlled_vehicles']!r})"
+            )
         EpisodeRunner(self)
 
 
@@ -91,8 +98,12 @@ class EpisodeRunner:
                     if info.get("outcome"):
                         if agent_id == "ego":
                             record.update(outcome=info["outcome"], steps=info["step"], **{"return": info["return"]})
-                        cars[agent_id] = {"outcome": info["outcome"], "steps": info["step"], "return": float(info["return"]),
-                                          "speed": info.get("speed")}
+                        cars[agent_id] = {
+                            "outcome": info["outcome"],
+                            "steps": info["step"],
+                            "return": float(info["return"]),
+                            "speed": info.get("speed"),
+                        }
                         if "collided_with" in info:
                             cars[agent_id]["collided_with"] = info["collided_with"]
         except MabenchError as exc:  # e.g. an agent returned a NaN action
@@ -103,12 +114,17 @@ class EpisodeRunner:
         if record["outcome"] != "error" and record["outcome"] is None:
             record["outcome"] = "error"
             record["error"] = "episode ended without an outcome for the ego"
-        record["return"] = float(env.returns.get("ego", 0.0)) if record["outcome"] == "error" else float(record["return"])
+        record["return"] = (
+            float(env.returns.get("ego", 0.0)) if record["outcome"] == "error" else float(record["return"])
+        )
         if len(env.possible_agents) > 1:
             # every controlled car, the ego included (mabench.evaluation.marl); cars still
             # driving when an episode failed are marked "error"
-            record["agents"] = {a: cars.get(a) or {"outcome": "error", "steps": env.t, "return": float(env.returns.get(a, 0.0)),
-                                                   "speed": None} for a in env.possible_agents}
+            record["agents"] = {
+                a: cars.get(a)
+                or {"outcome": "error", "steps": env.t, "return": float(env.returns.get(a, 0.0)), "speed": None}
+                for a in env.possible_agents
+            }
         failures = {a: getattr(ag, "solver_failures", 0) - failures0[a] for a, ag in agents.items()}
         if hasattr(agents["ego"], "solver_failures"):
             record["solver_failures"] = int(failures["ego"])

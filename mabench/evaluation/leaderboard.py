@@ -17,6 +17,7 @@ Schema 2.0 (from 1.0): the ``wrong_exit`` outcome in every cell's counts and rat
 per cell, the ``joint`` metrics of ``mabench.evaluation.marl``) and the episode-level
 comparison metrics ``all_success``, ``any_collision`` and ``deadlock``.
 """
+
 from __future__ import annotations
 
 import json
@@ -30,15 +31,15 @@ from typing import Any
 
 import numpy as np
 
+from mabench._io import save_figure_atomic, write_json_atomic, write_lines_atomic, write_text_atomic
+from mabench.agents.checkpoint import describe
 from mabench.errors import MabenchError
 from mabench.evaluation import stats
-from mabench.agents.checkpoint import describe
-from mabench._io import save_figure_atomic, write_json_atomic, write_lines_atomic, write_text_atomic
 from mabench.evaluation.episode import EpisodeRunner, RunSpec
-from mabench.evaluation.runner import RESULT_OUTCOMES, process_context
-from mabench.provenance import git_commit, platform_info, versions
 from mabench.evaluation.marl import EPISODE_METRICS, joint_stats
+from mabench.evaluation.runner import RESULT_OUTCOMES, process_context
 from mabench.evaluation.suites import REPRODUCTION_CELLS, Suite, SuiteAgent, parse_cell
+from mabench.provenance import git_commit, platform_info, versions
 
 SCHEMA_VERSION = "2.1"
 SCHEMA_PATH = os.path.join(os.path.dirname(os.path.dirname(__file__)), "schemas", "leaderboard.schema.json")
@@ -82,7 +83,9 @@ _CACHE: dict[tuple, EpisodeRunner] = {}
 
 def _spec(agent: SuiteAgent, cell: str) -> RunSpec:
     scenario, k = parse_cell(cell)
-    return RunSpec(agent=agent.name, scenario=scenario, episodes=1, controlled_vehicles=k, agent_options=dict(agent.options))
+    return RunSpec(
+        agent=agent.name, scenario=scenario, episodes=1, controlled_vehicles=k, agent_options=dict(agent.options)
+    )
 
 
 def checkpoint_info(agent: SuiteAgent) -> dict[str, Any] | None:
@@ -110,14 +113,27 @@ def run_task(agent: SuiteAgent, cell: str, seed: int, checkpoint: str | None = N
         try:
             worker = _CACHE[key] = EpisodeRunner(_spec(agent, cell))
         except MabenchError as exc:
-            return {"agent": agent.label, "scenario": cell, "seed": seed, "outcome": "error", "steps": 0, "return": 0.0,
-                    "error": str(exc), **({"checkpoint": checkpoint} if checkpoint else {})}
+            return {
+                "agent": agent.label,
+                "scenario": cell,
+                "seed": seed,
+                "outcome": "error",
+                "steps": 0,
+                "return": 0.0,
+                "error": str(exc),
+                **({"checkpoint": checkpoint} if checkpoint else {}),
+            }
     record = worker.episode(seed)
     times = record.pop("_times", [])
     record.pop("traceback", None)
     t = np.asarray(times)
-    record["act_ms"] = [int(t.size), float(t.mean()) if t.size else None, float(t.std()) if t.size else None,
-                        float(np.median(t)) if t.size else None, float(np.percentile(t, 95)) if t.size else None]
+    record["act_ms"] = [
+        int(t.size),
+        float(t.mean()) if t.size else None,
+        float(t.std()) if t.size else None,
+        float(np.median(t)) if t.size else None,
+        float(np.percentile(t, 95)) if t.size else None,
+    ]
     return {"agent": agent.label, "scenario": cell, **record, **({"checkpoint": checkpoint} if checkpoint else {})}
 
 
@@ -153,8 +169,15 @@ def _run_local_task(task):
     return run_task(*task)
 
 
-def execute(tasks, workers: int = 1, backend: str = "local", address: str | None = None, on_record=None, progress: bool = True,
-            group: int = 1):
+def execute(
+    tasks,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    on_record=None,
+    progress: bool = True,
+    group: int = 1,
+):
     """Run tasks, calling ``on_record`` for each finished episode (in completion order).
 
     ``group``: tasks are handed to workers in chunks of this many consecutive tasks (a
@@ -195,11 +218,16 @@ def _execute_ray(tasks, workers, address, on_record, bar, group: int = 1) -> Non
         raise MabenchError("the ray backend needs Ray: pip install 'mabench[ray]'") from None
     started = not ray.is_initialized()
     if started:
-        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
-                 log_to_driver=False, ignore_reinit_error=True)
+        ray.init(
+            address=address,
+            num_cpus=None if address else workers,
+            include_dashboard=False,
+            log_to_driver=False,
+            ignore_reinit_error=True,
+        )
     remote = ray.remote(num_cpus=1)(_ray_batch)
     batch = 2 * max(int(group), 1)  # whole (cell, seed) groups per Ray task
-    pending = [remote.remote(tasks[i:i + batch]) for i in range(0, len(tasks), batch)]
+    pending = [remote.remote(tasks[i : i + batch]) for i in range(0, len(tasks), batch)]
     try:
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
@@ -251,8 +279,16 @@ def select_agents(suite: Suite, names: list[str] | None) -> list[SuiteAgent]:
     return [a for a in suite.agents if a.name in names or a.label in names]
 
 
-def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "local", address: str | None = None,
-              resume: bool = False, progress: bool = True, agents: list[str] | None = None) -> dict[str, Any]:
+def run_suite(
+    suite: Suite,
+    out_dir: str,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    agents: list[str] | None = None,
+) -> dict[str, Any]:
     """Run (or resume) a suite and write its leaderboard files; returns the leaderboard dict.
 
     ``agents``: run only these rows (names or labels); the board covers the whole suite and
@@ -263,6 +299,7 @@ def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "loca
     ids = _checkpoint_ids(suite)
     done = load_jsonl(path) if resume else []
     previous_wall = _previous_wall(out_dir, suite) if resume and done else 0.0
+
     def is_stale(r):
         return r.get("agent") in ids and r.get("checkpoint") != ids[r["agent"]]
 
@@ -271,13 +308,17 @@ def run_suite(suite: Suite, out_dir: str, workers: int = 1, backend: str = "loca
         # Episodes of another policy (a checkpoint shipped since): re-run them, and keep the
         # JSONL honest by rewriting it without them (atomically).
         labels = sorted({r["agent"] for r in stale})
-        print(f"resume: {len(stale)} episode(s) of {', '.join(labels)} were run with another checkpoint; they are run again",
-              file=sys.stderr)
+        print(
+            f"resume: {len(stale)} episode(s) of {', '.join(labels)} were run with another checkpoint; they are run again",
+            file=sys.stderr,
+        )
         done = [r for r in done if not is_stale(r)]
         write_lines_atomic(path, done)
         # previous_wall stays: it over-counts (it includes the discarded episodes), never under-counts
     finished = {(r["agent"], r["scenario"], r["seed"]) for r in done}
-    tasks = [(a, c, s, ids[a.label]) for a, c, s in suite.tasks() if (a.label, c, s) not in finished and a.label in rows]
+    tasks = [
+        (a, c, s, ids[a.label]) for a, c, s in suite.tasks() if (a.label, c, s) not in finished and a.label in rows
+    ]
     t0 = time.perf_counter()
     with open(path, "a" if resume else "w") as fh:
         if resume and done:
@@ -334,18 +375,25 @@ def control_period(cell: str) -> float:
 def _cell_stats(records: list[dict], dt: float = 0.1) -> dict[str, Any]:
     n = len(records)
     counts = {o: sum(r["outcome"] == o for r in records) for o in RESULT_OUTCOMES}
-    rates = {o: {"rate": counts[o] / n if n else None, "ci95": list(stats.wilson(counts[o], n))} for o in RESULT_OUTCOMES}
+    rates = {
+        o: {"rate": counts[o] / n if n else None, "ci95": list(stats.wilson(counts[o], n))} for o in RESULT_OUTCOMES
+    }
     succ = [r["steps"] for r in records if r["outcome"] == "success"]
     timing = [r["act_ms"] for r in records if r.get("act_ms") and r["act_ms"][0]]
     if timing:
         ns = np.array([t[0] for t in timing], dtype=float)
         means, stds = np.array([t[1] for t in timing]), np.array([t[2] for t in timing])
         mean = float((ns * means).sum() / ns.sum())
-        var = float((ns * (stds ** 2 + (means - mean) ** 2)).sum() / ns.sum())
+        var = float((ns * (stds**2 + (means - mean) ** 2)).sum() / ns.sum())
         # mean and std are pooled over every step; a pooled median or p95 would need every
         # sample, so the board gives the median over episodes of each episode's median / p95
-        step_time = {"mean": mean, "std": var ** 0.5, "episode_median": float(np.median([t[3] for t in timing])),
-                     "episode_p95": float(np.median([t[4] for t in timing])), "n": int(ns.sum())}
+        step_time = {
+            "mean": mean,
+            "std": var**0.5,
+            "episode_median": float(np.median([t[3] for t in timing])),
+            "episode_p95": float(np.median([t[4] for t in timing])),
+            "n": int(ns.sum()),
+        }
     else:
         step_time = {"mean": None, "std": None, "episode_median": None, "episode_p95": None, "n": 0}
     return {
@@ -384,8 +432,18 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
                 if not na or not nb:
                     continue
                 rel = stats.relative_change(ka / na, kb / nb)
-                rows.append({"a": a, "b": b, "scope": scope, "metric": metric, "a_rate": ka / na, "b_rate": kb / nb,
-                             "relative_change": rel, "p": stats.fisher(ka, na, kb, nb)})
+                rows.append(
+                    {
+                        "a": a,
+                        "b": b,
+                        "scope": scope,
+                        "metric": metric,
+                        "a_rate": ka / na,
+                        "b_rate": kb / nb,
+                        "relative_change": rel,
+                        "p": stats.fisher(ka, na, kb, nb),
+                    }
+                )
     # Multi-agent cells: the ego's success and collision, and the episode-level joint metrics
     # (every car succeeds, any car collides, deadlock): episodes are independent, cars of one
     # episode are not, so no test is run on the rates pooled over cars.
@@ -402,14 +460,26 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
                 else:
                     ka, kb = sa["counts"][metric], sb["counts"][metric]
                 na, nb = sa["episodes"], sb["episodes"]
-                rows.append({"a": a, "b": b, "scope": cell, "metric": metric, "a_rate": ka / na, "b_rate": kb / nb,
-                             "relative_change": stats.relative_change(ka / na, kb / nb), "p": stats.fisher(ka, na, kb, nb)})
+                rows.append(
+                    {
+                        "a": a,
+                        "b": b,
+                        "scope": cell,
+                        "metric": metric,
+                        "a_rate": ka / na,
+                        "b_rate": kb / nb,
+                        "relative_change": stats.relative_change(ka / na, kb / nb),
+                        "p": stats.fisher(ka, na, kb, nb),
+                    }
+                )
     for row, adj in zip(rows, stats.holm([r["p"] for r in rows])):
         row["p_holm"] = adj
     return rows
 
 
-def build(suite: Suite, records: list[dict], wall_time: float | None = None, workers: int = 1, backend: str = "local") -> dict[str, Any]:
+def build(
+    suite: Suite, records: list[dict], wall_time: float | None = None, workers: int = 1, backend: str = "local"
+) -> dict[str, Any]:
     """The leaderboard dict from the suite's episode records (order-independent)."""
     expected = {(a.label, c, s) for a, c, s in suite.tasks()}
     grouped: dict[tuple, list] = defaultdict(list)
@@ -422,10 +492,21 @@ def build(suite: Suite, records: list[dict], wall_time: float | None = None, wor
             recs = sorted(grouped.get((agent.label, cell), []), key=lambda r: r["seed"])
             s = _cell_stats(recs, control_period(cell))
             by_cell[(agent.label, cell)] = s
-            transfer = None if agent.trained_on is None else ("in-distribution" if cell == agent.trained_on else "zero-shot")
-            cells.append({"agent": agent.label, "agent_name": agent.name, "trained_on": agent.trained_on,
-                          "scenario": cell, "controlled_vehicles": parse_cell(cell)[1], "transfer": transfer,
-                          "seed_range": [recs[0]["seed"], recs[-1]["seed"]] if recs else None, **s})
+            transfer = (
+                None if agent.trained_on is None else ("in-distribution" if cell == agent.trained_on else "zero-shot")
+            )
+            cells.append(
+                {
+                    "agent": agent.label,
+                    "agent_name": agent.name,
+                    "trained_on": agent.trained_on,
+                    "scenario": cell,
+                    "controlled_vehicles": parse_cell(cell)[1],
+                    "transfer": transfer,
+                    "seed_range": [recs[0]["seed"], recs[-1]["seed"]] if recs else None,
+                    **s,
+                }
+            )
     matrix = {
         "rows": [{"agent": a.label, "trained_on": a.trained_on} for a in suite.agents],
         "columns": list(suite.cells),
@@ -443,15 +524,21 @@ def build(suite: Suite, records: list[dict], wall_time: float | None = None, wor
         "versions": versions(),
         "git_commit": git_commit(),
         "platform": platform_info(),
-        "run": {"wall_time_s": wall_time, "workers": workers, "backend": backend,
-                "episodes_per_s": (n_done / wall_time) if wall_time else None},
+        "run": {
+            "wall_time_s": wall_time,
+            "workers": workers,
+            "backend": backend,
+            "episodes_per_s": (n_done / wall_time) if wall_time else None,
+        },
         "checkpoints": checkpoints,
         "cells": cells,
         "comparisons": comparisons,
         "claims": claims(comparisons),
         "transfer_matrix": matrix,
         "reproduction": reproduction(suite, by_cell, checkpoints),
-        "paper_reference": {k: {a: {"success": v[0], "collision": v[1]} for a, v in d.items()} for k, d in PAPER_RESULTS.items()},
+        "paper_reference": {
+            k: {a: {"success": v[0], "collision": v[1]} for a, v in d.items()} for k, d in PAPER_RESULTS.items()
+        },
     }
 
 
@@ -486,18 +573,25 @@ def protocol_differences(suite: Suite, checkpoints: dict[str, Any] | None = None
         "Intersection densities (initial vehicles / spawn probability): ours are the paper text's ("
         + ", ".join(f"{d} {ours[d][0]}/{ours[d][1]}" for d in published if d in ours)
         + "); the published code used "
-        + ", ".join(f"{'medium' if d == 'moderate' else d} {v[0]}/{v[1]}" for d, v in published.items()) + ".",
+        + ", ".join(f"{'medium' if d == 'moderate' else d} {v[0]}/{v[1]}" for d, v in published.items())
+        + ".",
         "Success: the paper counts arrival at any exit (highway-env's `has_arrived`); this table does the same "
         "(success + wrong_exit); the benchmark's own tables count only the agent's own exit.",
         "Merge traffic: `merge-paper` has the published code's six fast cars, which mostly pass or lead the ego; "
         "mabench's own `merge-{easy,moderate,hard}` place slower traffic that meets the ego and stay the benchmark's "
         "merge (not compared here).",
     ]
-    budgets = [(label, info["steps"]) for label, info in (checkpoints or {}).items()
-               if label in PAPER_METHODS and info and info.get("steps")]
+    budgets = [
+        (label, info["steps"])
+        for label, info in (checkpoints or {}).items()
+        if label in PAPER_METHODS and info and info.get("steps")
+    ]
     if budgets:
-        lines.append(f"Training budget: the paper's {PAPER_TRAINING_STEPS:,} PPO steps; ours "
-                     + ", ".join(f"{label} {steps:,}" for label, steps in budgets) + " (the checkpoints evaluated).")
+        lines.append(
+            f"Training budget: the paper's {PAPER_TRAINING_STEPS:,} PPO steps; ours "
+            + ", ".join(f"{label} {steps:,}" for label, steps in budgets)
+            + " (the checkpoints evaluated)."
+        )
     return lines
 
 
@@ -514,29 +608,52 @@ def claims(comparisons: list[dict[str, Any]]) -> list[dict[str, Any]]:
             continue
         sign = np.sign(row["a_rate"] - row["b_rate"])
         significant = row["p_holm"] < CLAIM_ALPHA
-        verdict = ("supported" if sign == direction else "contradicted") if significant and sign != 0 else "not significant"
-        out.append({"a": a, "b": b, "scope": scope, "metric": metric, "claim": f"{a} {'higher' if direction > 0 else 'lower'} {metric} than {b}",
-                    "paper_change": paper, "a_rate": row["a_rate"], "b_rate": row["b_rate"],
-                    "relative_change": row["relative_change"], "p": row["p"], "p_holm": row["p_holm"], "verdict": verdict})
+        verdict = (
+            ("supported" if sign == direction else "contradicted") if significant and sign != 0 else "not significant"
+        )
+        out.append(
+            {
+                "a": a,
+                "b": b,
+                "scope": scope,
+                "metric": metric,
+                "claim": f"{a} {'higher' if direction > 0 else 'lower'} {metric} than {b}",
+                "paper_change": paper,
+                "a_rate": row["a_rate"],
+                "b_rate": row["b_rate"],
+                "relative_change": row["relative_change"],
+                "p": row["p"],
+                "p_holm": row["p_holm"],
+                "verdict": verdict,
+            }
+        )
     return out
 
 
 def claims_markdown(board: dict[str, Any]) -> str:
     rows = board.get("claims") or []
-    out = ["## The paper's claims, tested", "",
-           f"Each claim on the pooled intersection cells (own-exit success), Fisher's exact test, Holm-corrected over every "
-           f"comparison of the board; supported = the paper's direction with p (Holm) < {CLAIM_ALPHA}.", "",
-           "| claim | paper | ours: A / B [%] | ours: change | p | p (Holm) | verdict |", "|---|---|---|---|---|---|---|"]
+    out = [
+        "## The paper's claims, tested",
+        "",
+        f"Each claim on the pooled intersection cells (own-exit success), Fisher's exact test, Holm-corrected over every "
+        f"comparison of the board; supported = the paper's direction with p (Holm) < {CLAIM_ALPHA}.",
+        "",
+        "| claim | paper | ours: A / B [%] | ours: change | p | p (Holm) | verdict |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         rel = "n/a" if r["relative_change"] is None else f"{100 * r['relative_change']:+.1f}%"
-        out.append(f"| {r['claim']} | {r['paper_change']} | {_pct(r['a_rate'])} / {_pct(r['b_rate'])} | {rel} | {r['p']:.3g} "
-                   f"| {r['p_holm']:.3g} | **{r['verdict']}** |")
+        out.append(
+            f"| {r['claim']} | {r['paper_change']} | {_pct(r['a_rate'])} / {_pct(r['b_rate'])} | {rel} | {r['p']:.3g} "
+            f"| {r['p_holm']:.3g} | **{r['verdict']}** |"
+        )
     out.append("")
     return "\n".join(out)
 
 
-def reproduction(suite: Suite, by_cell: dict[tuple[str, str], dict[str, Any]],
-                 checkpoints: dict[str, Any] | None = None) -> dict[str, Any] | None:
+def reproduction(
+    suite: Suite, by_cell: dict[tuple[str, str], dict[str, Any]], checkpoints: dict[str, Any] | None = None
+) -> dict[str, Any] | None:
     """The reproduction table: the paper's 18 cells beside ours under the paper's scoring.
 
     ``by_cell[(agent label, cell)]`` holds ``episodes`` and ``counts`` (as :func:`build` makes
@@ -554,26 +671,41 @@ def reproduction(suite: Suite, by_cell: dict[tuple[str, str], dict[str, Any]],
             cell = by_cell.get((method, ours)) if ours in suite.cells else None
             n = cell["episodes"] if cell else 0
             measured = paper_scored(cell["counts"] if cell else {}, n)
-            paper = dict(zip(("success", "collision"), (round(v / 100.0, 6) for v in PAPER_RESULTS[paper_cell][method])))
+            paper = dict(
+                zip(("success", "collision"), (round(v / 100.0, 6) for v in PAPER_RESULTS[paper_cell][method]))
+            )
             outside = {m: bool(n) and not (measured[m]["ci95"][0] <= paper[m] <= measured[m]["ci95"][1]) for m in paper}
-            rows.append({"paper_cell": paper_cell, "cell": ours, "agent": method, "episodes": n,
-                         "paper": paper, "ours": measured, "outside": outside})
+            rows.append(
+                {
+                    "paper_cell": paper_cell,
+                    "cell": ours,
+                    "agent": method,
+                    "episodes": n,
+                    "paper": paper,
+                    "ours": measured,
+                    "outside": outside,
+                }
+            )
     return {
         "scoring": "success = success + wrong_exit (any exit, the paper's and highway-env's has_arrived); "
-                   "collision as in the benchmark",
+        "collision as in the benchmark",
         "rows": rows,
         "differences": protocol_differences(suite, checkpoints),
     }
 
 
-def reproduction_markdown(board: dict[str, Any], heading: str | None = "## Reproduction of the paper's Tables IV and V") -> str:
+def reproduction_markdown(
+    board: dict[str, Any], heading: str | None = "## Reproduction of the paper's Tables IV and V"
+) -> str:
     """The reproduction table of a board (``board["reproduction"]``) as Markdown, with the list of
     protocol differences below it; ``heading`` (a Markdown heading line, or None for none) first.
     The README's reproduction section is this text."""
     rep = board.get("reproduction")
     if not rep:
-        raise MabenchError(f"leaderboard {board.get('suite', {}).get('name')!r} has no reproduction table "
-                           "(it needs the paper's methods and cells)")
+        raise MabenchError(
+            f"leaderboard {board.get('suite', {}).get('name')!r} has no reproduction table "
+            "(it needs the paper's methods and cells)"
+        )
     n = sorted({r["episodes"] for r in rep["rows"] if r["episodes"]})
     out = [heading, ""] if heading else []
     out += [
@@ -596,8 +728,10 @@ def reproduction_markdown(board: dict[str, Any], heading: str | None = "## Repro
         return f"{_pct(m['rate'])} [{_pct(m['ci95'][0])}, {_pct(m['ci95'][1])}]{mark}"
 
     for row in rep["rows"]:
-        out.append(f"| {row['paper_cell']} | {row['agent']} | {row['cell']} | {100 * row['paper']['success']:.1f} | {ours(row, 'success')} "
-                   f"| {100 * row['paper']['collision']:.1f} | {ours(row, 'collision')} |")
+        out.append(
+            f"| {row['paper_cell']} | {row['agent']} | {row['cell']} | {100 * row['paper']['success']:.1f} | {ours(row, 'success')} "
+            f"| {100 * row['paper']['collision']:.1f} | {ours(row, 'collision')} |"
+        )
     out += ["", "Known protocol differences:", ""]
     out += [f"- {line}" for line in rep["differences"]]
     out.append("")
@@ -645,9 +779,14 @@ def outcome_table(board: dict[str, Any]) -> dict[tuple[str, str], dict[str, int]
 
 def joint_table(board: dict[str, Any]) -> dict[tuple[str, str], Any]:
     """Per multi-agent cell, the outcome counts over every car and what the collisions hit."""
-    return {(c["agent"], c["scenario"]): (c["joint"]["pooled"]["counts"],
-                                          {k: v["count"] for k, v in c["joint"]["collisions"]["by_partner"].items()})
-            for c in board["cells"] if c.get("joint")}
+    return {
+        (c["agent"], c["scenario"]): (
+            c["joint"]["pooled"]["counts"],
+            {k: v["count"] for k, v in c["joint"]["collisions"]["by_partner"].items()},
+        )
+        for c in board["cells"]
+        if c.get("joint")
+    }
 
 
 def diff_boards(committed: dict[str, Any], fresh: dict[str, Any]) -> list[str]:
@@ -660,7 +799,9 @@ def diff_boards(committed: dict[str, Any], fresh: dict[str, Any]) -> list[str]:
     ja, jb = joint_table(committed), joint_table(fresh)
     for key in sorted(set(ja) | set(jb)):
         if ja.get(key) != jb.get(key):
-            lines.append(f"{key[0]} on {key[1]} (every controlled car): committed {ja.get(key)}, regenerated {jb.get(key)}")
+            lines.append(
+                f"{key[0]} on {key[1]} (every controlled car): committed {ja.get(key)}, regenerated {jb.get(key)}"
+            )
     if committed["suite"] != fresh["suite"]:
         lines.append("the suite definition differs")
     for label, info in (fresh.get("checkpoints") or {}).items():
@@ -687,16 +828,34 @@ def markdown(board: dict[str, Any]) -> str:
         f"paired across agents){'' if board['complete'] else ' -- INCOMPLETE'}. "
         f"Wall time {wall / 60:.1f} min with {run['workers']} {run['backend']} worker(s) on {board['platform']['cpus']} CPUs "
         f"({board['platform']['machine']}, Python {board['platform']['python']}); mabench {board['versions'].get('mabench')}, "
-        f"commit {str(board.get('git_commit'))[:10]}." if wall else ""
+        f"commit {str(board.get('git_commit'))[:10]}."
+        if wall
+        else ""
     )
     ckpts = [(label, info) for label, info in (board.get("checkpoints") or {}).items() if info]
     if ckpts:
-        out += ["", "Policies evaluated: " + "; ".join(
-            f"{label} `{info['file']}` ({info['steps']:,} training steps on {info.get('scenario')}, sha256 {str(info['sha256'])[:12]})"
-            for label, info in ckpts) + "."]
-    out += ["", "Rates in %, with Wilson 95% intervals; success is the agent's own exit (a wrong exit is counted apart). "
-            + ("The paper's numbers are in the reproduction table below, under its own scoring." if board.get("reproduction") else ""), ""]
-    out.append("| cell | agent | trained on | success | collision | wrong exit | off-road | timeout | error | act [ms]: mean / episode p95 |")
+        out += [
+            "",
+            "Policies evaluated: "
+            + "; ".join(
+                f"{label} `{info['file']}` ({info['steps']:,} training steps on {info.get('scenario')}, sha256 {str(info['sha256'])[:12]})"
+                for label, info in ckpts
+            )
+            + ".",
+        ]
+    out += [
+        "",
+        "Rates in %, with Wilson 95% intervals; success is the agent's own exit (a wrong exit is counted apart). "
+        + (
+            "The paper's numbers are in the reproduction table below, under its own scoring."
+            if board.get("reproduction")
+            else ""
+        ),
+        "",
+    ]
+    out.append(
+        "| cell | agent | trained on | success | collision | wrong exit | off-road | timeout | error | act [ms]: mean / episode p95 |"
+    )
     out.append("|---|---|---|---|---|---|---|---|---|---|")
     for c in board["cells"]:
         r = c["rates"]
@@ -714,38 +873,62 @@ def markdown(board: dict[str, Any]) -> str:
         out += ["", reproduction_markdown(board).rstrip("\n")]
     if board.get("claims"):
         out += ["", claims_markdown(board).rstrip("\n")]
-    out += ["", "## Pairwise comparisons", "",
-            "Fisher's exact test (two-sided), Holm-corrected over all comparisons listed; relative change of A vs B as the paper reports it.", "",
-            "| scope | A vs B | metric | A | B | relative change | p | p (Holm) |", "|---|---|---|---|---|---|---|---|"]
+    out += [
+        "",
+        "## Pairwise comparisons",
+        "",
+        "Fisher's exact test (two-sided), Holm-corrected over all comparisons listed; relative change of A vs B as the paper reports it.",
+        "",
+        "| scope | A vs B | metric | A | B | relative change | p | p (Holm) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for row in board["comparisons"]:
         rel = "n/a" if row["relative_change"] is None else f"{100 * row['relative_change']:+.1f}%"
-        out.append(f"| {row['scope']} | {row['a']} vs {row['b']} | {row['metric']} | {_pct(row['a_rate'])} | {_pct(row['b_rate'])} | {rel} | {row['p']:.3g} | {row['p_holm']:.3g} |")
+        out.append(
+            f"| {row['scope']} | {row['a']} vs {row['b']} | {row['metric']} | {_pct(row['a_rate'])} | {_pct(row['b_rate'])} | {rel} | {row['p']:.3g} | {row['p_holm']:.3g} |"
+        )
     m = board["transfer_matrix"]
-    out += ["", "## Transfer matrix (success %)", "", "| agent (trained on) | " + " | ".join(m["columns"]) + " |",
-            "|---|" + "---|" * len(m["columns"])]
+    out += [
+        "",
+        "## Transfer matrix (success %)",
+        "",
+        "| agent (trained on) | " + " | ".join(m["columns"]) + " |",
+        "|---|" + "---|" * len(m["columns"]),
+    ]
     for row, vals in zip(m["rows"], m["success"]):
-        out.append(f"| {row['agent']} ({row['trained_on'] or 'not learned'}) | " + " | ".join(_pct(v) for v in vals) + " |")
+        out.append(
+            f"| {row['agent']} ({row['trained_on'] or 'not learned'}) | " + " | ".join(_pct(v) for v in vals) + " |"
+        )
     joint_plot = f", `{s['name']}_joint.png` (multi-agent cells)" if any(c.get("joint") for c in board["cells"]) else ""
-    out += ["", f"Plots: `{s['name']}_outcomes.png` (success and collision with 95% intervals, and every outcome per cell), "
-            f"`{s['name']}_transfer.png`{joint_plot}.", ""]
+    out += [
+        "",
+        f"Plots: `{s['name']}_outcomes.png` (success and collision with 95% intervals, and every outcome per cell), "
+        f"`{s['name']}_transfer.png`{joint_plot}.",
+        "",
+    ]
     return "\n".join(out)
 
 
 def marl_markdown(board: dict[str, Any]) -> str:
     """The multi-agent cells' table: per-car and joint metrics (``mabench.evaluation.marl``)."""
+
     def ci(r):
         return "n/a" if r["rate"] is None else f"{_pct(r['rate'])} [{_pct(r['ci95'][0])}, {_pct(r['ci95'][1])}]"
 
-    out = ["## Multi-agent cells: every controlled car runs the agent", "",
-           "Per cell (`<scenario>@<k>`: k controlled cars), over every controlled car of every episode: success, "
-           "collision and timeout (Wilson intervals that count cars as independent, which cars of one episode are "
-           "not: read them as too narrow); then per episode: every car succeeds, any car collides, deadlock (two or "
-           "more cars time out standing, below 1 m/s), with honest Wilson intervals (the Fisher tests below use "
-           "these and the ego's own rates); colliding cars by what they hit (another controlled car or its wreck / "
-           "traffic / obstacle); mean time to success of the successful cars [s].", "",
-           "| cell | agent | cars: success | cars: collision | cars: timeout | ego success | every car succeeds "
-           "| any collision | deadlock | hit controlled / traffic / obstacle | time to success [s] |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    out = [
+        "## Multi-agent cells: every controlled car runs the agent",
+        "",
+        "Per cell (`<scenario>@<k>`: k controlled cars), over every controlled car of every episode: success, "
+        "collision and timeout (Wilson intervals that count cars as independent, which cars of one episode are "
+        "not: read them as too narrow); then per episode: every car succeeds, any car collides, deadlock (two or "
+        "more cars time out standing, below 1 m/s), with honest Wilson intervals (the Fisher tests below use "
+        "these and the ego's own rates); colliding cars by what they hit (another controlled car or its wreck / "
+        "traffic / obstacle); mean time to success of the successful cars [s].",
+        "",
+        "| cell | agent | cars: success | cars: collision | cars: timeout | ego success | every car succeeds "
+        "| any collision | deadlock | hit controlled / traffic / obstacle | time to success [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for c in board["cells"]:
         j = c.get("joint")
         if not j:
@@ -754,9 +937,11 @@ def marl_markdown(board: dict[str, Any]) -> str:
         by = j["collisions"]["by_partner"]
         t = j["time_to_success_s"]
         tt = "n/a" if t["mean"] is None else f"{t['mean']:.2f}"
-        out.append(f"| {c['scenario']} | {c['agent']} | {ci(p['success'])} | {ci(p['collision'])} | {_pct(p['timeout']['rate'])} "
-                   f"| {_pct(c['rates']['success']['rate'])} | {ci(j['all_success'])} | {ci(j['any_collision'])} | {ci(j['deadlock'])} "
-                   f"| {by['controlled']['count']} / {by['traffic']['count']} / {by['obstacle']['count']} | {tt} |")
+        out.append(
+            f"| {c['scenario']} | {c['agent']} | {ci(p['success'])} | {ci(p['collision'])} | {_pct(p['timeout']['rate'])} "
+            f"| {_pct(c['rates']['success']['rate'])} | {ci(j['all_success'])} | {ci(j['any_collision'])} | {ci(j['deadlock'])} "
+            f"| {by['controlled']['count']} / {by['traffic']['count']} / {by['obstacle']['count']} | {tt} |"
+        )
     out.append("")
     return "\n".join(out)
 
@@ -768,10 +953,13 @@ def _joint_plot(board: dict[str, Any], out_dir: str) -> None:
     agents = [a["label"] for a in s["agents"]]
     by = {(c["agent"], c["scenario"]): c["joint"] for c in board["cells"] if c.get("joint")}
     cells = [c for c in s["cells"] if any((a, c) in by for a in agents)]
-    panels = (("cars: success", lambda j: j["pooled"]["rates"]["success"]), ("every car succeeds", lambda j: j["all_success"]),
-              ("any car collides", lambda j: j["any_collision"]),
-              ("cars hitting a controlled car", lambda j: j["collisions"]["by_partner"]["controlled"]),
-              ("deadlock (>= 2 cars stopped at timeout)", lambda j: j["deadlock"]))
+    panels = (
+        ("cars: success", lambda j: j["pooled"]["rates"]["success"]),
+        ("every car succeeds", lambda j: j["all_success"]),
+        ("any car collides", lambda j: j["any_collision"]),
+        ("cars hitting a controlled car", lambda j: j["collisions"]["by_partner"]["controlled"]),
+        ("deadlock (>= 2 cars stopped at timeout)", lambda j: j["deadlock"]),
+    )
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.4), constrained_layout=True)
     width = 0.8 / max(len(agents), 1)
     for ax, (title, get) in zip(axes, panels):
@@ -820,8 +1008,14 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     axes[0].legend()
     # every outcome (wrong exit, off-road, timeout, error too), stacked per agent and cell
     ax = fig.add_subplot(grid[1, :])
-    colors = {"success": "tab:green", "collision": "tab:red", "wrong_exit": "tab:purple", "offroad": "tab:brown",
-              "timeout": "tab:gray", "error": "k"}
+    colors = {
+        "success": "tab:green",
+        "collision": "tab:red",
+        "wrong_exit": "tab:purple",
+        "offroad": "tab:brown",
+        "timeout": "tab:gray",
+        "error": "k",
+    }
     bars = [(agent, c) for c in cells for agent in agents]
     x = np.array([j + (i - (len(agents) - 1) / 2) * width for j in range(len(cells)) for i in range(len(agents))])
     bottom = np.zeros(len(bars))
@@ -834,7 +1028,9 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     ax.set_xticks(np.arange(len(cells)), cells, rotation=25, ha="right")
     ax.set_ylabel("outcomes [%]")
     ax.set_ylim(0, 100)
-    ax.set_title("all outcomes per cell (bars " + ", ".join(f"{i + 1} = {a}" for i, a in enumerate(agents)) + ")", fontsize=9)
+    ax.set_title(
+        "all outcomes per cell (bars " + ", ".join(f"{i + 1} = {a}" for i, a in enumerate(agents)) + ")", fontsize=9
+    )
     ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     fig.suptitle(f"mabench `{s['name']}`: {s['episodes']} episodes per cell, Wilson 95% intervals")
     save_figure_atomic(fig, os.path.join(out_dir, f"{s['name']}_outcomes.png"))

@@ -21,6 +21,7 @@ cars of one episode are not (one crash between two controlled cars fails both), 
 intervals are too narrow. The episode-level rates (``all_success``, ``any_collision``,
 ``deadlock``) have honest intervals, and the leaderboard's Fisher tests use them.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -52,8 +53,10 @@ def episode_flags(record: dict[str, Any]) -> dict[str, bool]:
         "all_success": all(o == "success" for o in outcomes),
         "any_collision": any(o == "collision" for o in outcomes),
         "deadlock": stopped >= 2,
-        "controlled_collision": any(c["outcome"] == "collision" and partner_kind(c.get("collided_with"), cars) == "controlled"
-                                    for c in cars.values()),
+        "controlled_collision": any(
+            c["outcome"] == "collision" and partner_kind(c.get("collided_with"), cars) == "controlled"
+            for c in cars.values()
+        ),
     }
 
 
@@ -79,27 +82,41 @@ def joint_stats(records: list[dict[str, Any]], outcomes: tuple[str, ...], dt: fl
         "cars": n_cars,
         "pooled": {"counts": counts, "rates": {o: _rate(counts[o], n_cars) for o in outcomes}},
         **{m: _rate(sum(f[m] for f in flags), n_eps) for m in EPISODE_METRICS},
-        "collisions": {"by_partner": {k: _rate(v, n_cars) for k, v in hits.items()},
-                       "controlled_episodes": _rate(sum(f["controlled_collision"] for f in flags), n_eps)},
+        "collisions": {
+            "by_partner": {k: _rate(v, n_cars) for k, v in hits.items()},
+            "controlled_episodes": _rate(sum(f["controlled_collision"] for f in flags), n_eps),
+        },
         "time_to_success_s": stats.mean_ci(times),
     }
 
 
 def format_joint(joint: dict[str, Any]) -> list[str]:
     """Lines for ``mabench run``'s summary of a multi-agent run."""
+
     def pct(r):
-        return "n/a" if r["rate"] is None else f"{100 * r['rate']:5.1f}% [{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}]"
+        return (
+            "n/a"
+            if r["rate"] is None
+            else f"{100 * r['rate']:5.1f}% [{100 * r['ci95'][0]:.1f}, {100 * r['ci95'][1]:.1f}]"
+        )
 
     p = joint["pooled"]["rates"]
-    lines = [f"  all {joint['controlled_vehicles']} controlled cars ({joint['cars']} car-episodes; intervals treat cars as independent):"]
+    lines = [
+        f"  all {joint['controlled_vehicles']} controlled cars ({joint['cars']} car-episodes; intervals treat cars as independent):"
+    ]
     for o, r in p.items():
         if r["count"] or o in ("success", "collision", "timeout"):
             lines.append(f"    {o:<10} {r['count']:>6} {pct(r)}")
     by = joint["collisions"]["by_partner"]
-    lines.append("    collisions with: " + ", ".join(f"{k} {by[k]['count']}" for k in PARTNERS if by[k]["count"] or k != "unknown"))
-    lines.append(f"  episodes: every car succeeds {joint['all_success']['count']} {pct(joint['all_success'])}; "
-                 f"any collision {joint['any_collision']['count']} {pct(joint['any_collision'])}; "
-                 f"deadlock {joint['deadlock']['count']} {pct(joint['deadlock'])}")
+    lines.append(
+        "    collisions with: "
+        + ", ".join(f"{k} {by[k]['count']}" for k in PARTNERS if by[k]["count"] or k != "unknown")
+    )
+    lines.append(
+        f"  episodes: every car succeeds {joint['all_success']['count']} {pct(joint['all_success'])}; "
+        f"any collision {joint['any_collision']['count']} {pct(joint['any_collision'])}; "
+        f"deadlock {joint['deadlock']['count']} {pct(joint['deadlock'])}"
+    )
     t = joint["time_to_success_s"]
     if t["mean"] is not None:
         ci = f" [{t['ci95'][0]:.2f}, {t['ci95'][1]:.2f}]" if t["ci95"] else ""

@@ -3,6 +3,7 @@
 Episode i uses seed ``base_seed + i`` (``mabench.evaluation.episode``), so results are
 identical for any ``workers``.
 """
+
 from __future__ import annotations
 
 import os
@@ -20,7 +21,9 @@ from mabench.provenance import provenance
 from mabench.scenarios.base import OUTCOMES
 
 RESULT_OUTCOMES = (*OUTCOMES, "error")  #: every outcome a record can have, in the scenario's decision order
-RUN_SCHEMA = "mabench.run/3"  #: /2: counts and rates carry ``wrong_exit``; /3: ``agents`` (per controlled car) and ``joint``
+RUN_SCHEMA = (
+    "mabench.run/3"  #: /2: counts and rates carry ``wrong_exit``; /3: ``agents`` (per controlled car) and ``joint``
+)
 
 
 _WORKER: EpisodeRunner | None = None
@@ -63,7 +66,9 @@ def run_episodes(spec: RunSpec, workers: int = 1, progress: bool = True, on_reco
     seeds = [spec.seed + i for i in range(spec.episodes)]
     records: list[dict] = []
     interrupted = False
-    bar = tqdm(total=len(seeds), desc=f"{spec.agent} on {spec.scenario}", unit="ep", disable=not progress, file=sys.stderr)
+    bar = tqdm(
+        total=len(seeds), desc=f"{spec.agent} on {spec.scenario}", unit="ep", disable=not progress, file=sys.stderr
+    )
 
     def collect(record):
         records.append(record)
@@ -94,7 +99,9 @@ def run_episodes(spec: RunSpec, workers: int = 1, progress: bool = True, on_reco
     return records, interrupted
 
 
-def summarise(spec: RunSpec, records: list[dict], interrupted: bool = False, wall_time: float | None = None, workers: int = 1) -> dict[str, Any]:
+def summarise(
+    spec: RunSpec, records: list[dict], interrupted: bool = False, wall_time: float | None = None, workers: int = 1
+) -> dict[str, Any]:
     """The result JSON of a run (see README, "Result files")."""
     n = len(records)
     counts = {o: sum(r["outcome"] == o for r in records) for o in RESULT_OUTCOMES}
@@ -122,7 +129,9 @@ def summarise(spec: RunSpec, records: list[dict], interrupted: bool = False, wal
         "mean_return": float(np.mean([r["return"] for r in records])) if n else None,
         "mean_steps_to_success": float(np.mean(successes)) if successes else None,
         "step_time_ms": timing_summary(times),
-        "solver_failures": sum(r.get("solver_failures", 0) for r in records) if any("solver_failures" in r for r in records) else None,
+        "solver_failures": sum(r.get("solver_failures", 0) for r in records)
+        if any("solver_failures" in r for r in records)
+        else None,
         "workers": workers,
         "wall_time_s": wall_time,
         **provenance(),
@@ -141,7 +150,9 @@ def _control_period(spec: RunSpec) -> float:
 def format_table(result: dict[str, Any]) -> str:
     """A short human-readable summary of a run."""
     n = result["episodes"]
-    lines = [f"{result['agent']} on {result['scenario']}: {n} episodes (seeds {result['seed']}..{result['seed'] + max(n, 1) - 1})"]
+    lines = [
+        f"{result['agent']} on {result['scenario']}: {n} episodes (seeds {result['seed']}..{result['seed'] + max(n, 1) - 1})"
+    ]
     lines.append(f"  {'outcome':<10} {'count':>6} {'rate':>7}   95% CI (Wilson)")
     for o in RESULT_OUTCOMES:
         c = result["counts"][o]
@@ -153,7 +164,9 @@ def format_table(result: dict[str, Any]) -> str:
     if result["counts"].get("wrong_exit") and n:
         k = result["counts"]["success"] + result["counts"]["wrong_exit"]
         lo, hi = wilson(k, n)
-        lines.append(f"  any exit   {k:>6} {100 * k / n:6.1f}%   [{100 * lo:.1f}, {100 * hi:.1f}]  (the paper's success: success + wrong_exit)")
+        lines.append(
+            f"  any exit   {k:>6} {100 * k / n:6.1f}%   [{100 * lo:.1f}, {100 * hi:.1f}]  (the paper's success: success + wrong_exit)"
+        )
     if result.get("joint"):
         lines[0] += " -- the ego's outcomes; per car and joint below"
         lines += format_joint(result["joint"])
@@ -165,5 +178,3 @@ def format_table(result: dict[str, Any]) -> str:
     if result.get("solver_failures") is not None:
         lines.append(f"  solver failures {result['solver_failures']}")
     return "\n".join(lines)
-
-

@@ -5,6 +5,7 @@
 - :func:`holm`: Holm-Bonferroni adjusted p-values.
 - :func:`relative_change`: the paper's relative differences ("+6.5% success").
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -49,7 +50,13 @@ def timing_summary(samples_ms: Sequence[float]) -> dict[str, float | None]:
     x = np.asarray(samples_ms, dtype=float)
     if x.size == 0:
         return {"mean": None, "std": None, "median": None, "p95": None, "n": 0}
-    return {"mean": float(x.mean()), "std": float(x.std()), "median": float(np.median(x)), "p95": float(np.percentile(x, 95)), "n": int(x.size)}
+    return {
+        "mean": float(x.mean()),
+        "std": float(x.std()),
+        "median": float(np.median(x)),
+        "p95": float(np.percentile(x, 95)),
+        "n": int(x.size),
+    }
 
 
 def mean_ci(samples: Sequence[float], confidence: float = 0.95) -> dict[str, float | int | None]:

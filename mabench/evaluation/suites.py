@@ -16,6 +16,7 @@ agents face the same initial traffic). Built-in suites:
 A cell is a scenario id, or ``<scenario id>@<k>`` for the scenario with ``controlled_vehicles=k``
 (:func:`parse_cell`).
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
@@ -24,8 +25,12 @@ from typing import Any
 from mabench.errors import MabenchError, UnknownNameError
 
 PAPER_CELLS = (
-    "intersection-easy", "intersection-moderate", "intersection-hard",
-    "merge-easy", "merge-moderate", "merge-hard",
+    "intersection-easy",
+    "intersection-moderate",
+    "intersection-hard",
+    "merge-easy",
+    "merge-moderate",
+    "merge-hard",
     "merge-paper",
 )
 #: cells for the reproduction table only: reported per cell, never pooled with their family
@@ -42,7 +47,9 @@ def parse_cell(cell: str) -> tuple[str, int]:
     if not sep:
         return cell, 1
     if not k.isdigit() or int(k) < 1:
-        raise MabenchError(f"cell {cell!r}: expected '<scenario>@<controlled vehicles>' with a positive integer, got {k!r}")
+        raise MabenchError(
+            f"cell {cell!r}: expected '<scenario>@<controlled vehicles>' with a positive integer, got {k!r}"
+        )
     return scenario, int(k)
 
 
@@ -86,9 +93,7 @@ PAPER_AGENTS = (
     SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"),
 )
 #: mabench's own agents, rows of the same suites on the same seeds
-MABENCH_AGENTS = (
-    SuiteAgent("mpc_plus", "MPC+ (mabench)"),
-)
+MABENCH_AGENTS = (SuiteAgent("mpc_plus", "MPC+ (mabench)"),)
 SUITE_AGENTS = PAPER_AGENTS + MABENCH_AGENTS
 #: the multi-agent track's rows: every controlled car runs its own instance of the agent
 MARL_AGENTS = (
@@ -99,16 +104,32 @@ MARL_AGENTS = (
 )
 
 SUITES = {
-    "paper": Suite("paper", SUITE_AGENTS, PAPER_CELLS, 1000,
-                   description="the paper's protocol (its 3 methods x its 6 cells + merge-paper, the published merge) "
-                               "and mabench's own MPC+, 1,000 paired episodes per cell"),
-    "marl": Suite("marl", MARL_AGENTS, MARL_CELLS, 500, base_seed=MARL_SEED,
-                  description="the multi-agent track: every controlled car (4 at the intersection, one per approach; 3 on "
-                              "merge-hard, the ramp car and two highway cars) runs its own instance of the agent, among "
-                              "IDM traffic; 500 paired episodes per cell"),
-    "ci": Suite("ci", SUITE_AGENTS, PAPER_CELLS + ("intersection-hard@4", "merge-hard@3"), 3,
-                description="the paper suite's agents and cells and two cells of the marl suite, 3 paired episodes each: "
-                            "regenerated and checked in CI"),
+    "paper": Suite(
+        "paper",
+        SUITE_AGENTS,
+        PAPER_CELLS,
+        1000,
+        description="the paper's protocol (its 3 methods x its 6 cells + merge-paper, the published merge) "
+        "and mabench's own MPC+, 1,000 paired episodes per cell",
+    ),
+    "marl": Suite(
+        "marl",
+        MARL_AGENTS,
+        MARL_CELLS,
+        500,
+        base_seed=MARL_SEED,
+        description="the multi-agent track: every controlled car (4 at the intersection, one per approach; 3 on "
+        "merge-hard, the ramp car and two highway cars) runs its own instance of the agent, among "
+        "IDM traffic; 500 paired episodes per cell",
+    ),
+    "ci": Suite(
+        "ci",
+        SUITE_AGENTS,
+        PAPER_CELLS + ("intersection-hard@4", "merge-hard@3"),
+        3,
+        description="the paper suite's agents and cells and two cells of the marl suite, 3 paired episodes each: "
+        "regenerated and checked in CI",
+    ),
 }
 
 

@@ -2,6 +2,7 @@
 
 See :mod:`mabench.scenarios.base` for the base class and how to write a scenario.
 """
+
 from mabench.scenarios.base import ACTION_HIGH, ACTION_LOW, OUTCOMES, Scenario, World
 from mabench.scenarios.config import ScenarioConfig, param
 

@@ -38,6 +38,7 @@ obstacle), ``success``, ``wrong_exit`` (left by an exit that is not the agent's 
 are ``[acceleration m/s^2, steering rad]``; finite out-of-bound values are clipped to
 ``ACTION_LOW``/``ACTION_HIGH``; NaN, inf or a wrong shape raise :class:`MabenchError`.
 """
+
 from __future__ import annotations
 
 import pickle
@@ -78,8 +79,19 @@ AGENT_COLORS = [(220, 40, 40), (240, 150, 0), (170, 60, 200), (0, 170, 120), (23
 # --- reset cache ------------------------------------------------------------------------------------
 # Attributes that reset() never changes (kept as they are on a restore: the API requires the
 # very same space objects every call).
-_STATIC_ATTRS = frozenset({"density", "scenario_id", "render_mode", "config", "metadata", "possible_agents",
-                           "_obs_spaces", "_act_spaces", "_window"})
+_STATIC_ATTRS = frozenset(
+    {
+        "density",
+        "scenario_id",
+        "render_mode",
+        "config",
+        "metadata",
+        "possible_agents",
+        "_obs_spaces",
+        "_act_spaces",
+        "_window",
+    }
+)
 _RESET_CACHE: dict[tuple, bytes] = {}
 _reset_cache_size = 0
 
@@ -144,14 +156,18 @@ class Scenario(ParallelEnv):
         self.density = density
         self.scenario_id = self.family if list(self.densities) == ["default"] else f"{self.family}-{density}"
         if render_mode not in (None, *self.metadata["render_modes"]):
-            raise MabenchError(f"{self.scenario_id}: render_mode must be None, 'human' (a live window) or 'rgb_array', "
-                               f"got {render_mode!r}")
+            raise MabenchError(
+                f"{self.scenario_id}: render_mode must be None, 'human' (a live window) or 'rgb_array', "
+                f"got {render_mode!r}"
+            )
         self.render_mode = render_mode
         self._window = None
         self.config = self.Config.build({**self.densities[density], **options}, self.scenario_id)
         if self.config.controlled_vehicles > self.max_controlled_vehicles:
-            raise MabenchError(f"{self.scenario_id}: controlled_vehicles expects at most {self.max_controlled_vehicles} "
-                               f"(the agents this scenario can place), got {self.config.controlled_vehicles}")
+            raise MabenchError(
+                f"{self.scenario_id}: controlled_vehicles expects at most {self.max_controlled_vehicles} "
+                f"(the agents this scenario can place), got {self.config.controlled_vehicles}"
+            )
         self.metadata = {**self.metadata, "name": self.scenario_id, "render_fps": self.config.policy_frequency}
         k = self.config.controlled_vehicles
         self.possible_agents = ["ego"] + [f"agent_{i}" for i in range(1, k)]
@@ -233,7 +249,9 @@ class Scenario(ParallelEnv):
         self.world = world_class(self._world_config(), self._np_random)
         pairs = self._populate()
         if len(pairs) != len(self.possible_agents):
-            raise RuntimeError(f"{type(self).__name__}._populate returned {len(pairs)} agents, expected {len(self.possible_agents)}")
+            raise RuntimeError(
+                f"{type(self).__name__}._populate returned {len(pairs)} agents, expected {len(self.possible_agents)}"
+            )
         self.agents = list(self.possible_agents)
         self.vehicles: dict[str, Vehicle] = {}
         self.routes: dict[str, Route] = {}
@@ -296,7 +314,9 @@ class Scenario(ParallelEnv):
 
     def _check_actions(self, actions: Any) -> dict[str, tuple[float, float]]:
         if not isinstance(actions, dict):
-            raise MabenchError(f"actions must be a dict {{agent_id: [acceleration, steering]}}, got {type(actions).__name__}")
+            raise MabenchError(
+                f"actions must be a dict {{agent_id: [acceleration, steering]}}, got {type(actions).__name__}"
+            )
         unknown = [a for a in actions if a not in self.agents]
         if unknown:
             raise UnknownNameError("live agent in actions", unknown[0], self.agents)
@@ -308,9 +328,13 @@ class Scenario(ParallelEnv):
             try:
                 arr = np.asarray(action, dtype=float)
             except (TypeError, ValueError):
-                raise MabenchError(f"action for {agent!r}: expected 2 numbers [acceleration m/s^2, steering rad], got {action!r}") from None
+                raise MabenchError(
+                    f"action for {agent!r}: expected 2 numbers [acceleration m/s^2, steering rad], got {action!r}"
+                ) from None
             if arr.shape != (2,):
-                raise MabenchError(f"action for {agent!r}: expected shape (2,) [acceleration m/s^2, steering rad], got shape {arr.shape}")
+                raise MabenchError(
+                    f"action for {agent!r}: expected shape (2,) [acceleration m/s^2, steering rad], got shape {arr.shape}"
+                )
             if not np.all(np.isfinite(arr)):
                 raise MabenchError(f"action for {agent!r}: expected finite values, got {arr.tolist()}")
             arr = np.clip(arr, ACTION_LOW, ACTION_HIGH)
@@ -407,8 +431,14 @@ class Scenario(ParallelEnv):
         self._progress[agent] = (progress, lateral, nearest)
         own = np.array([pos[0], pos[1], *vehicle.velocity, heading])
         feats = obs_lib.features(
-            own, neighbours, speed, progress, nearest, conflicts.nearest_distance,
-            1.0 - self.t / c.episode_steps, c.v_max,
+            own,
+            neighbours,
+            speed,
+            progress,
+            nearest,
+            conflicts.nearest_distance,
+            1.0 - self.t / c.episode_steps,
+            c.v_max,
         )
         return {
             "features": feats,

@@ -5,6 +5,7 @@ are sets of overrides, and ``mabench.make(id, **options)`` validates the options
 an unknown name lists the valid ones (with close matches), a wrong type or an out-of-range
 value says what was expected and what was given.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -39,9 +40,13 @@ class ScenarioConfig:
     perception_distance: float = param(100.0, "radius within which other vehicles are observed [m]", 1.0, 1000.0)
     # default_factory: True on a highway-env version fast.py was checked against, else False (with a
     # warning); an explicit fast=True is always honoured. See mabench.scenarios.fast.fast_default.
-    fast: bool = field(default_factory=_fast_default, metadata={
-        "doc": "use mabench's fast simulation paths (False: unmodified highway-env classes); "
-               "default True, False on a highway-env version fast.py was not checked against"})
+    fast: bool = field(
+        default_factory=_fast_default,
+        metadata={
+            "doc": "use mabench's fast simulation paths (False: unmodified highway-env classes); "
+            "default True, False on a highway-env version fast.py was not checked against"
+        },
+    )
 
     def __post_init__(self):
         if self.simulation_frequency % self.policy_frequency:
@@ -51,16 +56,21 @@ class ScenarioConfig:
             )
 
     @classmethod
-    def build(cls, overrides: dict[str, Any], where: str) -> "ScenarioConfig":
+    def build(cls, overrides: dict[str, Any], where: str) -> ScenarioConfig:
         """Validate ``overrides`` (user options) and return a config. ``where`` names the scenario."""
         fields = {f.name: f for f in dataclasses.fields(cls)}
         for name, value in overrides.items():
             if name not in fields:
                 raise UnknownNameError(f"option for {where}", name, fields)
             f = fields[name]
-            kind = f.type if isinstance(f.type, type) else {"int": int, "float": float, "bool": bool, "str": str}.get(str(f.type), object)
-            overrides[name] = _check(where, name, value, kind, f.metadata.get("low"), f.metadata.get("high"),
-                                     f.metadata.get("choices"))
+            kind = (
+                f.type
+                if isinstance(f.type, type)
+                else {"int": int, "float": float, "bool": bool, "str": str}.get(str(f.type), object)
+            )
+            overrides[name] = _check(
+                where, name, value, kind, f.metadata.get("low"), f.metadata.get("high"), f.metadata.get("choices")
+            )
         return cls(**overrides)
 
 

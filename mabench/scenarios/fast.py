@@ -54,6 +54,7 @@ Profile (cProfile, ``intersection-hard``, fixed action, 3 episodes): the referen
 in ``get_closest_lane_index``; the fast mode spends ~45% in IDM decisions, ~17% in the
 closest-lane search, ~9% in mabench's own observation.
 """
+
 from __future__ import annotations
 
 import functools
@@ -70,7 +71,6 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
-
 
 #: highway-env versions whose sources the overrides below were checked against (see the module
 #: docstring, "Upgrading highway-env").
@@ -95,7 +95,11 @@ def highway_env_tested() -> bool:
         version = installed_highway_env_version()
         _tested = version in TESTED_HIGHWAY_ENV
         if not _tested:
-            installed = f"highway-env {version} is installed" if version else "highway-env is installed without package metadata (version unknown)"
+            installed = (
+                f"highway-env {version} is installed"
+                if version
+                else "highway-env is installed without package metadata (version unknown)"
+            )
             warnings.warn(
                 f"{installed}, but mabench.scenarios.fast was checked only against highway-env "
                 f"{', '.join(TESTED_HIGHWAY_ENV)}: the scenarios' `fast` option now defaults to False "
@@ -259,8 +263,13 @@ class FastRoadNetwork(RoadNetwork):
             s_lanes, c_lanes = [lanes[k] for k in straight], [lanes[k] for k in circular]
             # Straight lanes: [longitudinal | lateral] = position @ axes - offset, one product
             # (the subtraction loses ~1e-13 m at these coordinates, far below SLACK).
-            axes = np.array([lane.direction for lane in s_lanes] + [lane.direction_lateral for lane in s_lanes],
-                            dtype=float).reshape(-1, 2).T  # (2, 2S)
+            axes = (
+                np.array(
+                    [lane.direction for lane in s_lanes] + [lane.direction_lateral for lane in s_lanes], dtype=float
+                )
+                .reshape(-1, 2)
+                .T
+            )  # (2, 2S)
             starts = np.array([lane.start for lane in s_lanes] * 2, dtype=float).reshape(-1, 2)
             offset = np.einsum("ij,ji->i", starts, axes)  # (2S,) start . axis
             lo = np.array([-lane.VEHICLE_LENGTH for lane in s_lanes], dtype=float) - SLACK
@@ -269,8 +278,20 @@ class FastRoadNetwork(RoadNetwork):
             centre = np.array([lane.center for lane in c_lanes], dtype=float).reshape(-1, 2)
             radius = np.array([lane.radius for lane in c_lanes], dtype=float)
             half_c = np.array([lane.width / 2 for lane in c_lanes], dtype=float)
-            self._filter = (rows, len(lanes), np.array(straight, dtype=int), axes, offset, lo, hi, half_s,
-                            np.array(circular, dtype=int), centre, radius, half_c)
+            self._filter = (
+                rows,
+                len(lanes),
+                np.array(straight, dtype=int),
+                axes,
+                offset,
+                lo,
+                hi,
+                half_s,
+                np.array(circular, dtype=int),
+                centre,
+                radius,
+                half_c,
+            )
         rows, n_lanes, straight, axes, offset, lo, hi, half_s, circular, centre, radius, half_c = self._filter
         ok = np.ones((n_lanes, len(pos)), dtype=bool)  # other lane types: always may
         reach = margin + SLACK
@@ -681,7 +702,9 @@ class FastIDMMixin:
             self.steering_control(self.target_lane_index), -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE
         )
         front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.lane_index)
-        action["acceleration"] = self.acceleration(ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle)
+        action["acceleration"] = self.acceleration(
+            ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle
+        )
         if self.lane_index != self.target_lane_index:
             front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.target_lane_index)
             target_idm_acceleration = self.acceleration(
@@ -748,7 +771,9 @@ class FastIDMMixin:
         )
         if front_vehicle:
             d = ego_vehicle.lane_distance_to(front_vehicle)
-            acceleration -= self.COMFORT_ACC_MAX * np.power(self.desired_gap(ego_vehicle, front_vehicle) / utils.not_zero(d), 2)
+            acceleration -= self.COMFORT_ACC_MAX * np.power(
+                self.desired_gap(ego_vehicle, front_vehicle) / utils.not_zero(d), 2
+            )
         return acceleration
 
 

@@ -20,6 +20,7 @@ The traffic set-up is highway-env's own ``IntersectionEnv._make_road`` / ``_make
 ``_spawn_vehicle`` / ``_clear_vehicles``, run unchanged; only the ego is ours (a kinematic
 ``Vehicle`` driven by raw controls).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -128,7 +129,8 @@ class IntersectionScenario(Scenario):
             s = 65.0 - 25.0 * (i // 4) + w.np_random.normal()  # [m] along the approach
             vehicle = Vehicle(w.road, lane.position(s, 0.0), heading=lane.heading_at(s), speed=lane.speed_limit)
             w.road.vehicles = [
-                v for v in w.road.vehicles
+                v
+                for v in w.road.vehicles
                 if v is ego or any(v is p[0] for p in pairs) or np.linalg.norm(v.position - vehicle.position) >= 15.0
             ]
             w.road.vehicles.append(vehicle)
@@ -153,7 +155,9 @@ class IntersectionScenario(Scenario):
             self._through_junction.add(agent)
         return (
             agent in self._through_junction
-            and start.startswith("il") and end == f"o{start[2:]}" and end != f"o{self._destinations[agent]}"
+            and start.startswith("il")
+            and end == f"o{start[2:]}"
+            and end != f"o{self._destinations[agent]}"
             and vehicle.lane.local_coordinates(vehicle.position)[0] >= EXIT_DISTANCE
         )
 

@@ -33,6 +33,7 @@ benchmark's merge. The published code has no time limit; 600 steps (60 s) never 
 even 10 m/s the ego covers the 260 m to x = 370 m in 26 s. With ``controlled_vehicles > 1``
 a published car within ``MIN_GAP`` of a controlled highway car is left out.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -59,8 +60,14 @@ MIN_GAP = 15.0  #: [m] between initial positions
 ROUTE_EXTENSION = 60.0  #: [m]
 #: the published code's highway traffic: (x [m], lane id or None for a random highway lane, speed [m/s]),
 #: each x +-``PUBLISHED_POSITION_NOISE`` and speed +-``PUBLISHED_SPEED_NOISE`` uniform
-PUBLISHED_TRAFFIC = ((30.0, None, 30.0), (90.0, None, 29.0), (70.0, None, 31.0), (5.0, None, 31.5),
-                     (200.0, 1, 29.0), (260.0, 1, 28.0))
+PUBLISHED_TRAFFIC = (
+    (30.0, None, 30.0),
+    (90.0, None, 29.0),
+    (70.0, None, 31.0),
+    (5.0, None, 31.5),
+    (200.0, 1, 29.0),
+    (260.0, 1, 28.0),
+)
 PUBLISHED_POSITION_NOISE = 5.0  #: [m]
 PUBLISHED_SPEED_NOISE = 1.0  #: [m/s]
 
@@ -77,15 +84,23 @@ class FastMergeWorld(FastWorld, MergeWorld):
 class MergeConfig(ScenarioConfig):
     episode_steps: int = param(200, "episode limit [control steps] (20 s)", 1, 100_000)
     highway_vehicles: int = param(4, "IDM vehicles on the highway (published traffic: the first n of its 6)", 0, 12)
-    traffic: str = param("mabench", "highway traffic: 'mabench' (slower cars that meet the ego) or 'published' "
-                         "(the published code's six fast cars)", choices=("mabench", "published"))
-    success_lane_check: bool = param(True, "success needs the highway lane c->d besides x > 370 m (the published code: no check)")
+    traffic: str = param(
+        "mabench",
+        "highway traffic: 'mabench' (slower cars that meet the ego) or 'published' "
+        "(the published code's six fast cars)",
+        choices=("mabench", "published"),
+    )
+    success_lane_check: bool = param(
+        True, "success needs the highway lane c->d besides x > 370 m (the published code: no check)"
+    )
 
     def __post_init__(self):
         super().__post_init__()
         if self.traffic == "published" and self.highway_vehicles > len(PUBLISHED_TRAFFIC):
-            raise MabenchError(f"traffic='published' has {len(PUBLISHED_TRAFFIC)} highway vehicles, "
-                               f"got highway_vehicles={self.highway_vehicles}")
+            raise MabenchError(
+                f"traffic='published' has {len(PUBLISHED_TRAFFIC)} highway vehicles, "
+                f"got highway_vehicles={self.highway_vehicles}"
+            )
 
 
 def _smoothstep(x):
@@ -100,10 +115,18 @@ def ramp_route(network) -> Route:
     right_cd = network.get_lane(("c", "d", 1))
     s = np.arange(0.0, right_bc.length, 0.25)
     w = _smoothstep(s / MERGE_LENGTH)[:, None]
-    blend = (1 - w) * np.array([ramp_bc.position(si, 0) for si in s]) + w * np.array([right_bc.position(si, 0) for si in s])
+    blend = (1 - w) * np.array([ramp_bc.position(si, 0) for si in s]) + w * np.array(
+        [right_bc.position(si, 0) for si in s]
+    )
     pieces = [lane_points(lane) for lane in ramp] + [blend, lane_points(right_cd)]
     pieces.append(lane_points(right_cd, right_cd.length, right_cd.length + ROUTE_EXTENSION))
-    limits = [ramp[0].speed_limit, ramp[1].speed_limit, right_bc.speed_limit, right_cd.speed_limit, right_cd.speed_limit]
+    limits = [
+        ramp[0].speed_limit,
+        ramp[1].speed_limit,
+        right_bc.speed_limit,
+        right_cd.speed_limit,
+        right_cd.speed_limit,
+    ]
     route = Route.from_pieces(pieces, speed_limits=limits)
     route.goal_s = float(route.s[np.argmax(route.xy[:, 0] > SUCCESS_X)])
     return route
@@ -148,7 +171,9 @@ class MergeScenario(Scenario):
             lane_id = i % 2
             lane = network.get_lane(("a", "b", lane_id))
             s = 200.0 - 30.0 * i  # [m]: agents ahead of the traffic, spaced 30 m
-            vehicle = Vehicle(road, lane.position(s, 0.0), heading=lane.heading_at(s), speed=float(rng.uniform(*TRAFFIC_SPEED)))
+            vehicle = Vehicle(
+                road, lane.position(s, 0.0), heading=lane.heading_at(s), speed=float(rng.uniform(*TRAFFIC_SPEED))
+            )
             road.vehicles.append(vehicle)
             pairs.append((vehicle, highway_route(network, lane_id)))
         traffic_class = FastIDMVehicle if self.config.fast else IDMVehicle

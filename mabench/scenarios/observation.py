@@ -25,6 +25,7 @@ conflict / 45 m (1 if none; 45 m = 3 s at v_max), visible vehicles / 9, fraction
 time remaining. Positions and speeds saturate at +-1 (global coordinates, as in the paper: on
 the merge road x reaches 460 m, one reason transfer is hard).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -44,9 +45,19 @@ CONFLICT_RANGE = 45.0  #: [m] conflict distance normalisation: 3 s at v_max = 15
 LATERAL_RANGE = 4.0  #: [m] lateral offset normalisation (one lane width)
 LOOKAHEAD = (5.0, 10.0, 20.0)  #: [m] route points in ``navigation``
 SPEED_LIMIT_RANGE = 30.0  #: [m/s] speed-limit normalisation (the MPC's speed bound)
-NAVIGATION_NAMES = ("lateral", "heading_error", "ahead5_x", "ahead5_y", "ahead10_x", "ahead10_y",
-                    "ahead20_x", "ahead20_y", "speed_limit_ahead")
+NAVIGATION_NAMES = (
+    "lateral",
+    "heading_error",
+    "ahead5_x",
+    "ahead5_y",
+    "ahead10_x",
+    "ahead10_y",
+    "ahead20_x",
+    "ahead20_y",
+    "speed_limit_ahead",
+)
 NAVIGATION_DIM = len(NAVIGATION_NAMES)  #: 9
+
 
 def observation_space() -> spaces.Dict:
     """A fresh observation space (scenarios cache one per agent)."""
@@ -65,8 +76,9 @@ def observation_space() -> spaces.Dict:
     )
 
 
-def navigation(position: np.ndarray, heading: float, lateral: float, route_heading: float,
-               ahead: np.ndarray, limit_ahead: float) -> np.ndarray:
+def navigation(
+    position: np.ndarray, heading: float, lateral: float, route_heading: float, ahead: np.ndarray, limit_ahead: float
+) -> np.ndarray:
     """The (9,) ``navigation`` vector (layout in the module doc).
 
     :param position: own (2,) [m]; :param heading: own heading [rad]
@@ -78,8 +90,13 @@ def navigation(position: np.ndarray, heading: float, lateral: float, route_headi
     c, s = np.cos(heading), np.sin(heading)
     d = np.asarray(ahead, dtype=float) - np.asarray(position, dtype=float)[:2]
     local = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1) / np.asarray(LOOKAHEAD)[:, None]
-    out = np.concatenate([[lateral / LATERAL_RANGE, float(wrap(heading - route_heading)) / np.pi],
-                          local.ravel(), [limit_ahead / SPEED_LIMIT_RANGE]])
+    out = np.concatenate(
+        [
+            [lateral / LATERAL_RANGE, float(wrap(heading - route_heading)) / np.pi],
+            local.ravel(),
+            [limit_ahead / SPEED_LIMIT_RANGE],
+        ]
+    )
     return np.clip(out, -1.0, 1.0).astype(np.float32)
 
 

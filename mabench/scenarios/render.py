@@ -6,6 +6,7 @@ headless machine), so mabench draws on a plain pygame surface with highway-env's
 given, its planned trajectory. The view comes from the scenario class: ``render_scale``
 [px/m] and ``render_centre`` (a fixed point [m], or None to follow the ego).
 """
+
 from __future__ import annotations
 
 import os

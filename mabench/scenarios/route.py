@@ -7,6 +7,7 @@ step gives the agent ``ROUTE_POINTS`` waypoints ``[x, y, heading, speed_limit]``
 ``speed_limit`` of the highway-env lane each stretch of the route was built from (10 m/s on
 the intersection, 20 m/s on the merge road).
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -39,7 +40,9 @@ class Route:
 
     def __init__(self, points: np.ndarray, goal_s: float | None = None, speed_limits: np.ndarray | None = None):
         pts = np.asarray(points, dtype=float)
-        limits = np.full(len(pts), DEFAULT_SPEED_LIMIT) if speed_limits is None else np.asarray(speed_limits, dtype=float)
+        limits = (
+            np.full(len(pts), DEFAULT_SPEED_LIMIT) if speed_limits is None else np.asarray(speed_limits, dtype=float)
+        )
         if limits.shape != (len(pts),):
             raise ValueError(f"speed_limits: expected shape ({len(pts)},), got {limits.shape}")
         keep = np.r_[True, np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-6]
@@ -58,8 +61,9 @@ class Route:
         self._last: int | None = None
 
     @classmethod
-    def from_pieces(cls, pieces: Sequence[np.ndarray], goal_s: float | None = None,
-                    speed_limits: Sequence[float] | None = None) -> "Route":
+    def from_pieces(
+        cls, pieces: Sequence[np.ndarray], goal_s: float | None = None, speed_limits: Sequence[float] | None = None
+    ) -> Route:
         """A route through ``pieces`` (each (n_i, 2)) in order; ``speed_limits``: one [m/s] per piece."""
         if speed_limits is not None and len(speed_limits) != len(pieces):
             raise ValueError(f"speed_limits: expected one per piece ({len(pieces)}), got {len(speed_limits)}")
@@ -97,8 +101,8 @@ class Route:
         s = np.minimum(s0 + spacing * np.arange(count), self.length)
         h = np.interp(s, self.s, self.heading)
         return np.stack(
-            [np.interp(s, self.s, self.xy[:, 0]), np.interp(s, self.s, self.xy[:, 1]), wrap(h),
-             self.limit_at(s)], axis=1
+            [np.interp(s, self.s, self.xy[:, 0]), np.interp(s, self.s, self.xy[:, 1]), wrap(h), self.limit_at(s)],
+            axis=1,
         )
 
     def limit_at(self, s) -> np.ndarray:

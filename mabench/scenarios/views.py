@@ -13,6 +13,7 @@
   ``terminal_observation``, automatic reset): what :func:`vector_env` + SuperSuit's SB3 wrapper
   give, without SuperSuit (the vector env of ``mabench train``, :mod:`mabench.rollout`).
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -32,10 +33,18 @@ class EgoEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, scenario: Any = "intersection-hard", traffic_agent: Any = None, render_mode: str | None = None, **options: Any):
+    def __init__(
+        self,
+        scenario: Any = "intersection-hard",
+        traffic_agent: Any = None,
+        render_mode: str | None = None,
+        **options: Any,
+    ):
         import mabench
 
-        self.par_env = mabench.make(scenario, render_mode=render_mode, **options) if isinstance(scenario, str) else scenario
+        self.par_env = (
+            mabench.make(scenario, render_mode=render_mode, **options) if isinstance(scenario, str) else scenario
+        )
         self.render_mode = self.par_env.render_mode
         self.observation_space = self.par_env.observation_space("ego")
         self.action_space = self.par_env.action_space("ego")
@@ -120,7 +129,13 @@ class PadFinished(BaseParallelWrapper):
         obs, rewards, terms, truncs, infos = self.env.step(live)
         for agent in self.agents:
             if agent not in obs:
-                obs[agent], rewards[agent], terms[agent], truncs[agent], infos[agent] = self._zeros(agent), 0.0, True, False, {}
+                obs[agent], rewards[agent], terms[agent], truncs[agent], infos[agent] = (
+                    self._zeros(agent),
+                    0.0,
+                    True,
+                    False,
+                    {},
+                )
         if not self.env.agents:
             self.agents = []
         return obs, rewards, terms, truncs, infos
@@ -157,8 +172,10 @@ class AgentSlots:
         self.k = len(self.agents)
         self.observation_space = env.observation_space(self.agents[0])
         self.action_space = env.action_space(self.agents[0])
-        if any(env.observation_space(a) != self.observation_space or env.action_space(a) != self.action_space
-               for a in self.agents):
+        if any(
+            env.observation_space(a) != self.observation_space or env.action_space(a) != self.action_space
+            for a in self.agents
+        ):
             raise ValueError("AgentSlots needs the same observation and action spaces for every agent")
         self._shape = (self.k, *self.observation_space.shape)
         self._dtype = self.observation_space.dtype
@@ -176,7 +193,9 @@ class AgentSlots:
 
     def step(self, actions):
         live = set(self.env.agents)
-        obs, rewards, terms, truncs, infos = self.env.step({a: actions[j] for j, a in enumerate(self.agents) if a in live})
+        obs, rewards, terms, truncs, infos = self.env.step(
+            {a: actions[j] for j, a in enumerate(self.agents) if a in live}
+        )
         out = self._stack(obs)
         rew = np.zeros(self.k, np.float32)
         dones = np.zeros(self.k, bool)

@@ -7,14 +7,27 @@
 - ``collision``: ``CollisionAvoidance``, mabench's own rule (``avoidance="plus"``, ``mpc_plus``).
 - ``agent``: ``MPCAgent`` and the entry-point factory ``make_mpc``.
 """
+
 from .agent import AVOIDANCE_RULES, MPCAgent, make_mpc, make_mpc_plus
-from .published import PublishedAvoidance
 from .collision import CollisionAvoidance
 from .controller import MPCController, project_on_path, sample_reference
 from .model import f_d, f_d_numpy, rollout
 from .problem import MPCProblem, build_problem
+from .published import PublishedAvoidance
 
 __all__ = [
-    "MPCAgent", "make_mpc", "make_mpc_plus", "AVOIDANCE_RULES", "PublishedAvoidance", "CollisionAvoidance", "MPCController", "MPCProblem",
-    "build_problem", "f_d", "f_d_numpy", "rollout", "project_on_path", "sample_reference",
+    "MPCAgent",
+    "make_mpc",
+    "make_mpc_plus",
+    "AVOIDANCE_RULES",
+    "PublishedAvoidance",
+    "CollisionAvoidance",
+    "MPCController",
+    "MPCProblem",
+    "build_problem",
+    "f_d",
+    "f_d_numpy",
+    "rollout",
+    "project_on_path",
+    "sample_reference",
 ]

@@ -4,6 +4,7 @@
 ``act(observation) -> [a, delta]``. It reads only the physical-unit observation fields
 (``state``, ``route``, ``neighbours``). ``make_mpc`` is the ``mabench.agents`` entry point.
 """
+
 from __future__ import annotations
 
 import inspect
@@ -15,7 +16,7 @@ from mabench.conflicts import arc_length
 
 from .collision import CollisionAvoidance
 from .controller import MPCController
-from .model import A_MAX, N, TS
+from .model import A_MAX, TS, N
 from .plus import PREDICTIONS, PlusAvoidance
 from .published import PublishedAvoidance
 
@@ -91,17 +92,22 @@ class MPCAgent:
             import difflib
 
             close = difflib.get_close_matches(str(avoidance), AVOIDANCE_RULES, n=1)
-            raise ValueError(f"avoidance must be one of {list(AVOIDANCE_RULES)}, got {avoidance!r}"
-                             + (f" (did you mean {close[0]!r}?)" if close else ""))
+            raise ValueError(
+                f"avoidance must be one of {list(AVOIDANCE_RULES)}, got {avoidance!r}"
+                + (f" (did you mean {close[0]!r}?)" if close else "")
+            )
         wrong = sorted(set(rule_options) - set(rule_option_names(avoidance)))
         if wrong:
             takes = rule_option_names(avoidance)
-            raise ValueError(f"option(s) {wrong} are not options of the collision rule avoidance={avoidance!r}, "
-                             f"which takes {takes if takes else 'none'}")
+            raise ValueError(
+                f"option(s) {wrong} are not options of the collision rule avoidance={avoidance!r}, "
+                f"which takes {takes if takes else 'none'}"
+            )
         self.v_ref = None if v_ref is None else float(v_ref)
         self.avoidance = avoidance
-        self.controller = MPCController(warm_start=warm_start, method=method, shooting=shooting,
-                                        max_iter=max_iter, tol=tol, jit=jit)
+        self.controller = MPCController(
+            warm_start=warm_start, method=method, shooting=shooting, max_iter=max_iter, tol=tol, jit=jit
+        )
         cls = _RULE_CLASSES.get(avoidance)
         self.collision = cls(**rule_options) if cls is not None else None
         self.agent_id: str | None = None
@@ -182,7 +188,9 @@ def route_speed_limits(observation: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def _valid_options() -> list[str]:
-    return [p for p in inspect.signature(MPCAgent.__init__).parameters if p not in ("self", "rule_options")] + list(PLUS_OPTIONS)
+    return [p for p in inspect.signature(MPCAgent.__init__).parameters if p not in ("self", "rule_options")] + list(
+        PLUS_OPTIONS
+    )
 
 
 def make_mpc(observation_space: Any = None, action_space: Any = None, **options: Any) -> MPCAgent:
@@ -212,13 +220,26 @@ def _check_numbers(options: dict[str, Any]) -> None:
     finite number >= 0, the horizons and steps > 0 (``mabench.options``)."""
     from mabench.options import check_signature_options
 
-    check_signature_options("mpc", MPCAgent.__init__, options, positive=("max_iter", "tol"),
-                            choices={"method": ("ipopt", "sqp"), "shooting": ("multiple", "single")}, skip=("avoidance",))
+    check_signature_options(
+        "mpc",
+        MPCAgent.__init__,
+        options,
+        positive=("max_iter", "tol"),
+        choices={"method": ("ipopt", "sqp"), "shooting": ("multiple", "single")},
+        skip=("avoidance",),
+    )
     rule = _RULE_CLASSES.get(options.get("avoidance", "published"))
     if rule is not None:
-        rule_options = {k: v for k, v in options.items() if k in rule_option_names(options.get("avoidance", "published"))}
-        check_signature_options(f"mpc (avoidance={options.get('avoidance', 'published')!r})", rule.__init__, rule_options,
-                                positive=("horizon", "dt", "ttc_threshold", "radius"), choices={"prediction": PREDICTIONS})
+        rule_options = {
+            k: v for k, v in options.items() if k in rule_option_names(options.get("avoidance", "published"))
+        }
+        check_signature_options(
+            f"mpc (avoidance={options.get('avoidance', 'published')!r})",
+            rule.__init__,
+            rule_options,
+            positive=("horizon", "dt", "ttc_threshold", "radius"),
+            choices={"prediction": PREDICTIONS},
+        )
 
 
 def make_mpc_plus(observation_space: Any = None, action_space: Any = None, **options: Any) -> MPCAgent:
@@ -226,6 +247,8 @@ def make_mpc_plus(observation_space: Any = None, action_space: Any = None, **opt
 
     See ``mabench.agents.mpc.collision`` for what the rule does and why."""
     if "avoidance" in options:
-        raise TypeError("mpc_plus is the MPC with avoidance='plus'; for another rule use the agent "
-                        f"'mpc' with --agent-option avoidance=..., got avoidance={options['avoidance']!r}")
+        raise TypeError(
+            "mpc_plus is the MPC with avoidance='plus'; for another rule use the agent "
+            f"'mpc' with --agent-option avoidance=..., got avoidance={options['avoidance']!r}"
+        )
     return make_mpc(observation_space, action_space, avoidance="plus", **options)

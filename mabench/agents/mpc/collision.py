@@ -39,6 +39,7 @@ The remaining failures are timeouts (13 s episodes, the ego needs 7.6 s at v_ref
 of oncoming traffic with the conservative published rule (0.8 s gap on top of the vehicles'
 extent) and the 1 s memory after the last car.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -123,9 +124,18 @@ class CollisionAvoidance:
             v_cruise: the speed the ego accelerates to when nothing holds it back [m/s]
                 (the caller's reference speed); 0 predicts the ego at constant speed.
         """
-        c = predict_conflicts(route, float(state[3]), neighbours, self.horizon, self.dt,
-                              self.time_gap, self.radius, self.d_min,
-                              ego_accel=self.ego_accel, ego_cruise=float(v_cruise))
+        c = predict_conflicts(
+            route,
+            float(state[3]),
+            neighbours,
+            self.horizon,
+            self.dt,
+            self.time_gap,
+            self.radius,
+            self.d_min,
+            ego_accel=self.ego_accel,
+            ego_cruise=float(v_cruise),
+        )
         self.last_conflicts = c
         # A zone the ego can no longer stop before (with the margin) is committed to: braking
         # there would leave it standing in the other car's path. Unless the other car is on

@@ -6,6 +6,7 @@ controllers with the same options), turns a route and a reference-speed profile 
 It never raises on a solver failure: it applies the next input of the previous plan (or
 brakes) and counts the failure.
 """
+
 from __future__ import annotations
 
 import time
@@ -16,7 +17,7 @@ import numpy as np
 from mabench._jit import njit
 from mabench.conflicts import _arc_length, arc_length
 
-from .model import A_MAX, DELTA_MAX, N, TS, V_MAX, V_MIN, f_d_numpy
+from .model import A_MAX, DELTA_MAX, TS, V_MAX, V_MIN, N, f_d_numpy
 from .problem import MPCProblem, build_problem, pack_params
 
 __all__ = ["MPCController", "BufferedSolver", "project_on_path", "sample_reference"]
@@ -243,7 +244,9 @@ class MPCController:
         jit: bool = False,
     ) -> None:
         self.warm_start = bool(warm_start)
-        self.problem: MPCProblem = build_problem(method, shooting, hessian, int(max_iter), float(tol), self.warm_start, bool(jit))
+        self.problem: MPCProblem = build_problem(
+            method, shooting, hessian, int(max_iter), float(tol), self.warm_start, bool(jit)
+        )
         self.solver_failures = 0
         self._call = None  # BufferedSolver of self.problem.solver, made on first use
         self.reset()
@@ -256,7 +259,9 @@ class MPCController:
         solver = pb.solver
         call = self._call
         if call is None or call.solver is not solver:
-            call = self._call = BufferedSolver(solver, pb.raises_on_failure) if isinstance(solver, ca.Function) else None
+            call = self._call = (
+                BufferedSolver(solver, pb.raises_on_failure) if isinstance(solver, ca.Function) else None
+            )
         return call if call is not None else solver
 
     def reset(self) -> None:

@@ -5,6 +5,7 @@ forward Euler with ``TS``. With ``L = 2.5`` and ``L_R = 1.25`` this is exactly h
 kinematic ``Vehicle`` (length 5 m: ``beta = atan(0.5 tan delta)``,
 ``theta' = v sin(beta) / 2.5``), except that the simulator integrates at 30 Hz.
 """
+
 from __future__ import annotations
 
 import casadi as ca
@@ -13,8 +14,17 @@ import numpy as np
 from mabench.scenarios.base import ACTION_HIGH
 
 __all__ = [
-    "TS", "N", "L", "L_R", "A_MAX", "DELTA_MAX", "V_MIN", "V_MAX",
-    "f_d", "f_d_numpy", "rollout",
+    "TS",
+    "N",
+    "L",
+    "L_R",
+    "A_MAX",
+    "DELTA_MAX",
+    "V_MIN",
+    "V_MAX",
+    "f_d",
+    "f_d_numpy",
+    "rollout",
 ]
 
 TS = 0.1  # sampling time [s]

@@ -29,12 +29,13 @@ This rule asks, every control step, *which speed can I drive at without conflict
 ``docs/mpc_plus.md`` says how the defaults were chosen (on seeds below 10,000, outside the
 leaderboards').
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 from mabench._jit import njit
-from mabench.conflicts import _arc_length, _may_come_close, lowered_reference, speed_ramp
+from mabench.conflicts import _arc_length, lowered_reference, speed_ramp
 
 from .model import A_MAX
 
@@ -100,8 +101,13 @@ def stop_times(s_path: np.ndarray, v0: float, s_stop: float, a_max: float) -> tu
 
 def profile_times(s_path: np.ndarray, v0: float, targets: np.ndarray, accel: float, decel: float) -> np.ndarray:
     """(P, K) arrival times [s] at arc lengths ``s_path`` (K,) for each target speed (P,)."""
-    return _profile_times(np.ascontiguousarray(s_path, dtype=float), float(v0),
-                          np.ascontiguousarray(targets, dtype=float), float(accel), float(decel))
+    return _profile_times(
+        np.ascontiguousarray(s_path, dtype=float),
+        float(v0),
+        np.ascontiguousarray(targets, dtype=float),
+        float(accel),
+        float(decel),
+    )
 
 
 def _start_hypotheses(nb: np.ndarray, start_speed: float) -> np.ndarray:
@@ -184,9 +190,12 @@ def _plan_kernel(path, headings, nb, traj, dt, time_gap, radius, d_along, d_acro
         # A follower (behind the ego, in its lane, driving its way) is not the ego's to avoid.
         # Narrow on purpose: a car closing in from the side-rear (a merge into the exit lane)
         # is not a follower.
-        if check_followers and rx * np.cos(tangent_heading) + ry * np.sin(tangent_heading) < 0.0 \
-                and abs(-rx * np.sin(tangent_heading) + ry * np.cos(tangent_heading)) < FOLLOWER_LATERAL \
-                and np.cos(nb[i, 5] - tangent_heading) > FOLLOWER_COS:
+        if (
+            check_followers
+            and rx * np.cos(tangent_heading) + ry * np.sin(tangent_heading) < 0.0
+            and abs(-rx * np.sin(tangent_heading) + ry * np.cos(tangent_heading)) < FOLLOWER_LATERAL
+            and np.cos(nb[i, 5] - tangent_heading) > FOLLOWER_COS
+        ):
             continue
         # bounding boxes first
         bx0, bx1 = traj[i, :, 0].min() - reach, traj[i, :, 0].max() + reach
@@ -205,8 +214,10 @@ def _plan_kernel(path, headings, nb, traj, dt, time_gap, radius, d_along, d_acro
                 across = -dx * sink[k] + dy * cosk[k]
                 rel = ph - headings[k]
                 sr, cr = abs(np.sin(rel)), abs(np.cos(rel))
-                if abs(along) < d_along + HALF_LENGTH * cr + HALF_WIDTH * sr \
-                        and abs(across) < d_across + HALF_LENGTH * sr + HALF_WIDTH * cr:
+                if (
+                    abs(along) < d_along + HALF_LENGTH * cr + HALF_WIDTH * sr
+                    and abs(across) < d_across + HALF_LENGTH * sr + HALF_WIDTH * cr
+                ):
                     if k < k_first:
                         k_first = k
                     if j == 0:
@@ -238,6 +249,7 @@ HALF_WIDTH = 1.0  #: [m] half width
 
 
 PREDICTIONS = ("cv", "ctrv", "ctra", "turns")  #: neighbour motion models (``prediction=``)
+
 
 class PlusAvoidance:
     """Speed-profile gap acceptance (module doc); the interface of ``CollisionAvoidance``.
@@ -366,8 +378,9 @@ class PlusAvoidance:
                 extra = nb[starters].copy()
                 extra[:, 3] = 1e-3 * np.cos(extra[:, 5])  # heading direction, accelerating from rest
                 extra[:, 4] = 1e-3 * np.sin(extra[:, 5])
-                t = _predict(extra, np.zeros(len(starters)), np.full(len(starters), START_ACCEL), m, self.dt,
-                             self.max_turn)
+                t = _predict(
+                    extra, np.zeros(len(starters)), np.full(len(starters), START_ACCEL), m, self.dt, self.max_turn
+                )
                 owners.append(starters), extra_nb.append(extra), extra_traj.append(_cap_speed(t, START_CRUISE, self.dt))
         if self.prediction == "turns":
             speed = np.hypot(nb[:, 3], nb[:, 4])
@@ -382,8 +395,11 @@ class PlusAvoidance:
             starters = np.concatenate(owners)
             traj = np.concatenate([traj] + extra_traj)
             nb = np.concatenate([nb] + extra_nb)
-        headings = np.ascontiguousarray(np.asarray(route, dtype=float)[:, 2]) if np.shape(route)[1] > 2 \
+        headings = (
+            np.ascontiguousarray(np.asarray(route, dtype=float)[:, 2])
+            if np.shape(route)[1] > 2
             else np.zeros(len(path))
+        )
         args = (path, headings, nb, traj, self.dt, self.time_gap, self.radius, self.d_along, self.d_across)
         conflict, s_entry, on_path, t_first = _plan_kernel(*args, t_ego, t_ego, True)
         if len(nb) > n_real:  # a hypothesis counts for the neighbour it was made for

@@ -35,6 +35,7 @@ Two NLP methods (``method``):
   exact Hessian. Same optimum (tests check it), ~3x faster per step because a warm-started
   SQP needs 2-4 cheap QP iterations and has almost no per-call set-up.
 """
+
 from __future__ import annotations
 
 import functools
@@ -43,9 +44,19 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .model import A_MAX, DELTA_MAX, N, V_MAX, V_MIN, f_d, rollout
+from .model import A_MAX, DELTA_MAX, V_MAX, V_MIN, N, f_d, rollout
 
-__all__ = ["MPCProblem", "build_problem", "make_problem", "ipopt_options", "CENTRED_WARM_START", "N_P", "pack_params", "SHOOTINGS", "METHODS"]
+__all__ = [
+    "MPCProblem",
+    "build_problem",
+    "make_problem",
+    "ipopt_options",
+    "CENTRED_WARM_START",
+    "N_P",
+    "pack_params",
+    "SHOOTINGS",
+    "METHODS",
+]
 
 N_P = 4 + 4 * (N + 1) + 1 + 2
 SHOOTINGS = ("multiple", "single")
@@ -180,14 +191,16 @@ def ipopt_options(max_iter: int, tol: float, hessian: str, warm_start: bool) -> 
         # worst case 30 instead of 29, no failures, median solve 0.86 instead of 1.16 ms; the
         # first inputs move by < 1e-3. Right after a jump of the reference speed it needs more
         # iterations than the centred start (tests/test_mpc.py compares both).
-        opts.update({
-            "ipopt.warm_start_init_point": "yes",
-            "ipopt.warm_start_bound_push": 1e-8,
-            "ipopt.warm_start_slack_bound_push": 1e-8,
-            "ipopt.warm_start_mult_bound_push": 1e-8,
-            "ipopt.mu_init": 1e-8,
-            "ipopt.mu_strategy": "monotone",
-        })
+        opts.update(
+            {
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.warm_start_bound_push": 1e-8,
+                "ipopt.warm_start_slack_bound_push": 1e-8,
+                "ipopt.warm_start_mult_bound_push": 1e-8,
+                "ipopt.mu_init": 1e-8,
+                "ipopt.mu_strategy": "monotone",
+            }
+        )
     return opts
 
 
@@ -219,7 +232,7 @@ def sqp_options(max_iter: int, tol: float) -> dict:
     }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def build_problem(
     method: str = "ipopt",
     shooting: str = "multiple",
@@ -284,5 +297,16 @@ def make_problem(opts: dict, method: str = "ipopt", shooting: str = "multiple", 
         opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}})
     solver = ca.nlpsol("mpc", method if method == "ipopt" else "sqpmethod", {"x": z, "p": p, "f": J, "g": g}, opts)
     states_fn = ca.Function("mpc_states", [z, p], [X])
-    return MPCProblem(solver, method, shooting, int(z.numel()), int(g.numel()), lbx, ubx,
-                      np.asarray(lbg, float), np.asarray(ubg, float), states_fn, bool(opts.get("error_on_fail", False)))
+    return MPCProblem(
+        solver,
+        method,
+        shooting,
+        int(z.numel()),
+        int(g.numel()),
+        lbx,
+        ubx,
+        np.asarray(lbg, float),
+        np.asarray(ubg, float),
+        states_fn,
+        bool(opts.get("error_on_fail", False)),
+    )

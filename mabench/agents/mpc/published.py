@@ -29,6 +29,7 @@ The check is compiled (``_published_kernel``): per neighbour, a bounding-box tes
 30 x 30 segment pairs. ``published_conflicts_numpy`` is a plain NumPy formulation of the same
 facts, used by the tests to check the kernel.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -161,8 +162,16 @@ def _published_kernel(ego, nb):
         done = False
         for a in range(EGO_STEPS):
             for b in range(NEIGHBOUR_STEPS):
-                u, w = _segment_cross(ego[a, 0], ego[a, 1], ego[a + 1, 0], ego[a + 1, 1],
-                                      other[b, 0], other[b, 1], other[b + 1, 0], other[b + 1, 1])
+                u, w = _segment_cross(
+                    ego[a, 0],
+                    ego[a, 1],
+                    ego[a + 1, 0],
+                    ego[a + 1, 1],
+                    other[b, 0],
+                    other[b, 1],
+                    other[b + 1, 0],
+                    other[b + 1, 1],
+                )
                 if u < 0.0:
                     continue
                 px = ego[a, 0] + u * (ego[a + 1, 0] - ego[a, 0])
@@ -190,7 +199,9 @@ def published_conflicts_numpy(route: np.ndarray, speed: float, neighbours: np.nd
     cruise = max(v0, EGO_CRUISE)
     t = DT * np.arange(EGO_STEPS + 1)
     t_acc = (cruise - v0) / EGO_ACCEL
-    s = np.where(t < t_acc, v0 * t + 0.5 * EGO_ACCEL * t ** 2, v0 * t_acc + 0.5 * EGO_ACCEL * t_acc ** 2 + cruise * (t - t_acc))
+    s = np.where(
+        t < t_acc, v0 * t + 0.5 * EGO_ACCEL * t**2, v0 * t_acc + 0.5 * EGO_ACCEL * t_acc**2 + cruise * (t - t_acc)
+    )
     s_route = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
     if len(xy) > 1:
         last = xy[-1] - xy[-2]
