@@ -29,11 +29,10 @@ path cross my route, and do we both get there at about the same time?*
 
 The test runs every control step (the MPC's collision logic and every observation's features),
 so it is compiled with numba (``_conflicts_kernel``): loops over neighbours, time samples and
-waypoints in machine code, no shapely geometry. On the reference 2-core machine it takes
-about 9-14 us per call with 9 neighbours, 51 time samples and 50 waypoints, where the NumPy
-broadcast over (neighbours x time samples x waypoints) it replaces took 100-140 us, mostly NumPy
-call overhead (``benchmarks/bench_mpc.py`` times it). Neighbours whose whole swept segment stays
-farther than ``d_min`` from every waypoint (about 94 % of them on the paper's cells) are dropped
+waypoints in machine code, no shapely geometry: the NumPy broadcast over (neighbours x time
+samples x waypoints) it replaces was mostly NumPy call overhead (``benchmarks/bench_mpc.py``
+times both; docs/decisions.md). Neighbours whose whole swept segment stays
+farther than ``d_min`` from every waypoint (most of them on the paper's cells) are dropped
 first by an exact point-to-segment test; the rest are tested sample by sample, so dropping them
 changes nothing (a test checks it, and another compares the kernel with the NumPy broadcast).
 """
@@ -130,7 +129,7 @@ def predict_conflicts(
             ``min_speed = 1.0`` m/s (a creep speed), ``t_ego`` reads "if I set off now".
         neighbours: (n, 6) rows [presence, x, y, vx, vy, heading] [m, m/s, rad]; rows with
             presence <= 0.5 are ignored.
-        horizon: neighbour prediction horizon [s] (SPEC: 3 s).
+        horizon: neighbour prediction horizon [s] (the published code: 3 s).
         dt: neighbour prediction step [s].
         time_gap: arrival-time difference below which a close pair is a conflict [s] (0.8 s,
             the published code's value).
@@ -311,7 +310,7 @@ def speed_ramp(
 ) -> np.ndarray:
     """Reference speeds that stop the ego ``stop_margin`` metres before a crossing.
 
-    The SPEC's linear ramp (paper Section III-A.3): ``v_ref,k = v_now (1 - k / k_stop)`` for
+    The published linear ramp (paper Section III-A.3): ``v_ref,k = v_now (1 - k / k_stop)`` for
     ``k < k_stop``, 0 after, with ``k_stop`` chosen from the stopping distance
     ``s_stop = s_cross - stop_margin``:
 

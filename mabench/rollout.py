@@ -1,4 +1,4 @@
-"""The vector env and the rollout loop of ``mabench train`` (throughput, SPEC section 3).
+"""The vector env and the rollout loop of ``mabench train`` (throughput: docs/performance.md).
 
 :class:`ProcVecEnv` is an SB3 ``VecEnv`` of ``n`` copies of an environment, each an
 :class:`~mabench.scenarios.views.AgentSlots` (``k`` agent slots sharing the policy), each copy in
@@ -7,8 +7,8 @@ rollouts are collected by the copies themselves:
 
 - at a rollout's start the main process sends every copy the policy's weights (actor, critic,
   ``log_std``) and its share of the exploration noise; each copy then runs its
-  ``n_steps`` on its own, evaluating the policy itself (float32 NumPy products, about 30 us for
-  [512, 256], against the 0.25 ms of SB3's ``policy(obs)``), and sends back the whole rollout in
+  ``n_steps`` on its own, evaluating the policy itself (float32 NumPy products, far cheaper than
+  SB3's ``policy(obs)`` per step), and sends back the whole rollout in
   one message. No message, no process switch and no wait for the slowest copy on every step
   (SuperSuit's and SB3's vector envs step all copies in lockstep: an episode reset, about ten
   steps of work, in one copy stalls the others, and every step costs each process a wake-up);

@@ -1,4 +1,4 @@
-"""Training PPO and MPC-RL policies with stable-baselines3 (paper Table III, SPEC section 3).
+"""Training PPO and MPC-RL policies with stable-baselines3 (paper Table III).
 
 Agents (``mabench train --agent ...``):
 

@@ -1,4 +1,4 @@
-"""The agent protocol (SPEC section 3).
+"""The agent protocol (README, "Submitting an agent").
 
 An agent is anything with::
 

@@ -34,7 +34,9 @@ from mabench.errors import MabenchError
 from mabench.scenarios.base import ACTION_HIGH
 
 V_MAX = 15.0  #: [m/s] legacy scaling ``"v_max"``: v_ref = v_max (alpha + 1) / 2
-SPEED_LIMIT_FACTOR = 1.5  #: scaling ``"speed_limit"``: v_ref = 1.5 speed_limit (alpha + 1) / 2 (SPEC section 3)
+SPEED_LIMIT_FACTOR = (
+    1.5  #: scaling ``"speed_limit"``: v_ref = 1.5 speed_limit (alpha + 1) / 2 (docs/decisions.md, Training)
+)
 
 #: the policy's own action spaces (normalised)
 PPO_ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)

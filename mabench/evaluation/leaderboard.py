@@ -5,7 +5,7 @@ to ``<out>/<suite>.episodes.jsonl`` as they finish (a killed run resumes from it
 statistics -> pairwise Fisher tests with Holm correction -> transfer matrix -> reproduction
 table -> ``<suite>.json`` + ``<suite>.md`` + ``<suite>_outcomes.png`` + ``<suite>_transfer.png``.
 
-The reproduction table (SPEC section 4; :func:`reproduction`, :func:`reproduction_markdown`)
+The reproduction table (:func:`reproduction`, :func:`reproduction_markdown`)
 sets the paper's 18 reported cells (its 3 methods x intersection and merge, easy / moderate /
 hard) beside ours under the paper's scoring: success = ``success + wrong_exit`` (any exit,
 highway-env's ``has_arrived``), the intersection rows from ``intersection-<density>``, the three
@@ -542,7 +542,7 @@ def build(
     }
 
 
-# --- the reproduction table (SPEC section 4) -------------------------------------------------------
+# --- the reproduction table (the paper's Tables IV and V) -------------------------------------------------------
 def paper_scored(counts: dict[str, int], episodes: int) -> dict[str, dict[str, Any]]:
     """Success and collision under the paper's scoring (success = any exit), each with its count,
     rate and Wilson 95% interval (rate None when ``episodes`` is 0)."""

@@ -1,4 +1,4 @@
-"""Statistics for benchmark results (SPEC section 4), on scipy.stats.
+"""Statistics for benchmark results (the paper's Section V protocol), on scipy.stats.
 
 - :func:`wilson`: Wilson score 95% interval of a binomial proportion.
 - :func:`fisher`: two-sided Fisher's exact test on a 2x2 table (successes/failures of two agents).

@@ -121,7 +121,7 @@ class World:
     """
 
     # IntersectionEnv._make_vehicles builds the ego through action_type.vehicle_class: every
-    # mabench agent drives the same kinematic Vehicle (SPEC: not BicycleVehicle).
+    # mabench agent drives the same kinematic Vehicle (docs/decisions.md, Scenarios: not BicycleVehicle).
     action_type = types.SimpleNamespace(vehicle_class=Vehicle)
 
     def __init__(self, config: dict, np_random: np.random.Generator):  # noqa: D107

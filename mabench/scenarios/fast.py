@@ -49,10 +49,9 @@ fast road built) says so, and the scenarios' ``fast`` option defaults to False (
 copied, re-implemented or relied on here and fails, naming the method, when one changes: re-check
 the copy here against it, then update the hash and add the version to ``TESTED_HIGHWAY_ENV``.
 
-Profile (cProfile, ``intersection-hard``, fixed action, 3 episodes): the reference mode spends
-52% of a step in ``enforce_road_rules`` (40% in the ego's deep-copy prediction alone) and 35%
-in ``get_closest_lane_index``; the fast mode spends ~45% in IDM decisions, ~17% in the
-closest-lane search, ~9% in mabench's own observation.
+Where a step's time goes in both modes (a cProfile of ``intersection-hard``) is in
+docs/decisions.md ("Measurements behind code defaults"): in the reference mode ``enforce_road_rules`` (the ego's deep-copy
+prediction) and ``get_closest_lane_index`` dominate.
 """
 
 from __future__ import annotations

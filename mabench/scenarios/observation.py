@@ -1,4 +1,4 @@
-"""The per-agent observation (SPEC section 2): one ``Dict`` for learned and model-based agents.
+"""The per-agent observation (README, "Observation"): one ``Dict`` for learned and model-based agents.
 
 Fields (SI units, global frame unless normalised):
 

@@ -1,6 +1,6 @@
 """Pure MPC agent (paper Section III-A): model, problem, controller, collision logic, agent.
 
-- ``model``: kinematic bicycle ``f_d`` (CasADi and NumPy), SPEC constants.
+- ``model``: kinematic bicycle ``f_d`` (CasADi and NumPy), the paper's constants.
 - ``problem``: the NLP of eq. (6), built once as a parametric solver.
 - ``controller``: ``MPCController`` (reference sampling, warm start, fallback).
 - ``published``: ``PublishedAvoidance``, the paper's published collision rule (``mpc``).

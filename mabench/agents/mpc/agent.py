@@ -1,6 +1,6 @@
 """The pure-MPC agent (paper Section III-A): route tracking + TTC-triggered speed change.
 
-``MPCAgent`` follows the agent protocol (SPEC section 3): ``reset(agent_id, seed)`` and
+``MPCAgent`` follows the agent protocol (``mabench.agents.base``): ``reset(agent_id, seed)`` and
 ``act(observation) -> [a, delta]``. It reads only the physical-unit observation fields
 (``state``, ``route``, ``neighbours``). ``make_mpc`` is the ``mabench.agents`` entry point.
 """

@@ -1,4 +1,4 @@
-"""TTC-triggered reference-speed change (paper Section III-A.3; SPEC section 3).
+"""TTC-triggered reference-speed change (paper Section III-A.3).
 
 Every control step the ego's route is checked against constant-velocity predictions of its
 neighbours (``mabench.conflicts.predict_conflicts``: crossing = entry of the ego route into
@@ -14,23 +14,21 @@ cruise speed, and every neighbour's conflict zone is checked over the whole rout
 stopped ego only enters the junction when its whole crossing sequence (near lane, far lane,
 merge into the exit lane) is clear: the gap-acceptance check at the stop line.
 
-Where the defaults deviate from the SPEC / published numbers, and why
-(measured with Pure MPC on ``intersection-easy``, seeds 0..199):
+Where the defaults deviate from the published numbers, and why (the measurements behind each,
+with Pure MPC on ``intersection-easy``, are in docs/decisions.md, "MPC and collision avoidance"):
 
-- ``horizon = 5 s`` (SPEC: 3 s). The left turn crosses two lanes and merges into a third;
+- ``horizon = 5 s`` (published: 3 s). The left turn crosses two lanes and merges into a third;
   from the stop line the ego needs about 3 s to clear the far lane. With 3 s the far lane's
   car was not yet predicted when the ego entered, and the ego stopped between the lanes and
-  was clipped (~12 % collisions). 5 s covers the whole crossing sequence plus the 0.8 s gap;
-  all other published numbers (0.8 s time gap, 3 s TTC threshold, ~1 s memory,
-  w_v = 100) are kept. With it: 179 / 200 success, 0 collisions, 0 off-road, 21 timeouts.
+  was clipped. 5 s covers the whole crossing sequence plus the 0.8 s gap; all other published
+  numbers (0.8 s time gap, 3 s TTC threshold, ~1 s memory, w_v = 100) are kept.
 - ``d_min = 3.5 m`` (the published code's proximity test uses about 2.5 m): two half widths
   plus 1.5 m, below the 4 m lane width so parallel lanes never cross.
 - ``stop_margin = 7 m``: ego half length 2.5 m + ~1.5 m tracking slack + 3 m so that the ego's
-  nose stays out of the corridor at an oblique (merging) approach. 5 m gave 181 / 200 but one
-  collision, 7 m none.
+  nose stays out of the corridor at an oblique (merging) approach (5 m let one collision through).
 - ``ego_accel = 4 m/s^2``: the ego's predicted acceleration from a standstill (the MPC uses
-  up to its 5 m/s^2 bound); a bit below the bound so that ``t_ego`` errs on the late side.
-  (5 m/s^2 measured no better: 1 more success, 1 collision on the 21 timeout seeds.)
+  up to its 5 m/s^2 bound); a bit below the bound so that ``t_ego`` errs on the late side
+  (5 m/s^2 measured no better).
 - ``commit_distance = 3.5 m``: not in the paper. A crossing the ego can no longer stop more
   than this before is driven through instead of braked for (braking there leaves the ego
   standing in the other car's path), unless the other car is on the route already.
@@ -56,18 +54,18 @@ class CollisionAvoidance:
 
     Args:
         ttc_threshold: trigger when the ego's time to the crossing is below this [s]
-            (3 s, SPEC).
+            (3 s, published).
         time_gap: ... and some close pair is reached within this of each other [s]
             (0.8 s, published code).
-        horizon: neighbour prediction horizon [s] (5 s; SPEC 3 s, see the module doc).
+        horizon: neighbour prediction horizon [s] (5 s; published 3 s, see the module doc).
         dt: neighbour prediction step [s] (0.1 s, the control step).
-        radius: neighbours beyond this distance are ignored [m] (100 m, SPEC).
+        radius: neighbours beyond this distance are ignored [m] (100 m, published).
         d_min: proximity threshold between a predicted neighbour position and a route
             waypoint [m] (3.5 m, see the module doc).
         memory_steps: control steps a conflict stays active after its last trigger
-            (10 = 1 s, SPEC "about 1 s"; it bridges steps where a prediction flickers).
+            (10 = 1 s, published "about 1 s"; it bridges steps where a prediction flickers).
         stop_margin: the ramp stops this far before the crossing [m] (7 m, module doc).
-        w_v_active: speed-tracking weight while a conflict is active (100, SPEC; 1 otherwise).
+        w_v_active: speed-tracking weight while a conflict is active (100, published; 1 otherwise).
         ego_accel: predicted ego acceleration up to the cruise speed [m/s^2] (4, module doc).
         commit_distance: no trigger for a crossing the ego cannot stop at least this far
             before at full braking, unless the other car is on the route now [m] (3.5 m,

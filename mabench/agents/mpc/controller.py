@@ -30,10 +30,9 @@ class BufferedSolver:
     """One CasADi ``nlpsol`` evaluated through its ``Function.buffer()``: inputs and outputs
     live in NumPy arrays that CasADi reads and writes in place.
 
-    ``solver(**kwargs)`` converts every NumPy argument to a ``DM`` and every result back,
-    about 20 us each, 0.25 ms per MPC solve on the reference machine (18 % of a warm-started
-    IPOPT call). The buffer skips all of it; the numbers are the same to the bit (a test
-    checks it). Each instance checks out its own solver memory, so its ``stats()`` are its
+    ``solver(**kwargs)`` converts every NumPy argument to a ``DM`` and every result back, a
+    large share of a warm-started IPOPT call (docs/decisions.md, "Solver settings"). The
+    buffer skips all of it; the numbers are the same to the bit (a test checks it). Each instance checks out its own solver memory, so its ``stats()`` are its
     own calls' statistics even when several controllers share one built problem.
 
     ``raises_on_failure``: the solver was built with ``error_on_fail`` (``MPCProblem`` says so),

@@ -2,7 +2,7 @@
 
 Paper Section III-A.2: cost eq. (6), dynamics constraint eq. (5) (``x_{k+1} = f_d(x_k, u_k)``,
 from ``model``), input bounds; speed bounds from the published code. Weights are the
-published code's numbers (SPEC section 3):
+published code's numbers (paper Section III-A, Table II):
 
     stage k = 0..N-1:  10 (4 e_perp^2 + 2 e_par^2 + w_v (v - v_ref)^2 + 0.5 e_theta^2)
                        + 0.01 (a_k^2 + delta_k^2) + 0.01 |u_k - u_{k-1}|^2   (u_{-1} = u_prev)
@@ -24,16 +24,15 @@ Two transcriptions (``shooting``):
   from a shifted state trajectory.
 - ``"single"``: decision ``z = [u_0..u_{N-1}]``, states by recursion; speed bounds become
   the linear constraints ``0 <= v_0 + Ts sum a <= 30``. Fewer variables, dense Hessian.
-Benchmarks (``benchmarks/bench_mpc.py``) decide the default, not taste: with IPOPT both take
-about 2 warm-started iterations, multiple shooting is ~10-40 % faster per solve.
+Benchmarks (``benchmarks/bench_mpc.py``) decide the default, not taste: multiple shooting is
+the faster per solve (docs/decisions.md, "Solver settings").
 
 Two NLP methods (``method``):
-- ``"ipopt"`` (default; the paper's solver): interior point, exact Hessian, MUMPS. On the
-  reference 2-core machine a call that needs no iteration costs ~0.13 ms, the first iteration
-  ~0.5 ms (MUMPS's set-up and analysis are redone every call), each further one ~0.2 ms.
+- ``"ipopt"`` (default; the paper's solver): interior point, exact Hessian, MUMPS, whose
+  set-up and analysis are redone every call.
 - ``"sqp"`` (faster, opt-in): CasADi's ``sqpmethod`` with the active-set QP solver ``qrqp``,
-  exact Hessian. Same optimum (tests check it), ~3x faster per step because a warm-started
-  SQP needs 2-4 cheap QP iterations and has almost no per-call set-up.
+  exact Hessian. Same optimum (tests check it), faster per step because a warm-started SQP
+  needs a few cheap QP iterations and has almost no per-call set-up.
 """
 
 from __future__ import annotations
@@ -62,7 +61,7 @@ N_P = 4 + 4 * (N + 1) + 1 + 2
 SHOOTINGS = ("multiple", "single")
 METHODS = ("ipopt", "sqp")
 
-# Cost weights (SPEC section 3 / published code), eq. (6).
+# Cost weights (the published code), eq. (6).
 Q_STAGE = 10.0
 Q_PERP, Q_PAR, Q_THETA = 4.0, 2.0, 0.5
 R_U, R_DU = 0.01, 0.01
@@ -155,11 +154,11 @@ def ipopt_options(max_iter: int, tol: float, hessian: str, warm_start: bool) -> 
         "ipopt.sb": "yes",
         "print_time": False,
         # A failure raises from the call (and is handled by the controller): a success then
-        # needs no stats() read, ~60 us, 3 % of a warm-started solve.
+        # needs no stats() read.
         "error_on_fail": True,
         # The parameter multipliers, which the controller never reads (it uses x, lam_x and
-        # lam_g): not computing them saves ~3 % of a warm-started solve and changes no other
-        # output (tests/test_mpc.py compares them bit for bit).
+        # lam_g): not computing them saves time and changes no other output (tests/test_mpc.py
+        # compares them bit for bit).
         "calc_lam_p": False,
         "ipopt.max_iter": max_iter,
         "ipopt.tol": tol,
@@ -168,29 +167,22 @@ def ipopt_options(max_iter: int, tol: float, hessian: str, warm_start: bool) -> 
         "ipopt.nlp_scaling_method": "none",
         # Adaptive barrier for cold starts (warm starts override it, below).
         "ipopt.mu_strategy": "adaptive",
-        # MUMPS (IPOPT's linear solver here) spends 75-85 % of a warm-started solve. Its automatic
-        # matrix scaling and permutation add work that this small, well-scaled KKT system
-        # does not need: without them a solve is ~7-10 % faster, with the same iterations and
-        # no failures, and x moves by < 1e-10 (5,262 recorded solves from all six scenarios,
-        # replayed: benchmarks/bench_ipopt.py; tests/test_mpc.py compares closed loops).
+        # MUMPS's automatic matrix scaling and permutation add work that this small, well-scaled
+        # KKT system does not need (measured on recorded solves: docs/decisions.md, "Solver
+        # settings"; tests/test_mpc.py compares closed loops).
         "ipopt.mumps_scaling": 0,
         "ipopt.mumps_permuting_scaling": 0,
         # Trust MUMPS's solution of the KKT system: no residuals and no iterative refinement
-        # per step. 2-3 % faster solves with the same iteration count in every one of 5,262
-        # recorded solves, no failures, x within 2e-11 (benchmarks/bench_ipopt.py;
-        # tests/test_mpc.py compares closed loops).
+        # per step (docs/decisions.md, "Solver settings"; tests/test_mpc.py compares closed loops).
         "ipopt.fast_step_computation": "yes",
     }
     if warm_start:
         # Start at the given primal and dual values, moved off their bounds by at most 1e-8,
         # with the barrier parameter already at 1e-8 (monotone: no barrier continuation): the
-        # shifted previous solution is nearly optimal, there is nothing to re-centre. On 5,262
-        # solves recorded in all six scenarios (benchmarks/bench_ipopt.py): 2.01 iterations on
-        # average instead of 2.84 with pushes and mu_init of 1e-3 and the adaptive barrier
-        # (CENTRED_WARM_START), 9 % of the calls need none (cruising at the reference speed),
-        # worst case 30 instead of 29, no failures, median solve 0.86 instead of 1.16 ms; the
-        # first inputs move by < 1e-3. Right after a jump of the reference speed it needs more
-        # iterations than the centred start (tests/test_mpc.py compares both).
+        # shifted previous solution is nearly optimal, there is nothing to re-centre (fewer
+        # iterations than CENTRED_WARM_START on recorded solves: docs/decisions.md, "Solver
+        # settings"). Right after a jump of the reference speed it needs more iterations than
+        # the centred start (tests/test_mpc.py compares both).
         opts.update(
             {
                 "ipopt.warm_start_init_point": "yes",

@@ -3,7 +3,7 @@
 The paper (Section III-A.3) describes a TTC-triggered speed ramp. Its authors' published code
 (``src_ray_version``, the intersection MPC environment's ``_check_collision`` and
 ``update_reference_states``) runs a narrower rule; these are its facts, re-implemented without
-shapely (SPEC section 3, "Collision avoidance: two rules, one interface"):
+shapely (docs/decisions.md, "MPC and collision avoidance"):
 
 1. The ego is predicted ``EGO_STEPS = 30`` steps of ``DT = 0.1`` s along its route, from its
    actual speed, accelerating at ``EGO_ACCEL = 3.5`` m/s^2 up to ``max(v, EGO_CRUISE)`` with
@@ -20,7 +20,7 @@ shapely (SPEC section 3, "Collision avoidance: two rules, one interface"):
 6. The published code loads a ``ttc_threshold`` and never uses it: any crossing within the
    3 s prediction counts. Neighbours are those the observation holds (within 100 m).
 
-While the rule holds, the speed weight is ``W_V_ACTIVE = 100`` (SPEC) and the reference is
+While the rule holds, the speed weight is ``W_V_ACTIVE = 100`` (the published code) and the reference is
 ``min(v_nominal, ramp)`` (the published MPC-RL uses ``min(v_RL, v_TTC)``). The ramp is capped
 at the car's braking bound, as the ``plus`` rule's is (a reference the car cannot follow only
 makes IPOPT iterate; the car brakes fully either way).
@@ -50,7 +50,7 @@ EGO_CRUISE = 10.0  #: [m/s] the ego accelerates up to max(v, this) (fact 1)
 INDEX_GAP = 8  #: nearest-index difference below which a crossing conflicts (fact 3)
 STOP_MARGIN = 5.0  #: [m] the ramp reaches 0 this far before the crossing (fact 5)
 HOLD_STEPS = 10  #: control steps a conflict is held without re-check (fact 5)
-W_V_ACTIVE = 100.0  #: speed weight while a conflict is held (SPEC)
+W_V_ACTIVE = 100.0  #: speed weight while a conflict is held (the published code)
 _EPS = 1e-12
 
 
