@@ -1,4 +1,5 @@
 """The package's layering: no import cycles between mabench's modules, no SPEC references."""
+
 import ast
 import pathlib
 
@@ -49,7 +50,7 @@ def test_no_import_cycles():
         state[node] = 1
         for dep in sorted(graph[node]):
             if state.get(dep) == 1:
-                raise AssertionError("import cycle: " + " -> ".join(path[path.index(dep):] + [dep]))
+                raise AssertionError("import cycle: " + " -> ".join(path[path.index(dep) :] + [dep]))
             if dep not in state:
                 visit(dep, path + [dep])
         state[node] = 2
@@ -60,6 +61,10 @@ def test_no_import_cycles():
 
 
 def test_the_package_does_not_cite_a_document_outside_the_repository():
-    offenders = [f"{p.relative_to(ROOT.parent)}:{i}" for p in ROOT.rglob("*.py")
-                 for i, line in enumerate(p.read_text().splitlines(), 1) if "SPEC" in line]
+    offenders = [
+        f"{p.relative_to(ROOT.parent)}:{i}"
+        for p in ROOT.rglob("*.py")
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if "SPEC" in line
+    ]
     assert not offenders, f"references to SPEC (not in the repository): {offenders[:10]}"

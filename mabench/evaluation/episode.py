@@ -12,7 +12,49 @@ import traceback
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from mabench.errors import MabenchError
+from mabench.scenarios.base import REWARD_TERMS
+
+#: driving-quality metrics of an episode record (``quality``), see :func:`driving_quality`
+QUALITY_METRICS = (
+    "mean_speed",
+    "mean_abs_jerk",
+    "max_abs_jerk",
+    "mean_abs_lat_acc",
+    "max_abs_lat_acc",
+    "min_distance",
+    "time_to_success_s",
+)
+
+
+def driving_quality(track: np.ndarray, dt: float, success_steps: int | None) -> dict[str, float | None]:
+    """Comfort and safety margins of the ego's episode from its (T + 1, 3) per-control-step
+    ``[speed m/s, heading rad, distance to the nearest other vehicle m]`` (the reset first):
+    mean speed; longitudinal jerk (second difference of the speed) and lateral acceleration
+    (speed x yaw rate) as mean and max of their absolute values; the minimum centre distance to
+    another vehicle (None if none was ever within the perception radius); the time to success
+    [s] (None unless it succeeded). Differences are over the control period ``dt``."""
+    v, h, near = track[:, 0], track[:, 1], track[:, 2]
+    acc = np.diff(v) / dt
+    jerk = np.abs(np.diff(acc) / dt)
+    yaw_rate = np.arctan2(np.sin(np.diff(h)), np.cos(np.diff(h))) / dt
+    lat = np.abs(v[1:] * yaw_rate)
+
+    def stat(x, f):
+        return float(f(x)) if x.size else None
+
+    nearest = float(near.min()) if near.size and np.isfinite(near.min()) else None
+    return {
+        "mean_speed": stat(v[1:], np.mean),
+        "mean_abs_jerk": stat(jerk, np.mean),
+        "max_abs_jerk": stat(jerk, np.max),
+        "mean_abs_lat_acc": stat(lat, np.mean),
+        "max_abs_lat_acc": stat(lat, np.max),
+        "min_distance": nearest,
+        "time_to_success_s": None if success_steps is None else success_steps * dt,
+    }
 
 
 @dataclass(frozen=True)
@@ -81,6 +123,8 @@ class EpisodeRunner:
         times: list[float] = []
         record: dict[str, Any] = {"seed": seed, "outcome": None, "steps": 0, "return": 0.0}
         cars: dict[str, dict[str, Any]] = {}
+        ego = env.vehicles["ego"]
+        track = [(float(ego.speed), float(ego.heading), float(env._progress["ego"][2]))]  # the ego, per control step
         if on_step is not None:
             on_step(env, agents)
         try:
@@ -91,7 +135,10 @@ class EpisodeRunner:
                     actions[agent_id] = agents[agent_id].act(obs[agent_id])
                     if agent_id == "ego":
                         times.append((time.perf_counter() - t0) * 1e3)
+                ego_live = "ego" in actions
                 obs, rewards, terms, truncs, infos = env.step(actions)
+                if ego_live:
+                    track.append((float(ego.speed), float(ego.heading), float(env._progress["ego"][2])))
                 if on_step is not None:
                     on_step(env, agents)
                 for agent_id, info in infos.items():
@@ -125,6 +172,12 @@ class EpisodeRunner:
                 or {"outcome": "error", "steps": env.t, "return": float(env.returns.get(a, 0.0)), "speed": None}
                 for a in env.possible_agents
             }
+        record["quality"] = driving_quality(
+            np.asarray(track),
+            1.0 / env.config.policy_frequency,
+            record["steps"] if record["outcome"] == "success" else None,
+        )
+        record["reward_terms"] = {k: float(v) for k, v in zip(REWARD_TERMS, env.reward_sums["ego"])}
         failures = {a: getattr(ag, "solver_failures", 0) - failures0[a] for a, ag in agents.items()}
         if hasattr(agents["ego"], "solver_failures"):
             record["solver_failures"] = int(failures["ego"])

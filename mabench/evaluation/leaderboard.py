@@ -406,7 +406,38 @@ def _cell_stats(records: list[dict], dt: float = 0.1) -> dict[str, Any]:
         "solver_failures": int(sum(r.get("solver_failures", 0) for r in records)),
         "errors": sorted({r["error"] for r in records if r["outcome"] == "error"})[:5],
         "joint": joint_stats(records, RESULT_OUTCOMES, dt),
+        "quality": quality_stats(records),
     }
+
+
+#: the comfort table's metrics (``quality`` of successful episodes), with their units
+COMFORT_METRICS = (
+    ("mean_speed", "mean speed [m/s]"),
+    ("mean_abs_jerk", "mean abs jerk [m/s^3]"),
+    ("max_abs_lat_acc", "max abs lateral acc [m/s^2]"),
+    ("min_distance", "min distance [m]"),
+    ("time_to_success_s", "time to success [s]"),
+)
+
+
+def quality_stats(records: list[dict]) -> dict[str, Any] | None:
+    """Means (Student-t 95% intervals) of each driving-quality metric over the successful
+    episodes whose records carry ``quality`` (records of older runs do not), and the mean of
+    each reward term over all such episodes; None when no record has them."""
+    from mabench.evaluation.episode import QUALITY_METRICS
+
+    with_q = [r for r in records if r.get("quality")]
+    if not with_q:
+        return None
+    arrived = [r["quality"] for r in with_q if r["outcome"] == "success"]
+    out = {
+        "episodes": len(with_q),
+        "successes": len(arrived),
+        "metrics": {m: stats.mean_ci([q[m] for q in arrived if q.get(m) is not None]) for m in QUALITY_METRICS},
+    }
+    terms = [r["reward_terms"] for r in with_q if r.get("reward_terms")]
+    out["reward_terms"] = {k: float(np.mean([t[k] for t in terms])) for k in terms[0]} if terms else None
+    return out
 
 
 def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
@@ -869,6 +900,8 @@ def markdown(board: dict[str, Any]) -> str:
         )
     if any(c.get("joint") for c in board["cells"]):
         out += ["", marl_markdown(board).rstrip("\n")]
+    if any((c.get("quality") or {}).get("successes") for c in board["cells"]):
+        out += ["", comfort_markdown(board).rstrip("\n")]
     if board.get("reproduction"):
         out += ["", reproduction_markdown(board).rstrip("\n")]
     if board.get("claims"):
@@ -906,6 +939,35 @@ def markdown(board: dict[str, Any]) -> str:
         f"`{s['name']}_transfer.png`{joint_plot}.",
         "",
     ]
+    return "\n".join(out)
+
+
+def comfort_markdown(board: dict[str, Any]) -> str:
+    """The comfort table: driving-quality means of the successful episodes, per cell."""
+    out = [
+        "## Driving quality (successful episodes)",
+        "",
+        "Means with Student-t 95% intervals over the successful episodes (n) of records that carry the metrics; "
+        "jerk is the second difference of the speed, lateral acceleration speed x yaw rate, at the control rate; "
+        "min distance is centre to centre.",
+        "",
+        "| cell | agent | n | " + " | ".join(label for _, label in COMFORT_METRICS) + " |",
+        "|---|---|---|" + "---|" * len(COMFORT_METRICS),
+    ]
+    for c in board["cells"]:
+        q = c.get("quality")
+        if not q or not q["successes"]:
+            continue
+        vals = []
+        for m, _ in COMFORT_METRICS:
+            s = q["metrics"][m]
+            vals.append(
+                "n/a"
+                if s["mean"] is None
+                else f"{s['mean']:.2f}" + (f" [{s['ci95'][0]:.2f}, {s['ci95'][1]:.2f}]" if s["ci95"] else "")
+            )
+        out.append(f"| {c['scenario']} | {c['agent']} | {q['successes']} | " + " | ".join(vals) + " |")
+    out.append("")
     return "\n".join(out)
 
 

@@ -73,6 +73,8 @@ REWARD_SPEED = 1.5  # x min(v / v_max, 1.5)
 REWARD_PROXIMITY = -2.0  # x (1 - 2 d)^2 when d = nearest / 30 m < 0.5
 REWARD_SMOOTH = -0.3  # x |delta a| / a_max
 REWARD_CENTER = 0.3  # x (1 - |lateral offset| / (lane width / 2)), floored at -1
+#: the reward's terms, in the order of ``Scenario.reward_sums`` (``terminal``: the outcome's value)
+REWARD_TERMS = ("alive", "speed", "proximity", "smoothness", "centring", "terminal")
 LANE_WIDTH = 4.0  # [m] highway-env's default lane width
 AGENT_COLORS = [(220, 40, 40), (240, 150, 0), (170, 60, 200), (0, 170, 120), (230, 90, 160), (120, 120, 0)]
 
@@ -265,6 +267,7 @@ class Scenario(ParallelEnv):
         self._prev_acc = {a: 0.0 for a in self.agents}
         self._progress = {}
         self.returns = {a: 0.0 for a in self.agents}
+        self.reward_sums = {a: np.zeros(len(REWARD_TERMS)) for a in self.agents}  # per term, over the episode
         self.outcomes: dict[str, str] = {}
         self.collided_with: dict[str, str] = {}
         observations = self._observe(self.agents)
@@ -449,22 +452,29 @@ class Scenario(ParallelEnv):
         }
 
     def _reward(self, agent: str, outcome: str | None, acceleration: float) -> float:
-        if outcome == "collision":
-            return REWARD_COLLISION
-        if outcome == "offroad":
-            return REWARD_OFFROAD
-        if outcome == "success":
-            return REWARD_SUCCESS
-        if outcome == "wrong_exit":
-            return REWARD_WRONG_EXIT
+        sums = self.reward_sums[agent]
+        terminal = {
+            "collision": REWARD_COLLISION,
+            "offroad": REWARD_OFFROAD,
+            "success": REWARD_SUCCESS,
+            "wrong_exit": REWARD_WRONG_EXIT,
+        }.get(outcome)
+        if terminal is not None:
+            sums[5] += terminal
+            return terminal
         _, lateral, nearest = self._progress[agent]
         v = self.vehicles[agent].speed
         d = min(nearest / obs_lib.NEAREST_RANGE, 1.0)
-        r = REWARD_ALIVE + REWARD_SPEED * min(v / self.config.v_max, 1.5)
+        speed = REWARD_SPEED * min(v / self.config.v_max, 1.5)
+        proximity = REWARD_PROXIMITY * (1.0 - 2.0 * d) ** 2 if d < 0.5 else 0.0
+        smooth = REWARD_SMOOTH * abs(acceleration - self._prev_acc[agent]) / ACTION_HIGH[0]
+        centre = REWARD_CENTER * max(1.0 - abs(lateral) / (LANE_WIDTH / 2), -1.0)
+        r = REWARD_ALIVE + speed  # summed in this order, as always (the same floats)
         if d < 0.5:
-            r += REWARD_PROXIMITY * (1.0 - 2.0 * d) ** 2
-        r += REWARD_SMOOTH * abs(acceleration - self._prev_acc[agent]) / ACTION_HIGH[0]
-        r += REWARD_CENTER * max(1.0 - abs(lateral) / (LANE_WIDTH / 2), -1.0)
+            r += proximity
+        r += smooth
+        r += centre
+        sums[:5] += (REWARD_ALIVE, speed, proximity, smooth, centre)
         self._prev_acc[agent] = acceleration
         return float(r)
 
