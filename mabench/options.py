@@ -95,6 +95,18 @@ def check_signature_options(
             check_value(where, name, value, str, choices=choices.get(name))
 
 
+def parse_literal(value: str) -> Any:
+    """A command-line value: an int, a float, true/false, or the string itself."""
+    for cast in (int, float):
+        try:
+            return cast(value)
+        except ValueError:
+            pass
+    if value.lower() in ("true", "false"):
+        return value.lower() == "true"
+    return value
+
+
 def close_match(name: str, valid: Iterable[str]) -> str | None:
     found = difflib.get_close_matches(str(name), list(valid), n=1)
     return found[0] if found else None

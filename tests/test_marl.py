@@ -149,8 +149,15 @@ def test_run_records_every_controlled_car(tmp_path):
 
 
 def test_parse_cell():
-    assert parse_cell("intersection-hard@4") == ("intersection-hard", 4)
-    assert parse_cell("merge-paper") == ("merge-paper", 1)
+    assert parse_cell("intersection-hard@4") == ("intersection-hard", 4, {})
+    assert parse_cell("merge-paper") == ("merge-paper", 1, {})
+    assert parse_cell("intersection-hard@2[spawn_probability=0.3,initial_vehicle_count=5]") == (
+        "intersection-hard",
+        2,
+        {"spawn_probability": 0.3, "initial_vehicle_count": 5},
+    )
+    with pytest.raises(MabenchError, match="key=value"):
+        parse_cell("merge-hard[oops]")
     with pytest.raises(MabenchError, match="positive integer"):
         parse_cell("merge-hard@x")
 

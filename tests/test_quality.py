@@ -41,3 +41,39 @@ def test_every_record_carries_quality_and_reward_terms():
     assert sum(record["reward_terms"].values()) == pytest.approx(record["return"])
     assert record["quality"]["mean_speed"] > 0
     assert (record["quality"]["time_to_success_s"] is None) == (record["outcome"] != "success")
+
+
+def test_observation_noise_is_seeded_leaves_traffic_and_route_alone():
+    clean, noisy = mabench.make("intersection-hard"), mabench.make("intersection-hard", observation_noise=0.05)
+    a, _ = clean.reset(seed=4)
+    b, _ = noisy.reset(seed=4)
+    again, _ = mabench.make("intersection-hard", observation_noise=0.05).reset(seed=4)
+    assert np.array_equal(b["ego"]["state"], again["ego"]["state"])  # seeded
+    assert not np.allclose(a["ego"]["state"], b["ego"]["state"])
+    assert np.array_equal(a["ego"]["route"], b["ego"]["route"])  # map knowledge stays exact
+    presence = np.arange(10) * 8
+    assert np.array_equal(a["ego"]["features"][presence], b["ego"]["features"][presence])
+    from mabench.testing import check_observation
+
+    check_observation(noisy, "ego", b["ego"])
+    for _ in range(15):
+        clean.step({"ego": np.zeros(2)})
+        noisy.step({"ego": np.zeros(2)})
+    assert [tuple(v.position) for v in clean.world.road.vehicles] == [
+        tuple(v.position) for v in noisy.world.road.vehicles
+    ]
+
+
+def test_sweep_and_robustness_suites():
+    from mabench.evaluation.leaderboard import sweep_axis
+    from mabench.evaluation.suites import SUITES, parse_cell, sweep_initial_vehicles
+
+    assert [sweep_initial_vehicles(p) for p in (0.1, 0.3, 0.6, 0.9)] == [2, 5, 10, 15]
+    sweep, robust = SUITES["sweep"], SUITES["robustness"]
+    assert sweep.episodes == robust.episodes == 300
+    assert sweep_axis(list(sweep.cells)) == ("spawn_probability", [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9])
+    assert sweep_axis(list(robust.cells))[1] == [0.0, 0.02, 0.05, 0.10, 0.20]
+    assert sweep_axis(["intersection-hard", "merge-hard"]) is None
+    for cell in sweep.cells + robust.cells:  # every cell makes a valid scenario
+        scenario, k, options = parse_cell(cell)
+        mabench.make(scenario, controlled_vehicles=k, **options)

@@ -16,6 +16,7 @@ import time
 from typing import Any
 
 from mabench.errors import MabenchError
+from mabench.options import parse_literal
 
 
 def _parse_options(pairs: list[str] | None, flag: str) -> dict[str, Any]:
@@ -24,19 +25,8 @@ def _parse_options(pairs: list[str] | None, flag: str) -> dict[str, Any]:
         key, sep, value = pair.partition("=")
         if not sep or not key:
             raise MabenchError(f"{flag} expects KEY=VALUE, got {pair!r}")
-        out[key] = _literal(value)
+        out[key] = parse_literal(value)
     return out
-
-
-def _literal(value: str) -> Any:
-    for cast in (int, float):
-        try:
-            return cast(value)
-        except ValueError:
-            pass
-    if value.lower() in ("true", "false"):
-        return value.lower() == "true"
-    return value
 
 
 def _positive_int(text: str) -> int:

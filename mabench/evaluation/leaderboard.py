@@ -38,7 +38,7 @@ from mabench.evaluation import stats
 from mabench.evaluation.episode import EpisodeRunner, RunSpec
 from mabench.evaluation.marl import EPISODE_METRICS, joint_stats
 from mabench.evaluation.runner import RESULT_OUTCOMES, process_context
-from mabench.evaluation.suites import REPRODUCTION_CELLS, Suite, SuiteAgent, parse_cell
+from mabench.evaluation.suites import REPRODUCTION_CELLS, Suite, SuiteAgent, is_plain, parse_cell
 from mabench.provenance import git_commit, platform_info, versions
 
 SCHEMA_VERSION = "2.1"
@@ -82,9 +82,14 @@ _CACHE: dict[tuple, EpisodeRunner] = {}
 
 
 def _spec(agent: SuiteAgent, cell: str) -> RunSpec:
-    scenario, k = parse_cell(cell)
+    scenario, k, options = parse_cell(cell)
     return RunSpec(
-        agent=agent.name, scenario=scenario, episodes=1, controlled_vehicles=k, agent_options=dict(agent.options)
+        scenario_options=options,
+        agent=agent.name,
+        scenario=scenario,
+        episodes=1,
+        controlled_vehicles=k,
+        agent_options=dict(agent.options),
     )
 
 
@@ -365,9 +370,9 @@ def control_period(cell: str) -> float:
     """The control period [s] of a cell's scenario (its ``policy_frequency``)."""
     from mabench import registry
 
-    scenario, _ = parse_cell(cell)
+    scenario, _, options = parse_cell(cell)
     try:
-        return 1.0 / registry.scenario_spec(scenario).config().policy_frequency
+        return 1.0 / registry.scenario_spec(scenario).config(**options).policy_frequency
     except MabenchError:  # a board of a scenario that is not installed here: mabench's default
         return 0.1
 
@@ -444,8 +449,9 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
     labels = [a.label for a in suite.agents]
     single = [c for c in suite.cells if parse_cell(c)[1] == 1]
     scopes = [(c, [c]) for c in single]
+    plain = [c for c in single if is_plain(c)]
     # merge-paper is not one of the merges; multi-agent cells are compared on their own (below)
-    pooled = [c for c in single if c not in REPRODUCTION_CELLS]
+    pooled = [c for c in plain if c not in REPRODUCTION_CELLS]
     for family in sorted({c.split("-")[0] for c in pooled}):
         members = [c for c in pooled if c.split("-")[0] == family]
         if len(members) > 1:
@@ -1041,6 +1047,43 @@ def _joint_plot(board: dict[str, Any], out_dir: str) -> None:
     save_figure_atomic(fig, os.path.join(out_dir, f"{s['name']}_joint.png"))
 
 
+def sweep_axis(cells: list[str]) -> tuple[str, list[float]] | None:
+    """(option, values) when the cells are one scenario whose first option varies (a sweep:
+    the ``robustness`` and ``sweep`` suites); None otherwise."""
+    parsed = [parse_cell(c) for c in cells]
+    if len(parsed) < 2 or len({(s, k) for s, k, _ in parsed}) != 1 or not all(o for _, _, o in parsed):
+        return None
+    key = next(iter(parsed[0][2]))
+    values = [o.get(key) for _, _, o in parsed]
+    if not all(isinstance(v, (int, float)) for v in values) or len(set(values)) != len(values):
+        return None
+    return key, [float(v) for v in values]
+
+
+def _sweep_plot(board: dict[str, Any], out_dir: str, key: str, values: list[float]) -> None:
+    import matplotlib.pyplot as plt
+
+    s = board["suite"]
+    by = {(c["agent"], c["scenario"]): c for c in board["cells"]}
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), constrained_layout=True)
+    for ax, metric in zip(axes, ("success", "collision", "timeout")):
+        for agent in [a["label"] for a in s["agents"]]:
+            rates = [by[(agent, c)]["rates"][metric] for c in s["cells"]]
+            y = np.array([np.nan if r["rate"] is None else 100 * r["rate"] for r in rates])
+            lo, hi = np.array([100 * r["ci95"][0] for r in rates]), np.array([100 * r["ci95"][1] for r in rates])
+            ax.plot(values, y, marker="o", label=agent)
+            ax.fill_between(values, lo, hi, alpha=0.15)
+        ax.set_xlabel(key)
+        ax.set_ylabel(f"{metric} [%]")
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(
+        f"mabench `{s['name']}`: outcomes against {key}, {s['episodes']} paired episodes per point, Wilson 95% bands"
+    )
+    save_figure_atomic(fig, os.path.join(out_dir, f"{s['name']}_sweep.png"))
+
+
 def plots(board: dict[str, Any], out_dir: str) -> None:
     import matplotlib
 
@@ -1112,4 +1155,7 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     save_figure_atomic(fig, os.path.join(out_dir, f"{s['name']}_transfer.png"))
     if any(c.get("joint") for c in board["cells"]):
         _joint_plot(board, out_dir)
+    axis = sweep_axis(list(s["cells"]))
+    if axis:
+        _sweep_plot(board, out_dir, *axis)
     plt.close("all")

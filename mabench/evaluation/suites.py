@@ -41,16 +41,53 @@ MARL_SEED = 20_000  #: base seed of the ``marl`` suite (disjoint from the paper 
 MARL_CELLS = ("intersection-easy@4", "intersection-moderate@4", "intersection-hard@4", "merge-hard@3")
 
 
-def parse_cell(cell: str) -> tuple[str, int]:
-    """``"intersection-hard@4"`` -> ``("intersection-hard", 4)``; a plain scenario id -> (id, 1)."""
-    scenario, sep, k = cell.partition("@")
+ROBUSTNESS_SEED = 30_000  #: base seed of the ``robustness`` suite
+SWEEP_SEED = 40_000  #: base seed of the ``sweep`` suite
+NOISE_LEVELS = (0.0, 0.02, 0.05, 0.10, 0.20)  #: the published code's observation-noise sigmas
+SPAWN_PROBABILITIES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+
+
+def sweep_initial_vehicles(spawn_probability: float) -> int:
+    """Initial vehicles scaled with the spawn probability: ``round(50 p / 3)``, which gives the
+    intersection's own levels (2 / 5 / 10 / 15 at p = 0.1 / 0.3 / 0.6 / 0.9)."""
+    return int(round(50.0 * spawn_probability / 3.0))
+
+
+ROBUSTNESS_CELLS = tuple(f"intersection-hard[observation_noise={s}]" for s in NOISE_LEVELS)
+SWEEP_CELLS = tuple(
+    f"intersection-hard[spawn_probability={p},initial_vehicle_count={sweep_initial_vehicles(p)}]"
+    for p in SPAWN_PROBABILITIES
+)
+
+
+def parse_cell(cell: str) -> tuple[str, int, dict[str, Any]]:
+    """A cell id -> (scenario id, controlled vehicles, scenario options):
+    ``"intersection-hard@4"`` -> ``("intersection-hard", 4, {})``,
+    ``"intersection-hard[observation_noise=0.05]"`` -> ``("intersection-hard", 1, {"observation_noise": 0.05})``,
+    a plain scenario id -> (id, 1, {})."""
+    from mabench.options import parse_literal
+
+    base, options = cell, {}
+    if cell.endswith("]") and "[" in cell:
+        base, _, inner = cell[:-1].partition("[")
+        for pair in inner.split(","):
+            key, sep, value = pair.partition("=")
+            if not sep or not key.strip():
+                raise MabenchError(f"cell {cell!r}: expected '<scenario>[key=value,...]', got {pair!r}")
+            options[key.strip()] = parse_literal(value.strip())
+    scenario, sep, k = base.partition("@")
     if not sep:
-        return cell, 1
+        return scenario, 1, options
     if not k.isdigit() or int(k) < 1:
         raise MabenchError(
             f"cell {cell!r}: expected '<scenario>@<controlled vehicles>' with a positive integer, got {k!r}"
         )
-    return scenario, int(k)
+    return scenario, int(k), options
+
+
+def is_plain(cell: str) -> bool:
+    """A cell that is a scenario id as it is (one agent, no options): these pool by family."""
+    return parse_cell(cell)[1:] == (1, {})
 
 
 @dataclass(frozen=True)
@@ -121,6 +158,25 @@ SUITES = {
         description="the multi-agent track: every controlled car (4 at the intersection, one per approach; 3 on "
         "merge-hard, the ramp car and two highway cars) runs its own instance of the agent, among "
         "IDM traffic; 500 paired episodes per cell",
+    ),
+    "robustness": Suite(
+        "robustness",
+        SUITE_AGENTS,
+        ROBUSTNESS_CELLS,
+        300,
+        base_seed=ROBUSTNESS_SEED,
+        description="perception noise: the paper's agents and mabench's own on intersection-hard with Gaussian "
+        "observation noise of sigma 0 / 0.02 / 0.05 / 0.10 / 0.20 (normalised units, every agent's observation), "
+        "300 paired episodes each",
+    ),
+    "sweep": Suite(
+        "sweep",
+        SUITE_AGENTS,
+        SWEEP_CELLS,
+        300,
+        base_seed=SWEEP_SEED,
+        description="traffic density: the intersection at spawn probability 0.1 .. 0.9 with round(50 p / 3) "
+        "initial vehicles, every agent, 300 paired episodes per point",
     ),
     "ci": Suite(
         "ci",

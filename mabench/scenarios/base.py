@@ -247,6 +247,8 @@ class Scenario(ParallelEnv):
     def _reset(self, seed: int | None):
         if seed is not None or self._np_random is None:
             self._np_random, _ = seeding.np_random(seed)
+        # perception noise has its own generator, so that noise never changes the traffic
+        self._noise_rng = np.random.default_rng(None if seed is None else [int(seed), 0x6E6F6973])
         world_class = self.fast_world_class if self.config.fast and self.fast_world_class else self.world_class
         self.world = world_class(self._world_config(), self._np_random)
         pairs = self._populate()
@@ -406,11 +408,14 @@ class Scenario(ParallelEnv):
         vehicles, table = self._others_table()
         index = {id(v): i for i, v in enumerate(vehicles)}
         out = {}
+        sigma = self.config.observation_noise
         for agent in agents:
             vehicle = self.vehicles[agent]
             i = index.get(id(vehicle))
             others = np.delete(table, i, axis=0) if i is not None else table
             out[agent] = self._observe_one(agent, vehicle, others)
+            if sigma > 0:
+                out[agent] = obs_lib.add_noise(out[agent], sigma, self._noise_rng, self._obs_spaces[agent])
         return out
 
     def _observe_one(self, agent: str, vehicle: Vehicle, others: np.ndarray) -> dict[str, np.ndarray]:

@@ -38,6 +38,12 @@ class ScenarioConfig:
     simulation_frequency: int = param(30, "physics frequency [Hz], a multiple of policy_frequency", 1, 1000)
     v_max: float = param(15.0, "speed normalisation for features and reward [m/s]", 0.1, 100.0)
     perception_distance: float = param(100.0, "radius within which other vehicles are observed [m]", 1.0, 1000.0)
+    observation_noise: float = param(
+        0.0,
+        "perception noise sigma in normalised units, seeded per episode (mabench.scenarios.observation.add_noise)",
+        0.0,
+        1.0,
+    )
     # default_factory: True on a highway-env version fast.py was checked against, else False (with a
     # warning); an explicit fast=True is always honoured. See mabench.scenarios.fast.fast_default.
     fast: bool = field(

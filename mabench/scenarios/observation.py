@@ -24,6 +24,17 @@ nearest-vehicle distance / 30 m (1 if none, clipped to 1), arc length to the nea
 conflict / 45 m (1 if none; 45 m = 3 s at v_max), visible vehicles / 9, fraction of episode
 time remaining. Positions and speeds saturate at +-1 (global coordinates, as in the paper: on
 the merge road x reaches 460 m, one reason transfer is hard).
+
+Perception noise (scenario option ``observation_noise=sigma``, :func:`add_noise`): Gaussian
+noise of standard deviation sigma in the normalised units of ``features``, added to what every
+agent sees, drawn from a generator seeded with the episode's seed (the traffic is unchanged):
+``features`` every value but the ten presence flags, + N(0, sigma), clipped to the field's
+bounds; ``navigation`` + N(0, sigma), clipped to [-1, 1]; ``state`` and the present rows of
+``neighbours`` in physical units at the features' scales: positions + N(0, 100 sigma) m,
+velocities and speed + N(0, 20 sigma) m/s (speed floored at 0), headings + N(0, pi sigma) rad.
+``route`` is map knowledge and stays exact. The published code's experiment added the noise
+to the policy's normalised input only, and its Pure MPC read the simulator's true state; here
+every agent reads the observation, so the noise reaches the MPC too.
 """
 
 from __future__ import annotations
@@ -57,6 +68,34 @@ NAVIGATION_NAMES = (
     "speed_limit_ahead",
 )
 NAVIGATION_DIM = len(NAVIGATION_NAMES)  #: 9
+
+
+_PRESENCE = np.arange(N_NEIGHBOURS + 1) * PER_VEHICLE  # presence flags in ``features``
+
+
+def add_noise(
+    obs: dict[str, np.ndarray], sigma: float, rng: np.random.Generator, space: spaces.Dict
+) -> dict[str, np.ndarray]:
+    """``obs`` with perception noise of ``sigma`` (normalised units; the module doc says per field)."""
+    f = obs["features"].astype(np.float64)
+    keep = f[_PRESENCE].copy()
+    f += rng.normal(0.0, sigma, f.shape)
+    f[_PRESENCE] = keep
+    fs = space["features"]
+    nav = np.clip(obs["navigation"] + rng.normal(0.0, sigma, obs["navigation"].shape), -1.0, 1.0)
+    state = obs["state"] + rng.normal(0.0, sigma, 4) * (POSITION_RANGE, POSITION_RANGE, np.pi, VELOCITY_RANGE)
+    state[3] = max(state[3], 0.0)
+    nb = obs["neighbours"].copy()
+    present = nb[:, 0] > 0
+    scale = np.array([POSITION_RANGE, POSITION_RANGE, VELOCITY_RANGE, VELOCITY_RANGE, np.pi])
+    nb[present, 1:] += rng.normal(0.0, sigma, (int(present.sum()), 5)) * scale
+    return {
+        **obs,
+        "features": np.clip(f, fs.low, fs.high).astype(np.float32),
+        "navigation": nav.astype(np.float32),
+        "state": state,
+        "neighbours": nb,
+    }
 
 
 def observation_space() -> spaces.Dict:
