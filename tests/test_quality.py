@@ -77,3 +77,22 @@ def test_sweep_and_robustness_suites():
     for cell in sweep.cells + robust.cells:  # every cell makes a valid scenario
         scenario, k, options = parse_cell(cell)
         mabench.make(scenario, controlled_vehicles=k, **options)
+
+
+def test_mpc_rl_ablations_constant_and_random_reference_speeds():
+    env = mabench.make("intersection-easy")
+    space, act = env.observation_space("ego"), env.action_space("ego")
+    obs, _ = env.reset(seed=2)
+    const = mabench.make_agent("mpc_rl", space, act, v_ref_policy="constant")
+    const.reset("ego", 2)
+    assert const.v_ref(obs["ego"]) == 7.5
+    rand = [mabench.make_agent("mpc_rl", space, act, v_ref_policy="random") for _ in range(2)]
+    draws = []
+    for agent in rand:
+        agent.reset("ego", 2)
+        draws.append([agent.v_ref(obs["ego"]) for _ in range(5)])
+    assert draws[0] == draws[1] and len(set(draws[0])) == 5  # seeded, and a new draw every step
+    from mabench.errors import MabenchError
+
+    with pytest.raises(MabenchError, match="random"):
+        mabench.make_agent("mpc_rl", space, act, v_ref_policy="rand")

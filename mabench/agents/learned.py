@@ -30,9 +30,11 @@ from gymnasium import spaces
 from mabench.agents import checkpoint as ckpt
 from mabench.agents.base import check_options
 from mabench.agents.checkpoint import AVOIDANCE_RULES, V_REF_SCALINGS, CheckpointError, default_checkpoint, load_actor
-from mabench.errors import MabenchError
+from mabench.errors import MabenchError, UnknownNameError
 from mabench.scenarios.base import ACTION_HIGH
 
+V_REF_POLICIES = ("policy", "constant", "random")  #: MPC-RL's v_ref sources (``v_ref_policy``)
+CONSTANT_V_REF = 7.5  #: [m/s] the published ablation's constant reference speed
 V_MAX = 15.0  #: [m/s] legacy scaling ``"v_max"``: v_ref = v_max (alpha + 1) / 2
 SPEED_LIMIT_FACTOR = (
     1.5  #: scaling ``"speed_limit"``: v_ref = 1.5 speed_limit (alpha + 1) / 2 (docs/decisions.md, Training)
@@ -99,10 +101,21 @@ class MPCRLAgent:
     :param avoidance: the MPC's collision rule (default: the checkpoint's)
     :param v_ref_scaling: how alpha becomes v_ref (default: the checkpoint's)
     :param v_max: [m/s] of the legacy ``"v_max"`` scaling
+    :param v_ref_policy: where v_ref comes from: ``"policy"`` (the checkpoint, default), or the
+        published code's ablations ``"constant"`` (``constant_v_ref`` m/s every step, no RL) and
+        ``"random"`` (alpha uniform in [-1, 1] every step, seeded by the episode's seed)
+    :param constant_v_ref: [m/s] of ``v_ref_policy="constant"`` (the published ablation's 7.5)
     """
 
     def __init__(
-        self, actor, avoidance: str | None = None, v_ref_scaling: str | None = None, v_max: float = V_MAX, **mpc_options
+        self,
+        actor,
+        avoidance: str | None = None,
+        v_ref_scaling: str | None = None,
+        v_max: float = V_MAX,
+        v_ref_policy: str = "policy",
+        constant_v_ref: float = CONSTANT_V_REF,
+        **mpc_options,
     ):
         from mabench.agents.mpc import make_mpc
 
@@ -113,9 +126,15 @@ class MPCRLAgent:
             raise MabenchError(f"avoidance must be one of {AVOIDANCE_RULES}, got {self.avoidance!r}")
         if self.v_ref_scaling not in V_REF_SCALINGS:
             raise MabenchError(f"v_ref_scaling must be one of {V_REF_SCALINGS}, got {self.v_ref_scaling!r}")
+        if v_ref_policy not in V_REF_POLICIES:
+            raise UnknownNameError("v_ref_policy", v_ref_policy, V_REF_POLICIES)
+        if not (np.isfinite(constant_v_ref) and constant_v_ref >= 0):
+            raise MabenchError(f"constant_v_ref must be a finite speed >= 0 m/s, got {constant_v_ref!r}")
         self.v_max = float(v_max)
+        self.v_ref_policy, self.constant_v_ref = v_ref_policy, float(constant_v_ref)
         self.mpc = make_mpc(avoidance=self.avoidance, **mpc_options)
         self.last_v_ref = None
+        self._rng = np.random.default_rng()
 
     @property
     def observation_fields(self) -> list[str]:
@@ -131,10 +150,16 @@ class MPCRLAgent:
 
     def reset(self, agent_id: str, seed: int | None = None) -> None:
         self.mpc.reset(agent_id, seed)
+        self._rng = np.random.default_rng(None if seed is None else [int(seed), 0x76726566])
 
     def v_ref(self, observation) -> float:
-        """The reference speed [m/s] the policy picks for this observation."""
-        alpha = float(self.actor(self.actor.input(observation))[0])
+        """The reference speed [m/s] the policy (or the ablation) picks for this observation."""
+        if self.v_ref_policy == "constant":
+            return self.constant_v_ref
+        if self.v_ref_policy == "random":
+            alpha = float(self._rng.uniform(-1.0, 1.0))
+        else:
+            alpha = float(self.actor(self.actor.input(observation))[0])
         limit = route_speed_limit(observation) if self.v_ref_scaling == "speed_limit" else None
         return v_ref_from_alpha(alpha, self.v_ref_scaling, limit, self.v_max)
 
@@ -150,7 +175,11 @@ def make_ppo(observation_space, action_space, **options) -> PPOAgent:
 
 
 def _make_mpc_rl(name: str, observation_space, options) -> MPCRLAgent:
-    opts = check_options(name, options, {"checkpoint": str, "v_max": float, "avoidance": str})
+    opts = check_options(
+        name,
+        options,
+        {"checkpoint": str, "v_max": float, "avoidance": str, "v_ref_policy": str, "constant_v_ref": float},
+    )
     actor = _load(name, opts.pop("checkpoint", None), observation_space, MPC_RL_ACTION_SPACE)
     if "v_max" in opts and ckpt.v_ref_scaling(actor.meta) != "v_max":
         raise MabenchError(

@@ -41,6 +41,7 @@ MARL_SEED = 20_000  #: base seed of the ``marl`` suite (disjoint from the paper 
 MARL_CELLS = ("intersection-easy@4", "intersection-moderate@4", "intersection-hard@4", "merge-hard@3")
 
 
+ABLATION_SEED = 50_000  #: base seed of the ``ablation`` suite
 ROBUSTNESS_SEED = 30_000  #: base seed of the ``robustness`` suite
 SWEEP_SEED = 40_000  #: base seed of the ``sweep`` suite
 NOISE_LEVELS = (0.0, 0.02, 0.05, 0.10, 0.20)  #: the published code's observation-noise sigmas
@@ -132,6 +133,13 @@ PAPER_AGENTS = (
 #: mabench's own agents, rows of the same suites on the same seeds
 MABENCH_AGENTS = (SuiteAgent("mpc_plus", "MPC+ (mabench)"),)
 SUITE_AGENTS = PAPER_AGENTS + MABENCH_AGENTS
+#: MPC-RL and its published ablations (the MPC horizon ablation is not built yet: N is fixed at 16)
+ABLATION_AGENTS = (
+    SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"),
+    SuiteAgent("mpc_rl", "MPC-RL without collision avoidance", {"avoidance": "none"}, trained_on="intersection-hard"),
+    SuiteAgent("mpc_rl", "MPC + constant v_ref 7.5 m/s", {"v_ref_policy": "constant"}),
+    SuiteAgent("mpc_rl", "MPC + random v_ref", {"v_ref_policy": "random"}),
+)
 #: the multi-agent track's rows: every controlled car runs its own instance of the agent
 MARL_AGENTS = (
     SuiteAgent("mpc", "Pure MPC"),
@@ -158,6 +166,16 @@ SUITES = {
         description="the multi-agent track: every controlled car (4 at the intersection, one per approach; 3 on "
         "merge-hard, the ramp car and two highway cars) runs its own instance of the agent, among "
         "IDM traffic; 500 paired episodes per cell",
+    ),
+    "ablation": Suite(
+        "ablation",
+        ABLATION_AGENTS,
+        PAPER_CELLS[:3],
+        500,
+        base_seed=ABLATION_SEED,
+        description="ablations of MPC-RL (the published code's): without collision avoidance, a constant 7.5 m/s "
+        "reference (no RL) and a random reference every step, against the full method, on the three intersection "
+        "densities, 500 paired episodes each",
     ),
     "robustness": Suite(
         "robustness",
