@@ -948,6 +948,26 @@ def markdown(board: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
+def summary_markdown(board: dict[str, Any], outcomes: tuple[str, ...] = ("success", "collision", "timeout")) -> str:
+    """A compact table: one row per cell, one column per agent, ``outcomes`` rates in % (the
+    README's results tables are this function's output)."""
+    agents = [a["label"] for a in board["suite"]["agents"]]
+    by = {(c["agent"], c["scenario"]): c for c in board["cells"]}
+    out = [
+        f"| {' / '.join(o.replace('_', ' ') for o in outcomes)} [%] | " + " | ".join(agents) + " |",
+        "|---|" + "---|" * len(agents),
+    ]
+    for cell in board["suite"]["cells"]:
+        row = []
+        for agent in agents:
+            c = by.get((agent, cell))
+            row.append(
+                "n/a" if not c or not c["episodes"] else " / ".join(_pct(c["rates"][o]["rate"]) for o in outcomes)
+            )
+        out.append(f"| {cell} | " + " | ".join(row) + " |")
+    return "\n".join(out) + "\n"
+
+
 def comfort_markdown(board: dict[str, Any]) -> str:
     """The comfort table: driving-quality means of the successful episodes, per cell."""
     out = [
