@@ -96,3 +96,15 @@ def test_mpc_rl_ablations_constant_and_random_reference_speeds():
 
     with pytest.raises(MabenchError, match="random"):
         mabench.make_agent("mpc_rl", space, act, v_ref_policy="rand")
+
+
+def test_mpc_horizon_is_an_option_and_the_default_is_the_papers():
+    from mabench.agents.mpc.model import N
+
+    default, short = mabench.make_agent("mpc", None, None), mabench.make_agent("mpc", None, None, mpc_horizon=4)
+    assert default.horizon == N == 16 and short.controller.problem.horizon == 4
+    env = mabench.make("intersection-easy")
+    obs, _ = env.reset(seed=0)
+    short.reset("ego", 0)
+    action = short.act(obs["ego"])
+    assert action.shape == (2,) and short.last_plan.shape == (5, 4)

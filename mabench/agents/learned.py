@@ -178,7 +178,14 @@ def _make_mpc_rl(name: str, observation_space, options) -> MPCRLAgent:
     opts = check_options(
         name,
         options,
-        {"checkpoint": str, "v_max": float, "avoidance": str, "v_ref_policy": str, "constant_v_ref": float},
+        {
+            "checkpoint": str,
+            "v_max": float,
+            "avoidance": str,
+            "v_ref_policy": str,
+            "constant_v_ref": float,
+            "mpc_horizon": int,
+        },
     )
     actor = _load(name, opts.pop("checkpoint", None), observation_space, MPC_RL_ACTION_SPACE)
     if "v_max" in opts and ckpt.v_ref_scaling(actor.meta) != "v_max":

@@ -133,12 +133,16 @@ PAPER_AGENTS = (
 #: mabench's own agents, rows of the same suites on the same seeds
 MABENCH_AGENTS = (SuiteAgent("mpc_plus", "MPC+ (mabench)"),)
 SUITE_AGENTS = PAPER_AGENTS + MABENCH_AGENTS
-#: MPC-RL and its published ablations (the MPC horizon ablation is not built yet: N is fixed at 16)
+#: MPC-RL and its published ablations (collision avoidance, the reference speed's source, the MPC horizon)
 ABLATION_AGENTS = (
     SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"),
     SuiteAgent("mpc_rl", "MPC-RL without collision avoidance", {"avoidance": "none"}, trained_on="intersection-hard"),
     SuiteAgent("mpc_rl", "MPC + constant v_ref 7.5 m/s", {"v_ref_policy": "constant"}),
     SuiteAgent("mpc_rl", "MPC + random v_ref", {"v_ref_policy": "random"}),
+    *(
+        SuiteAgent("mpc_rl", f"MPC-RL, MPC horizon {h}", {"mpc_horizon": h}, trained_on="intersection-hard")
+        for h in (4, 8, 24)
+    ),
 )
 #: the multi-agent track's rows: every controlled car runs its own instance of the agent
 MARL_AGENTS = (
@@ -174,7 +178,7 @@ SUITES = {
         500,
         base_seed=ABLATION_SEED,
         description="ablations of MPC-RL (the published code's): without collision avoidance, a constant 7.5 m/s "
-        "reference (no RL) and a random reference every step, against the full method, on the three intersection "
+        "reference (no RL), a random reference every step, MPC horizons 4 / 8 / 24 (against 16), against the full method, on the three intersection "
         "densities, 500 paired episodes each",
     ),
     "robustness": Suite(

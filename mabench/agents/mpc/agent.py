@@ -22,9 +22,6 @@ from .published import PublishedAvoidance
 
 __all__ = ["MPCAgent", "make_mpc", "make_mpc_plus", "AVOIDANCE_RULES", "route_speed_limits"]
 
-#: (N + 1,) the most the speed can change k steps ahead [m/s]: k Ts a_max.
-_SPEED_REACH = np.arange(N + 1) * TS * A_MAX
-
 
 #: collision rules (``avoidance=``): the paper's published rule, mabench's own, mabench's first
 #: rule (kept for the checkpoints trained with it), or none
@@ -63,6 +60,8 @@ class MPCAgent:
         max_iter: solver iteration limit.
         tol: solver tolerance.
         jit: compile the NLP to C (slower start-up).
+        mpc_horizon: prediction steps of the MPC (the paper's N = 16; the published ablations
+            use 4, 8 and 24). Not the rules' ``horizon``, which is a prediction time in seconds.
         **rule_options: parameters of the chosen rule (``plus``: ``PlusAvoidance``,
             ``mabench.agents.mpc.plus``; ``cautious``: ``CollisionAvoidance``,
             ``mabench.agents.mpc.collision``); an option the rule does not take is refused.
@@ -84,6 +83,7 @@ class MPCAgent:
         max_iter: int = 100,
         tol: float = 1e-6,
         jit: bool = False,
+        mpc_horizon: int = N,
         **rule_options: float,
     ) -> None:
         if v_ref is not None and not (np.isfinite(v_ref) and v_ref >= 0):
@@ -105,9 +105,17 @@ class MPCAgent:
             )
         self.v_ref = None if v_ref is None else float(v_ref)
         self.avoidance = avoidance
+        self.horizon = int(mpc_horizon)
         self.controller = MPCController(
-            warm_start=warm_start, method=method, shooting=shooting, max_iter=max_iter, tol=tol, jit=jit
+            warm_start=warm_start,
+            method=method,
+            shooting=shooting,
+            max_iter=max_iter,
+            tol=tol,
+            jit=jit,
+            horizon=self.horizon,
         )
+        self._speed_reach = np.arange(self.horizon + 1) * TS * A_MAX  # (H + 1,) k Ts a_max
         cls = _RULE_CLASSES.get(avoidance)
         self.collision = cls(**rule_options) if cls is not None else None
         self.agent_id: str | None = None
@@ -140,7 +148,7 @@ class MPCAgent:
         """[acceleration m/s^2, steering rad] (float64 (2,)) at the nominal speed."""
         if self.v_ref is not None:
             return self.act_with_speed(observation, self.v_ref)
-        return self.act_with_speed(observation, route_speed_limits(observation))
+        return self.act_with_speed(observation, route_speed_limits(observation, self.horizon))
 
     def act_with_speed(self, observation: dict[str, np.ndarray], v_ref) -> np.ndarray:
         """Like ``act`` with the reference speed ``v_ref`` [m/s] chosen by the caller (MPC-RL):
@@ -160,30 +168,31 @@ class MPCAgent:
         # The nominal profile goes from the current speed to v_ref no faster than the input
         # bound allows: a reference the car cannot follow (e.g. 20 -> 10 m/s in one step at the
         # merge's start) makes IPOPT exhaust its iterations. Equal to v_ref once reached.
-        v_nominal = np.minimum(np.maximum(v_ref, state[3] - _SPEED_REACH), state[3] + _SPEED_REACH)  # = np.clip
+        reach = self._speed_reach
+        v_nominal = np.minimum(np.maximum(v_ref, state[3] - reach), state[3] + reach)  # = np.clip
         if self.collision is not None:
             v_cruise = float(np.max(v_ref))
             self.collision.update(state, route, np.asarray(observation["neighbours"], dtype=float), v_cruise=v_cruise)
-            v_profile, w_v = self.collision.reference_speed(v_nominal, state[3], N + 1, TS)
+            v_profile, w_v = self.collision.reference_speed(v_nominal, state[3], self.horizon + 1, TS)
         else:
             v_profile, w_v = v_nominal, 1.0
         self.last_v_ref = v_profile
         return self.controller.track(state, route, v_profile, w_v)
 
 
-def route_speed_limits(observation: dict[str, np.ndarray]) -> np.ndarray:
-    """(N + 1,) speed limits [m/s] under the reference points: the route's ``speed_limit``
+def route_speed_limits(observation: dict[str, np.ndarray], horizon: int = N) -> np.ndarray:
+    """(H + 1,) speed limits [m/s] under the H + 1 reference points: the route's ``speed_limit``
     column at the arc length reached after k steps at ``max(v, limit here)``.
     ``FALLBACK_SPEED_LIMIT`` for a route without the column."""
     route = np.asarray(observation["route"], dtype=float)
     if route.ndim != 2 or route.shape[1] < 4 or len(route) < 1:
-        return np.full(N + 1, FALLBACK_SPEED_LIMIT)
+        return np.full(horizon + 1, FALLBACK_SPEED_LIMIT)
     limits = route[:, 3]
     if len(route) == 1 or np.all(limits == limits[0]):
-        return np.full(N + 1, limits[0])
+        return np.full(horizon + 1, limits[0])
     s_route = arc_length(route[:, :2])
     v = max(float(np.asarray(observation["state"], dtype=float)[3]), float(limits[0]))
-    k = np.searchsorted(s_route, np.arange(N + 1) * TS * v, side="right") - 1
+    k = np.searchsorted(s_route, np.arange(horizon + 1) * TS * v, side="right") - 1
     return limits[np.clip(k, 0, len(limits) - 1)]
 
 
@@ -224,7 +233,7 @@ def _check_numbers(options: dict[str, Any]) -> None:
         "mpc",
         MPCAgent.__init__,
         options,
-        positive=("max_iter", "tol"),
+        positive=("max_iter", "tol", "mpc_horizon"),
         choices={"method": ("ipopt", "sqp"), "shooting": ("multiple", "single")},
         skip=("avoidance",),
     )

@@ -223,9 +223,10 @@ class MPCController:
         max_iter: IPOPT iteration limit.
         tol: IPOPT tolerance.
         jit: compile the NLP to C (``problem.build_problem``).
+        horizon: prediction steps H (the paper's N = 16).
 
     Attributes:
-        last_plan: (N + 1, 4) predicted states of the last successful solve (None before).
+        last_plan: (H + 1, 4) predicted states of the last successful solve (None before).
         last_reference: (N + 1, 4) reference of the last solve.
         solver_failures: number of solves whose IPOPT status was not a success.
         last_status: IPOPT return status string of the last solve.
@@ -241,10 +242,11 @@ class MPCController:
         max_iter: int = 100,
         tol: float = 1e-6,
         jit: bool = False,
+        horizon: int = N,
     ) -> None:
         self.warm_start = bool(warm_start)
         self.problem: MPCProblem = build_problem(
-            method, shooting, hessian, int(max_iter), float(tol), self.warm_start, bool(jit)
+            method, shooting, hessian, int(max_iter), float(tol), self.warm_start, bool(jit), int(horizon)
         )
         self.solver_failures = 0
         self._call = None  # BufferedSolver of self.problem.solver, made on first use
@@ -286,10 +288,10 @@ class MPCController:
         """
         pb = self.problem
         if not self.warm_start or self._z is None:
-            us = np.zeros((N, 2))
+            us = np.zeros((pb.horizon, 2))
             return pb.initial_guess(x0, us), None, None
         z, lam_x, lam_g = self._z, self._lam_x, self._lam_g
-        nu = 2 * N
+        nu = 2 * pb.horizon
         z0, lam_x0, lam_g0 = np.empty_like(z), np.empty_like(lam_x), np.empty_like(lam_g)
         for src, dst in ((z, z0), (lam_x, lam_x0)):
             dst[: nu - 2], dst[nu - 2 : nu] = src[2:nu], src[nu - 2 : nu]
@@ -375,6 +377,6 @@ class MPCController:
 
     def track(self, state: np.ndarray, route: np.ndarray, v_ref: np.ndarray | float, w_v: float = 1.0) -> np.ndarray:
         """Sample the reference from ``route`` at speeds ``v_ref`` (scalar or (N + 1,)) and solve."""
-        v = np.broadcast_to(np.asarray(v_ref, dtype=float), (N + 1,))
+        v = np.broadcast_to(np.asarray(v_ref, dtype=float), (self.problem.horizon + 1,))
         ref = sample_reference(route, state, v, TS)
         return self.solve(state, ref, w_v)

@@ -57,7 +57,14 @@ __all__ = [
     "METHODS",
 ]
 
-N_P = 4 + 4 * (N + 1) + 1 + 2
+N_P = 4 + 4 * (N + 1) + 1 + 2  #: parameters of the default horizon N
+
+
+def n_params(horizon: int) -> int:
+    """Length of the parameter vector of an MPC with ``horizon`` steps."""
+    return 4 + 4 * (horizon + 1) + 1 + 2
+
+
 SHOOTINGS = ("multiple", "single")
 METHODS = ("ipopt", "sqp")
 
@@ -75,10 +82,12 @@ def _wrap(a):
 
 
 def pack_params(x0: np.ndarray, ref: np.ndarray, w_v: float, u_prev: np.ndarray) -> np.ndarray:
-    """Parameter vector: x0 (4,), ref (N + 1, 4) [x, y, theta, v], w_v, u_prev (2,)."""
-    p = np.empty(N_P)
+    """Parameter vector: x0 (4,), ref (H + 1, 4) [x, y, theta, v], w_v, u_prev (2,); the
+    horizon H is the reference's length - 1."""
+    ref = np.asarray(ref, dtype=float)
+    p = np.empty(n_params(len(ref) - 1))
     p[:4] = x0
-    p[4 : 4 + 4 * (N + 1)] = np.asarray(ref, dtype=float).reshape(-1)
+    p[4 : 4 + ref.size] = ref.reshape(-1)
     p[-3] = w_v
     p[-2:] = u_prev
     return p
@@ -101,17 +110,20 @@ class MPCProblem:
     ubx: np.ndarray
     lbg: np.ndarray
     ubg: np.ndarray
-    states_fn: ca.Function  # (z, p) -> (4, N + 1) predicted states
+    states_fn: ca.Function  # (z, p) -> (4, H + 1) predicted states
     raises_on_failure: bool = False  # built with error_on_fail: a call that returns succeeded
+    horizon: int = N  #: steps H of the prediction horizon
 
     def inputs(self, z: np.ndarray) -> np.ndarray:
-        return np.asarray(z[: 2 * N]).reshape(N, 2)
+        h = self.horizon
+        return np.asarray(z[: 2 * h]).reshape(h, 2)
 
     def states(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
+        h = self.horizon
         if self.shooting == "multiple":
-            xs = np.empty((N + 1, 4))
+            xs = np.empty((h + 1, 4))
             xs[0] = p[:4]
-            xs[1:] = np.asarray(z[2 * N :]).reshape(N, 4)
+            xs[1:] = np.asarray(z[2 * h :]).reshape(h, 4)
             return xs
         return np.asarray(self.states_fn(z, p)).T
 
@@ -124,8 +136,9 @@ class MPCProblem:
         return np.concatenate([np.asarray(us, dtype=float).reshape(-1), np.asarray(xs)[1:].reshape(-1)])
 
 
-def _cost_terms(X, U, p):
-    """Eq. (6) over states X (4, N+1) and inputs U (2, N), parameters p."""
+def _cost_terms(X, U, p, horizon: int = N):
+    """Eq. (6) over states X (4, H+1) and inputs U (2, H), parameters p."""
+    N = horizon  # the paper's symbol
     ref = ca.reshape(p[4 : 4 + 4 * (N + 1)], 4, N + 1)  # column k = [x, y, theta, v]_ref,k
     w_v = p[-3]
     u_prev = p[-2:]
@@ -233,8 +246,11 @@ def build_problem(
     tol: float = 1e-6,
     warm_start: bool = True,
     jit: bool = False,
+    horizon: int = N,
 ) -> MPCProblem:
     """Build (once per option set, cached per process) the parametric MPC solver.
+
+    ``horizon``: prediction steps H (the paper's N = 16; the published ablations use 4, 8, 24).
 
     Args:
         method: ``"ipopt"`` or ``"sqp"`` (see module docstring).
@@ -250,17 +266,22 @@ def build_problem(
     if hessian not in ("exact", "limited-memory"):
         raise ValueError(f"hessian must be 'exact' or 'limited-memory', got {hessian!r}")
     opts = ipopt_options(max_iter, tol, hessian, warm_start) if method == "ipopt" else sqp_options(max_iter, tol)
-    return make_problem(opts, method, shooting, jit)
+    return make_problem(opts, method, shooting, jit, horizon)
 
 
-def make_problem(opts: dict, method: str = "ipopt", shooting: str = "multiple", jit: bool = False) -> MPCProblem:
+def make_problem(
+    opts: dict, method: str = "ipopt", shooting: str = "multiple", jit: bool = False, horizon: int = N
+) -> MPCProblem:
     """Build the MPC solver with the given solver options (not cached): ``build_problem``'s
     work, and the way to compare an option change, e.g. ``ipopt_options(...)`` edited."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if shooting not in SHOOTINGS:
         raise ValueError(f"shooting must be one of {SHOOTINGS}, got {shooting!r}")
-    p = ca.SX.sym("p", N_P)
+    if not isinstance(horizon, int) or horizon < 1:
+        raise ValueError(f"horizon must be a positive number of steps, got {horizon!r}")
+    N = horizon  # the paper's symbol
+    p = ca.SX.sym("p", n_params(N))
     x0 = p[:4]
     U = ca.SX.sym("U", 2, N)
     lb_u = np.tile([-A_MAX, -DELTA_MAX], N)
@@ -283,7 +304,7 @@ def make_problem(opts: dict, method: str = "ipopt", shooting: str = "multiple", 
         g = X[3, 1:].T  # speeds v_1..v_N (linear in a)
         lbx, ubx = lb_u, ub_u
         lbg, ubg = np.full(N, V_MIN), np.full(N, V_MAX)
-    J = _cost_terms(X, U, p)
+    J = _cost_terms(X, U, p, N)
     opts = dict(opts)
     if jit:
         opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}})
@@ -301,4 +322,5 @@ def make_problem(opts: dict, method: str = "ipopt", shooting: str = "multiple", 
         np.asarray(ubg, float),
         states_fn,
         bool(opts.get("error_on_fail", False)),
+        N,
     )
