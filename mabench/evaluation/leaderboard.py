@@ -993,6 +993,23 @@ def comfort_markdown(board: dict[str, Any]) -> str:
                 else f"{s['mean']:.2f}" + (f" [{s['ci95'][0]:.2f}, {s['ci95'][1]:.2f}]" if s["ci95"] else "")
             )
         out.append(f"| {c['scenario']} | {c['agent']} | {q['successes']} | " + " | ".join(vals) + " |")
+    terms = [c for c in board["cells"] if (c.get("quality") or {}).get("reward_terms")]
+    if terms:
+        names = list(terms[0]["quality"]["reward_terms"])
+        out += [
+            "",
+            "Reward decomposition: each term's mean sum per episode (all episodes of records that carry it).",
+            "",
+            "| cell | agent | n | " + " | ".join(names) + " |",
+            "|---|---|---|" + "---|" * len(names),
+        ]
+        for c in terms:
+            q = c["quality"]
+            out.append(
+                f"| {c['scenario']} | {c['agent']} | {q['episodes']} | "
+                + " | ".join(f"{q['reward_terms'][k]:.1f}" for k in names)
+                + " |"
+            )
     out.append("")
     return "\n".join(out)
 
