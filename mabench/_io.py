@@ -12,6 +12,15 @@ from typing import Any
 from mabench.errors import MabenchError
 
 
+def _read_umask() -> int:
+    mask = os.umask(0)  # the only way to read it; done once, at import
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()
+
+
 def write_atomic(path: str, write: Callable[[str], Any], suffix: str = "") -> None:
     """Call ``write(tmp_path)`` on a fresh temporary path beside ``path``, then rename it to
     ``path``. ``suffix`` keeps a file type for writers that go by the name (``.png``)."""
@@ -20,9 +29,7 @@ def write_atomic(path: str, write: Callable[[str], Any], suffix: str = "") -> No
     os.close(fd)
     try:
         write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; results are ordinary files
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp creates 0600; results are ordinary files
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

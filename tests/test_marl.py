@@ -188,3 +188,25 @@ def test_marl_board_has_joint_cells_and_episode_level_tests(tmp_path):
     # the board is a function of its records
     records = [json.loads(line) for line in (tmp_path / "tiny.episodes.jsonl").read_text().splitlines()]
     assert build(suite, records[::-1])["cells"] == board["cells"]
+
+
+def test_agents_subset_refuses_to_overwrite_and_resume_keeps_other_rows(tmp_path):
+    suite = Suite("sub", (SuiteAgent("lane_follow", "LF"), SuiteAgent("idle", "Idle")), ("merge-easy",), 2)
+    run_suite(suite, str(tmp_path), workers=1, progress=False, agents=["idle"])
+    path = tmp_path / "sub.episodes.jsonl"
+    assert {json.loads(x)["agent"] for x in path.read_text().splitlines()} == {"Idle"}
+    with pytest.raises(MabenchError, match="--resume"):
+        run_suite(suite, str(tmp_path), workers=1, progress=False, agents=["lane_follow"])
+    # a kill that cut the last line: the resume rewrites the file, so later records are not lost
+    path.write_text(path.read_text() + '{"agent": "LF", "scen')
+    board = run_suite(suite, str(tmp_path), workers=1, progress=False, agents=["lane_follow"], resume=True)
+    lines = path.read_text().splitlines()
+    assert len(lines) == 4 and all(json.loads(x) for x in lines)
+    assert board["complete"]
+    with pytest.raises(MabenchError, match="agent of suite"):
+        run_suite(suite, str(tmp_path), workers=1, progress=False, agents=["mpc"], resume=True)
+
+
+def test_controlled_vehicles_is_not_a_cell_option():
+    with pytest.raises(MabenchError, match="@<k>"):
+        parse_cell("merge-hard[controlled_vehicles=3]")

@@ -108,3 +108,23 @@ def test_mpc_horizon_is_an_option_and_the_default_is_the_papers():
     short.reset("ego", 0)
     action = short.act(obs["ego"])
     assert action.shape == (2,) and short.last_plan.shape == (5, 4)
+
+
+def test_observation_noise_continues_on_unseeded_resets():
+    envs = [mabench.make("merge-easy", observation_noise=0.1) for _ in range(2)]
+    states = []
+    for env in envs:
+        env.reset(seed=1)
+        obs, _ = env.reset()
+        states.append(obs["ego"]["state"])
+    assert np.array_equal(states[0], states[1])
+
+
+def test_random_reference_differs_between_cars():
+    env = mabench.make("intersection-easy", controlled_vehicles=2)
+    obs, _ = env.reset(seed=2)
+    space, act = env.observation_space("ego"), env.action_space("ego")
+    cars = {a: mabench.make_agent("mpc_rl", space, act, v_ref_policy="random") for a in ("ego", "agent_1")}
+    for a, agent in cars.items():
+        agent.reset(a, 2)
+    assert cars["ego"].v_ref(obs["ego"]) != cars["agent_1"].v_ref(obs["agent_1"])

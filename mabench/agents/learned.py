@@ -23,6 +23,7 @@ checkpoint shipped in ``mabench/checkpoints/``.
 from __future__ import annotations
 
 import os
+import zlib
 
 import numpy as np
 from gymnasium import spaces
@@ -150,7 +151,10 @@ class MPCRLAgent:
 
     def reset(self, agent_id: str, seed: int | None = None) -> None:
         self.mpc.reset(agent_id, seed)
-        self._rng = np.random.default_rng(None if seed is None else [int(seed), 0x76726566])
+        # seeded per episode and per car: in a multi-agent cell each car draws its own sequence
+        self._rng = np.random.default_rng(
+            None if seed is None else [int(seed), zlib.crc32(agent_id.encode()), 0x76726566]
+        )
 
     def v_ref(self, observation) -> float:
         """The reference speed [m/s] the policy (or the ablation) picks for this observation."""

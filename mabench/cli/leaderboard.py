@@ -9,7 +9,7 @@ import tempfile
 
 def add_parser(sub, help_text: str) -> None:
     p = sub.add_parser("leaderboard", help=help_text)
-    p.add_argument("--suite", required=True, help="suite name: paper, marl, ci")
+    p.add_argument("--suite", required=True, help="suite name: paper, marl, robustness, sweep, ablation, ci")
     p.add_argument("--workers", type=int, default=1, help="processes (local) or CPUs (ray)")
     p.add_argument("--backend", default="local", choices=["local", "ray"])
     p.add_argument("--address", default=None, help="address of an existing Ray cluster (ray backend)")

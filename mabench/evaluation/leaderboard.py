@@ -280,7 +280,7 @@ def select_agents(suite: Suite, names: list[str] | None) -> list[SuiteAgent]:
     known = {a.name: a for a in suite.agents} | {a.label: a for a in suite.agents}
     for name in names:
         if name not in known:
-            raise UnknownNameError(f"agent of suite {suite.name!r}", name, [a.name for a in suite.agents])
+            raise UnknownNameError(f"agent of suite {suite.name!r}", name, list(dict.fromkeys(known)))
     return [a for a in suite.agents if a.name in names or a.label in names]
 
 
@@ -301,11 +301,16 @@ def run_suite(
     rows = {a.label for a in select_agents(suite, agents)}
     os.makedirs(out_dir, exist_ok=True)
     path = jsonl_path(out_dir, suite)
+    if agents and not resume and os.path.exists(path):
+        raise MabenchError(
+            f"--agents runs some rows of a board and {path!r} already holds episodes: add --resume to keep "
+            "them (and run only the chosen rows' missing episodes), or remove the file to start over"
+        )
     ids = _checkpoint_ids(suite)
     done = load_jsonl(path) if resume else []
     previous_wall = _previous_wall(out_dir, suite) if resume and done else 0.0
 
-    def is_stale(r):
+    def is_stale(r):  # an episode of a policy that has changed since
         return r.get("agent") in ids and r.get("checkpoint") != ids[r["agent"]]
 
     stale = [r for r in done if is_stale(r)]
@@ -314,12 +319,16 @@ def run_suite(
         # JSONL honest by rewriting it without them (atomically).
         labels = sorted({r["agent"] for r in stale})
         print(
-            f"resume: {len(stale)} episode(s) of {', '.join(labels)} were run with another checkpoint; they are run again",
+            f"resume: {len(stale)} episode(s) of {', '.join(labels)} were run with another checkpoint: removed, and run "
+            "again for the rows this run runs",
             file=sys.stderr,
         )
         done = [r for r in done if not is_stale(r)]
-        write_lines_atomic(path, done)
         # previous_wall stays: it over-counts (it includes the discarded episodes), never under-counts
+    if resume:
+        # rewrite what was read (without stale episodes, and without a line a kill cut short,
+        # which would otherwise hide every record appended after it), atomically
+        write_lines_atomic(path, done)
     finished = {(r["agent"], r["scenario"], r["seed"]) for r in done}
     tasks = [
         (a, c, s, ids[a.label]) for a, c, s in suite.tasks() if (a.label, c, s) not in finished and a.label in rows
@@ -494,9 +503,12 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
                     if not sa.get("joint") or not sb.get("joint"):
                         continue
                     ka, kb = sa["joint"][metric]["count"], sb["joint"][metric]["count"]
+                    na, nb = sa["joint"]["episodes"], sb["joint"]["episodes"]
                 else:
                     ka, kb = sa["counts"][metric], sb["counts"][metric]
-                na, nb = sa["episodes"], sb["episodes"]
+                    na, nb = sa["episodes"], sb["episodes"]
+                if not na or not nb:
+                    continue
                 rows.append(
                     {
                         "a": a,

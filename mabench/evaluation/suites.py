@@ -70,6 +70,8 @@ def parse_cell(cell: str) -> tuple[str, int, dict[str, Any]]:
 
     base, options = cell, {}
     if cell.endswith("]") and "[" in cell:
+        if "controlled_vehicles=" in cell:
+            raise MabenchError(f"cell {cell!r}: give controlled vehicles as '<scenario>@<k>', not as an option")
         base, _, inner = cell[:-1].partition("[")
         for pair in inner.split(","):
             key, sep, value = pair.partition("=")
@@ -140,7 +142,7 @@ ABLATION_AGENTS = (
     SuiteAgent("mpc_rl", "MPC + constant v_ref 7.5 m/s", {"v_ref_policy": "constant"}),
     SuiteAgent("mpc_rl", "MPC + random v_ref", {"v_ref_policy": "random"}),
     *(
-        SuiteAgent("mpc_rl", f"MPC-RL, MPC horizon {h}", {"mpc_horizon": h}, trained_on="intersection-hard")
+        SuiteAgent("mpc_rl", f"MPC-RL (MPC horizon {h})", {"mpc_horizon": h}, trained_on="intersection-hard")
         for h in (4, 8, 24)
     ),
 )

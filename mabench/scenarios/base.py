@@ -177,6 +177,7 @@ class Scenario(ParallelEnv):
         self._obs_spaces = {a: obs_lib.observation_space() for a in self.possible_agents}
         self._act_spaces = {a: spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float64) for a in self.possible_agents}
         self._np_random: np.random.Generator | None = None
+        self._noise_rng: np.random.Generator | None = None
         self.world: AbstractEnv | None = None
         self.t = 0  # control steps taken
 
@@ -247,8 +248,10 @@ class Scenario(ParallelEnv):
     def _reset(self, seed: int | None):
         if seed is not None or self._np_random is None:
             self._np_random, _ = seeding.np_random(seed)
-        # perception noise has its own generator, so that noise never changes the traffic
-        self._noise_rng = np.random.default_rng(None if seed is None else [int(seed), 0x6E6F6973])
+        # perception noise has its own generator, so that noise never changes the traffic; an
+        # unseeded reset continues it, as the traffic's generator continues
+        if seed is not None or self._noise_rng is None:
+            self._noise_rng = np.random.default_rng(None if seed is None else [int(seed), 0x6E6F6973])
         world_class = self.fast_world_class if self.config.fast and self.fast_world_class else self.world_class
         self.world = world_class(self._world_config(), self._np_random)
         pairs = self._populate()
