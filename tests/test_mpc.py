@@ -548,3 +548,25 @@ def test_fast_step_computation_finds_the_same_solutions():
         assert fast.controller.last_status == checked.controller.last_status == "Solve_Succeeded"
         assert fast.controller._call.stats()["iter_count"] == checked.controller._call.stats()["iter_count"], k
     assert fast.solver_failures == checked.solver_failures == 0
+
+
+class _InterruptedSolver(_FailingSolver):
+    """A solve stopped by Ctrl-C: CasADi stops IPOPT and reports it as a failed solve."""
+
+    def __call__(self, **kwargs):
+        raise RuntimeError(
+            ".../casadi/core/function.cpp: Error in Function::call for 'mpc' [IpoptInterface]: nlpsol process failed"
+        )
+
+    def stats(self):
+        return {"success": False, "return_status": "User_Requested_Stop"}
+
+
+def test_an_interrupt_during_a_solve_reaches_python():
+    agent = MPCAgent()
+    agent.reset("ego")
+    real = agent.controller.problem
+    agent.controller.problem = dataclasses.replace(real, solver=_InterruptedSolver(real.solver))
+    obs = observation(np.array([0.0, 0.2, 0.0, 8.0]), route_from(0.0, 0.0, 0.0))
+    with pytest.raises(KeyboardInterrupt):
+        agent.act(obs)

@@ -198,6 +198,10 @@ def _lerp(x, x0, x1, f0, f1):
     return res
 
 
+#: solver statuses of a solve stopped by a keyboard interrupt (CasADi's IPOPT interface)
+INTERRUPTED = ("User_Requested_Stop",)
+
+
 def _failure_status(solver, exc: Exception) -> str:
     """The solver's return status when ``exc`` is CasADi's ``error_on_fail`` report of a
     failed solve ("nlpsol process failed"), else the exception's message."""
@@ -338,6 +342,11 @@ class MPCController:
         except Exception as exc:  # a failed solve, or a CasADi/IPOPT error: never ends the episode
             ok, sol = False, None
             self.last_status = _failure_status(solver, exc)
+            if self.last_status in INTERRUPTED or "KeyboardInterrupt" in str(exc):
+                # Ctrl-C / SIGINT during the solve: CasADi catches it and stops IPOPT; hand it
+                # back to Python instead of counting a solver failure (a training run would
+                # otherwise ignore the interrupt)
+                raise KeyboardInterrupt from exc
         if ok:
             z = np.array(sol["x"], dtype=float).ravel()  # a copy: the buffer is reused
             if not np.all(np.isfinite(z)):
