@@ -150,21 +150,35 @@ def test_mpc_rl_uses_the_checkpoints_rule_and_scaling_unless_told(tmp_path):
         mabench.make_agent("mpc_rl", env.observation_space("ego"), None, checkpoint=path, v_max=20.0)
 
 
-def test_shipped_legacy_checkpoints_act_as_before():
-    """The shipped checkpoints predate the recorded fields: they read features only, MPC-RL with
-    today's 'plus' rule and v_ref = 15 (alpha + 1) / 2, whatever the road's limit."""
+def test_shipped_checkpoints_record_their_inputs_rule_and_budget():
     from mabench.agents.checkpoint import default_checkpoint
 
+    env = mabench.make("intersection-hard")
+    obs, _ = env.reset(seed=0)
+    for name in ("ppo", "mpc_rl"):
+        meta = json.loads(open(default_checkpoint(name) + ".json").read())
+        assert meta["observation_fields"] == ["features", "navigation"] and meta["steps"] >= 1_000_000
+        assert meta["scenario"] == "intersection-hard"
+    rl = mabench.make_agent("mpc_rl", env.observation_space("ego"), env.action_space("ego"))
+    assert rl.avoidance == "published" and rl.v_ref_scaling == "speed_limit"
+    rl.reset("ego", 0)
+    rl.act(obs["ego"])
+    assert 0.0 <= rl.last_v_ref <= 1.5 * 10.0  # 1.5 x the intersection's limit at most
+
+
+def test_legacy_checkpoints_act_as_before(tmp_path):
+    """A checkpoint without the recorded fields (v1) reads features only, MPC-RL with the
+    'cautious' rule and v_ref = 15 (alpha + 1) / 2, whatever the road's limit."""
+    path, layers = _export_fields(tmp_path, ["features"], out=1, agent="mpc_rl")
+    meta = json.loads(open(path).read())
+    for key in ("observation_fields", "observation_field_shapes", "avoidance", "v_ref_scaling"):
+        meta.pop(key, None)
+    with open(path, "w") as fh:
+        json.dump(meta, fh)
     env = mabench.make("merge-easy")
     obs, _ = env.reset(seed=0)
     o = obs["ego"]
-    for name in ("ppo", "mpc_rl"):
-        meta = json.loads(open(default_checkpoint(name) + ".json").read())
-        assert "observation_fields" not in meta and "avoidance" not in meta
-    ppo = mabench.make_agent("ppo", env.observation_space("ego"), env.action_space("ego"))
-    assert ppo.observation_fields == ["features"]
-    assert np.array_equal(ppo.act(o), np.asarray(ppo.actor(o["features"]), dtype=np.float64) * [5.0, np.pi / 3])
-    rl = mabench.make_agent("mpc_rl", env.observation_space("ego"), env.action_space("ego"))
+    rl = mabench.make_agent("mpc_rl", env.observation_space("ego"), env.action_space("ego"), checkpoint=path)
     assert (
         rl.observation_fields == ["features"]
         and rl.avoidance == rl.mpc.avoidance == "cautious"
