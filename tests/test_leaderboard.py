@@ -190,6 +190,23 @@ def test_comparisons_put_the_later_agent_first_like_the_paper():
     assert 0 < row["p"] <= row["p_holm"] <= 1
 
 
+def test_ablation_rows_are_tested_against_the_full_method_only():
+    abl = get_suite("ablation")
+    assert abl.reference == "MPC-RL" and abl.to_json()["reference"] == "MPC-RL"
+    assert "reference" not in get_suite("paper").to_json()  # boards of other suites keep their suite block
+    by_cell = {
+        (a.label, c): {"episodes": 100, "counts": {"success": 50 + i, "collision": 10}}
+        for i, a in enumerate(abl.agents)
+        for c in abl.cells
+    }
+    rows = lb._comparisons(abl, by_cell)
+    variants = {a.label for a in abl.agents} - {"MPC-RL"}
+    assert {r["b"] for r in rows} == {"MPC-RL"} and {r["a"] for r in rows} == variants
+    # 6 variants x (3 cells + the pooled intersection) x (success, collision), Holm over exactly these
+    assert len(rows) == len(variants) * 4 * 2
+    assert all(r["p"] <= r["p_holm"] for r in rows)
+
+
 def test_in_process_run_leaves_the_callers_reset_cache_as_it_was():
     """``execute`` with one worker turns the reset cache on in this very process while it runs,
     and gives back the caller's setting afterwards (also after an error)."""

@@ -468,7 +468,12 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
     rows = []
     # A later agent of the suite against an earlier one ("MPC-RL vs Pure MPC"): the paper's
     # framing, the new method against the baseline, so a relative change is A's gain over B.
-    for b, a in combinations(labels, 2):
+    # A suite with a reference row (an ablation) tests every other row against it only.
+    if suite.reference is not None:
+        pairs = [(suite.reference, a) for a in labels if a != suite.reference]
+    else:
+        pairs = list(combinations(labels, 2))
+    for b, a in pairs:
         for scope, members in scopes:
             for metric in ("success", "collision"):
                 ka = sum(by_cell[(a, c)]["counts"][metric] for c in members if (a, c) in by_cell)
@@ -493,7 +498,7 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
     # Multi-agent cells: the ego's success and collision, and the episode-level joint metrics
     # (every car succeeds, any car collides, deadlock): episodes are independent, cars of one
     # episode are not, so no test is run on the rates pooled over cars.
-    for b, a in combinations(labels, 2):
+    for b, a in pairs:
         for cell in (c for c in suite.cells if parse_cell(c)[1] > 1):
             sa, sb = by_cell.get((a, cell)), by_cell.get((b, cell))
             if not sa or not sb or not sa["episodes"] or not sb["episodes"]:

@@ -111,6 +111,8 @@ class Suite:
     episodes: int
     base_seed: int = EVAL_SEED
     description: str = ""
+    #: label of the row every other row is tested against (an ablation's full method); None: every pair
+    reference: str | None = None
 
     def tasks(self) -> list[tuple[SuiteAgent, str, int]]:
         """Every (agent, cell, seed) of the suite, seed-major: a partial run holds the first
@@ -123,6 +125,8 @@ class Suite:
         d = asdict(self)
         d["agents"] = [asdict(a) for a in self.agents]
         d["cells"] = list(self.cells)
+        if d["reference"] is None:  # absent unless set: boards of suites without one stay as they were
+            del d["reference"]
         return d
 
 
@@ -179,6 +183,7 @@ SUITES = {
         PAPER_CELLS[:3],
         500,
         base_seed=ABLATION_SEED,
+        reference="MPC-RL",
         description="ablations of MPC-RL (the published code's): without collision avoidance, a constant 7.5 m/s "
         "reference (no RL), a random reference every step, MPC horizons 4 / 8 / 24 (against 16), against the full method, on the three intersection "
         "densities, 500 paired episodes each",
