@@ -128,3 +128,57 @@ def test_random_reference_differs_between_cars():
     for a, agent in cars.items():
         agent.reset(a, 2)
     assert cars["ego"].v_ref(obs["ego"]) != cars["agent_1"].v_ref(obs["agent_1"])
+
+
+def test_zero_observation_noise_leaves_observations_bit_identical():
+    clean, zero = mabench.make("intersection-hard"), mabench.make("intersection-hard", observation_noise=0.0)
+    a, _ = clean.reset(seed=7)
+    b, _ = zero.reset(seed=7)
+    for _ in range(10):
+        for key in a["ego"]:
+            assert np.array_equal(a["ego"][key], b["ego"][key]) and a["ego"][key].dtype == b["ego"][key].dtype
+        a, *_ = clean.step({"ego": np.array([1.0, 0.0])})
+        b, *_ = zero.step({"ego": np.array([1.0, 0.0])})
+
+
+def _mpc_rl_signature(agent) -> dict:
+    mpc = agent.mpc
+    return {
+        "weights": agent.actor.meta["sha256"],
+        "v_ref_scaling": agent.v_ref_scaling,
+        "v_ref_policy": agent.v_ref_policy,
+        "constant_v_ref": agent.constant_v_ref,
+        "avoidance": mpc.avoidance,
+        "rule": None if mpc.collision is None else type(mpc.collision).__name__,
+        "mpc_horizon": mpc.horizon,
+        "v_ref_override": mpc.v_ref,
+    }
+
+
+def test_each_ablation_row_changes_what_it_names_and_nothing_else():
+    from mabench.evaluation.suites import SUITES
+
+    env = mabench.make("intersection-hard")
+    space, act = env.observation_space("ego"), env.action_space("ego")
+    rows = SUITES["ablation"].agents
+    full = _mpc_rl_signature(mabench.make_agent(rows[0].name, space, act, **rows[0].options))
+    assert rows[0].options == {} and full["avoidance"] == "published" and full["mpc_horizon"] == 16
+    changed = {
+        "avoidance": {"avoidance", "rule"},
+        "v_ref_policy": {"v_ref_policy"},
+        "mpc_horizon": {"mpc_horizon"},
+    }
+    for row in rows[1:]:
+        sig = _mpc_rl_signature(mabench.make_agent(row.name, space, act, **row.options))
+        (option,) = row.options
+        assert {k for k in full if sig[k] != full[k]} == changed[option], row.label
+    # the constant-reference row is the MPC tracking 7.5 m/s: the same actions as Pure MPC told v_ref=7.5
+    const = mabench.make_agent("mpc_rl", space, act, v_ref_policy="constant")
+    mpc = mabench.make_agent("mpc", space, act, v_ref=7.5)
+    obs, _ = env.reset(seed=3)
+    const.reset("ego", 3)
+    mpc.reset("ego", 3)
+    for _ in range(8):
+        u = const.act(obs["ego"])
+        assert np.array_equal(u, mpc.act(obs["ego"]))
+        obs, *_ = env.step({"ego": u})
