@@ -30,13 +30,16 @@ def counts(board):
 
 def test_builtin_suites():
     paper = get_suite("paper")
-    assert len(paper.tasks()) == 4 * 7 * 1000
+    assert len(paper.tasks()) == 5 * 7 * 1000
     assert [(a.name, a.label) for a in paper.agents] == [
         ("mpc", "Pure MPC"),
         ("ppo", "Pure PPO"),
         ("mpc_rl", "MPC-RL"),
         ("mpc_plus", "MPC+ (mabench)"),
+        ("mpc", "Pure MPC without avoidance (published merge MPC)"),
     ]
+    assert paper.agents[-1].options == {"avoidance": "none"}
+    assert paper.agents[-1].reproduces == ("Pure MPC", ("merge-paper",))
     assert paper.cells[:6] == (
         "intersection-easy",
         "intersection-moderate",
@@ -164,7 +167,8 @@ def test_ray_backend_gives_the_same_counts_on_the_ci_suite(tmp_path):
 def test_comparisons_put_the_later_agent_first_like_the_paper():
     # "MPC-RL vs Pure MPC" (the paper's framing): the relative change is MPC-RL's gain.
     paper = get_suite("paper")
-    rates = {"Pure MPC": 0.5, "Pure PPO": 0.1, "MPC-RL": 0.6, "MPC+ (mabench)": 0.7}
+    none = "Pure MPC without avoidance (published merge MPC)"
+    rates = {"Pure MPC": 0.5, "Pure PPO": 0.1, "MPC-RL": 0.6, "MPC+ (mabench)": 0.7, none: 0.3}
     by_cell = {}
     for a in paper.agents:
         for c in paper.cells:
@@ -179,6 +183,7 @@ def test_comparisons_put_the_later_agent_first_like_the_paper():
         ("MPC+ (mabench)", "Pure MPC"),
         ("MPC+ (mabench)", "Pure PPO"),
         ("MPC+ (mabench)", "MPC-RL"),
+        *((none, b) for b in ("Pure MPC", "Pure PPO", "MPC-RL", "MPC+ (mabench)")),
     }
     row = next(
         r
@@ -418,3 +423,38 @@ def test_claims_verdicts_follow_direction_and_holm_p():
     }
     assert verdicts == {"success": "not significant", "collision": "supported"}
     assert lb.claims([]) == []
+
+
+def test_the_published_merge_mpc_row_stands_in_for_pure_mpc_on_merge_paper():
+    from dataclasses import replace
+
+    from mabench.evaluation.suites import PUBLISHED_MERGE_MPC
+
+    suite = replace(REPRO, agents=REPRO.agents + (PUBLISHED_MERGE_MPC,))
+    plan = {
+        ("Pure MPC", "merge-paper"): {"success": 75, "collision": 25},
+        (PUBLISHED_MERGE_MPC.label, "merge-paper"): {"success": 97, "collision": 3},
+        (PUBLISHED_MERGE_MPC.label, "intersection-easy"): {"success": 40, "collision": 60},
+    }
+    records = []
+    for a in suite.agents:
+        for c in suite.cells:
+            counts = plan.get((a.label, c), {"success": 100})
+            records += records_for(a.label, c, [o for o, k in counts.items() for _ in range(k)], suite.base_seed)
+    board = lb.build(suite, records)
+    lb.validate(board)
+    rows = {(r["paper_cell"], r["agent"]): r for r in board["reproduction"]["rows"]}
+    assert len(rows) == 18  # still the paper's 18 cells: the stand-in adds no rows of its own
+    for paper_cell in ("merge-easy", "merge-moderate", "merge-hard"):
+        r = rows[(paper_cell, "Pure MPC")]
+        assert r["row"] == PUBLISHED_MERGE_MPC.label and r["ours"]["success"]["count"] == 97
+    # on the intersection, Pure MPC's own row, not the stand-in's
+    r = rows[("intersection-easy", "Pure MPC")]
+    assert "row" not in r and r["ours"]["success"]["count"] == 100
+    assert "row" not in rows[("merge-easy", "MPC-RL")]
+    md = lb.reproduction_markdown(board)
+    assert f"| merge-hard | Pure MPC ({PUBLISHED_MERGE_MPC.label}) | merge-paper | 87.8 | 97.0 [" in md
+    assert "checked no collisions" in md
+    # the main table keeps both Pure MPC rows as measured
+    cells = {(c["agent"], c["scenario"]): c for c in board["cells"]}
+    assert cells[("Pure MPC", "merge-paper")]["counts"]["success"] == 75

@@ -631,6 +631,13 @@ def protocol_differences(suite: Suite, checkpoints: dict[str, Any] | None = None
         + ".",
         "Success: the paper counts arrival at any exit (highway-env's `has_arrived`); this table does the same "
         "(success + wrong_exit); the benchmark's own tables count only the agent's own exit.",
+        *(
+            f"Pure MPC on the merge: the published code's merge MPC checked no collisions, so the paper's "
+            f'Pure MPC merge rows are compared with our row "{a.label}" (`avoidance=none`); the `mpc` '
+            "agent itself keeps the published intersection rule everywhere."
+            for a in suite.agents
+            if a.reproduces and a.reproduces[0] == "Pure MPC"
+        ),
         "Merge traffic: `merge-paper` has the published code's six fast cars, which mostly pass or lead the ego; "
         "mabench's own `merge-{easy,moderate,hard}` place slower traffic that meets the ego and stay the benchmark's "
         "merge (not compared here).",
@@ -719,10 +726,13 @@ def reproduction(
     methods = [m for m in PAPER_METHODS if m in labels]
     if not methods or not any(ours in suite.cells for _, ours in REPRODUCTION_CELL_MAP):
         return None
+    # a row that stands for a paper method on some cells (the published code's merge MPC)
+    stand_in = {(a.reproduces[0], c): a.label for a in suite.agents if a.reproduces for c in a.reproduces[1]}
     rows = []
     for paper_cell, ours in REPRODUCTION_CELL_MAP:
         for method in methods:
-            cell = by_cell.get((method, ours)) if ours in suite.cells else None
+            row_label = stand_in.get((method, ours), method)
+            cell = by_cell.get((row_label, ours)) if ours in suite.cells else None
             n = cell["episodes"] if cell else 0
             measured = paper_scored(cell["counts"] if cell else {}, n)
             paper = dict(
@@ -734,6 +744,7 @@ def reproduction(
                     "paper_cell": paper_cell,
                     "cell": ours,
                     "agent": method,
+                    **({"row": row_label} if row_label != method else {}),
                     "episodes": n,
                     "paper": paper,
                     "ours": measured,
@@ -782,8 +793,9 @@ def reproduction_markdown(
         return f"{_pct(m['rate'])} [{_pct(m['ci95'][0])}, {_pct(m['ci95'][1])}]{mark}"
 
     for row in rep["rows"]:
+        method = row["agent"] + (f" ({row['row']})" if row.get("row") else "")
         out.append(
-            f"| {row['paper_cell']} | {row['agent']} | {row['cell']} | {100 * row['paper']['success']:.1f} | {ours(row, 'success')} "
+            f"| {row['paper_cell']} | {method} | {row['cell']} | {100 * row['paper']['success']:.1f} | {ours(row, 'success')} "
             f"| {100 * row['paper']['collision']:.1f} | {ours(row, 'collision')} |"
         )
     out += ["", "Known protocol differences:", ""]

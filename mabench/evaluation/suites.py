@@ -101,6 +101,18 @@ class SuiteAgent:
     label: str
     options: dict[str, Any] = field(default_factory=dict)
     trained_on: str | None = None  #: scenario id of its training data, None if not learned
+    #: (paper method, cells): in the reproduction table this row stands for that method on those
+    #: cells (the published code ran a different configuration of it there); None: no such role
+    reproduces: tuple[str, tuple[str, ...]] | None = None
+
+
+def _agent_json(agent: SuiteAgent) -> dict[str, Any]:
+    d = asdict(agent)
+    if d["reproduces"] is None:  # absent unless set: boards of rows without one stay as they were
+        del d["reproduces"]
+    else:
+        d["reproduces"] = {"method": agent.reproduces[0], "cells": list(agent.reproduces[1])}
+    return d
 
 
 @dataclass(frozen=True)
@@ -123,7 +135,7 @@ class Suite:
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
-        d["agents"] = [asdict(a) for a in self.agents]
+        d["agents"] = [_agent_json(a) for a in self.agents]
         d["cells"] = list(self.cells)
         if d["reference"] is None:  # absent unless set: boards of suites without one stay as they were
             del d["reference"]
@@ -139,6 +151,15 @@ PAPER_AGENTS = (
 #: mabench's own agents, rows of the same suites on the same seeds
 MABENCH_AGENTS = (SuiteAgent("mpc_plus", "MPC+ (mabench)"),)
 SUITE_AGENTS = PAPER_AGENTS + MABENCH_AGENTS
+#: the published code's merge MPC had no collision avoidance (its merge env checks none), and the
+#: paper's Pure MPC merge rows come from it: this row is Pure MPC's merge row of the reproduction
+#: table, and on the other cells shows what the published rule buys
+PUBLISHED_MERGE_MPC = SuiteAgent(
+    "mpc",
+    "Pure MPC without avoidance (published merge MPC)",
+    {"avoidance": "none"},
+    reproduces=("Pure MPC", ("merge-paper",)),
+)
 #: MPC-RL and its published ablations (collision avoidance, the reference speed's source, the MPC horizon)
 ABLATION_AGENTS = (
     SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"),
@@ -161,11 +182,12 @@ MARL_AGENTS = (
 SUITES = {
     "paper": Suite(
         "paper",
-        SUITE_AGENTS,
+        SUITE_AGENTS + (PUBLISHED_MERGE_MPC,),
         PAPER_CELLS,
         1000,
         description="the paper's protocol (its 3 methods x its 6 cells + merge-paper, the published merge) "
-        "and mabench's own MPC+, 1,000 paired episodes per cell",
+        "mabench's own MPC+, and Pure MPC without collision avoidance (the published code's merge MPC: Pure MPC's "
+        "merge row of the reproduction table), 1,000 paired episodes per cell",
     ),
     "marl": Suite(
         "marl",
@@ -209,7 +231,7 @@ SUITES = {
     ),
     "ci": Suite(
         "ci",
-        SUITE_AGENTS,
+        SUITE_AGENTS + (PUBLISHED_MERGE_MPC,),
         PAPER_CELLS + ("intersection-hard@4", "merge-hard@3"),
         3,
         description="the paper suite's agents and cells and two cells of the marl suite, 3 paired episodes each: "
