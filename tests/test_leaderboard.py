@@ -458,3 +458,11 @@ def test_the_published_merge_mpc_row_stands_in_for_pure_mpc_on_merge_paper():
     # the main table keeps both Pure MPC rows as measured
     cells = {(c["agent"], c["scenario"]): c for c in board["cells"]}
     assert cells[("Pure MPC", "merge-paper")]["counts"]["success"] == 75
+
+
+def test_an_ablation_board_has_no_reproduction_table():
+    abl = get_suite("ablation")
+    by_cell = {
+        (a.label, c): {"episodes": 10, "counts": {"success": 5, "collision": 5}} for a in abl.agents for c in abl.cells
+    }
+    assert lb.reproduction(abl, by_cell) is None

@@ -720,8 +720,12 @@ def reproduction(
     ``by_cell[(agent label, cell)]`` holds ``episodes`` and ``counts`` (as :func:`build` makes
     them). One row per (paper cell, paper method), in the paper's order; ``outside`` says
     whether the paper's value lies outside our Wilson 95% interval (never when we have no
-    episodes). None when the suite has none of the paper's methods or none of the cells.
+    episodes). None when the suite has none of the paper's methods or none of the cells, or
+    when it tests its rows against a reference row of its own (an ablation: its full method
+    on other seeds is not a reproduction).
     """
+    if suite.reference is not None:
+        return None
     labels = {a.label for a in suite.agents}
     methods = [m for m in PAPER_METHODS if m in labels]
     if not methods or not any(ours in suite.cells for _, ours in REPRODUCTION_CELL_MAP):
