@@ -1180,7 +1180,8 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
         ax.set_ylabel(f"{metric} rate [%]")
         ax.set_ylim(0, 105)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].legend()
+    # beside the collision panel, where it covers no bar however many rows the suite has
+    axes[1].legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     # every outcome (wrong exit, off-road, timeout, error too), stacked per agent and cell
     ax = fig.add_subplot(grid[1, :])
     colors = {
@@ -1203,8 +1204,13 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     ax.set_xticks(np.arange(len(cells)), cells, rotation=25, ha="right")
     ax.set_ylabel("outcomes [%]")
     ax.set_ylim(0, 100)
+    import textwrap
+
     ax.set_title(
-        "all outcomes per cell (bars " + ", ".join(f"{i + 1} = {a}" for i, a in enumerate(agents)) + ")", fontsize=9
+        textwrap.fill(
+            "all outcomes per cell (bars " + ", ".join(f"{i + 1} = {a}" for i, a in enumerate(agents)) + ")", 160
+        ),
+        fontsize=9,
     )
     ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     fig.suptitle(f"mabench `{s['name']}`: {s['episodes']} episodes per cell, Wilson 95% intervals")
