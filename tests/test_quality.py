@@ -74,6 +74,10 @@ def test_sweep_and_robustness_suites():
     assert sweep_axis(list(sweep.cells)) == ("spawn_probability", [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9])
     assert sweep_axis(list(robust.cells))[1] == [0.0, 0.02, 0.05, 0.10, 0.20]
     assert sweep_axis(["intersection-hard", "merge-hard"]) is None
+    from mabench.evaluation.leaderboard import _tick_labels
+
+    assert _tick_labels(list(robust.cells))[2] == "observation_noise=0.05"
+    assert _tick_labels(["intersection-hard", "merge-hard"]) == ["intersection-hard", "merge-hard"]
     for cell in sweep.cells + robust.cells:  # every cell makes a valid scenario
         scenario, k, options = parse_cell(cell)
         mabench.make(scenario, controlled_vehicles=k, **options)

@@ -1130,6 +1130,16 @@ def sweep_axis(cells: list[str]) -> tuple[str, list[float]] | None:
     return key, [float(v) for v in values]
 
 
+def _tick_labels(cells: list[str]) -> list[str]:
+    """Axis labels for cells: a sweep's cells by the swept option's value (their full ids, one
+    scenario with a long option list each, would crowd the axis); other cells as they are."""
+    axis = sweep_axis(list(cells))
+    if axis is None:
+        return list(cells)
+    key, values = axis
+    return [f"{key}={v:g}" for v in values]
+
+
 def _sweep_plot(board: dict[str, Any], out_dir: str, key: str, values: list[float]) -> None:
     import matplotlib.pyplot as plt
 
@@ -1176,7 +1186,7 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
             hi = np.array([100 * r["ci95"][1] for r in rates])
             x = np.arange(len(cells)) + (i - (len(agents) - 1) / 2) * width
             ax.bar(x, y, width, label=agent, yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)], capsize=2)
-        ax.set_xticks(np.arange(len(cells)), cells, rotation=25, ha="right")
+        ax.set_xticks(np.arange(len(cells)), _tick_labels(cells), rotation=25, ha="right")
         ax.set_ylabel(f"{metric} rate [%]")
         ax.set_ylim(0, 105)
         ax.grid(axis="y", alpha=0.3)
@@ -1201,7 +1211,7 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
         bottom += y
     for xi, (agent, _c) in zip(x, bars):
         ax.text(xi, 1, str(agents.index(agent) + 1), ha="center", va="bottom", fontsize=7, color="w")
-    ax.set_xticks(np.arange(len(cells)), cells, rotation=25, ha="right")
+    ax.set_xticks(np.arange(len(cells)), _tick_labels(cells), rotation=25, ha="right")
     ax.set_ylabel("outcomes [%]")
     ax.set_ylim(0, 100)
     import textwrap
@@ -1220,7 +1230,7 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     data = np.array([[np.nan if v is None else 100 * v for v in row] for row in m["success"]])
     fig, ax = plt.subplots(figsize=(1.6 * len(cells) + 2, 0.7 * len(agents) + 1.6), constrained_layout=True)
     im = ax.imshow(data, vmin=0, vmax=100, cmap="viridis")
-    ax.set_xticks(range(len(cells)), cells, rotation=25, ha="right")
+    ax.set_xticks(range(len(cells)), _tick_labels(cells), rotation=25, ha="right")
     ax.set_yticks(range(len(agents)), [f"{r['agent']}\n({r['trained_on'] or 'not learned'})" for r in m["rows"]])
     for i in range(data.shape[0]):
         for j in range(data.shape[1]):
