@@ -453,7 +453,8 @@ def test_the_published_merge_mpc_row_stands_in_for_pure_mpc_on_merge_paper():
     assert "row" not in r and r["ours"]["success"]["count"] == 100
     assert "row" not in rows[("merge-easy", "MPC-RL")]
     md = lb.reproduction_markdown(board)
-    assert f"| merge-hard | Pure MPC ({PUBLISHED_MERGE_MPC.label}) | merge-paper | 87.8 | 97.0 [" in md
+    assert "| merge-hard | Pure MPC* | merge-paper | 87.8 | 97.0 [" in md
+    assert f'\\* Pure MPC measured on the row "{PUBLISHED_MERGE_MPC.label}"' in md
     assert "checked no collisions" in md
     # the main table keeps both Pure MPC rows as measured
     cells = {(c["agent"], c["scenario"]): c for c in board["cells"]}

@@ -796,12 +796,18 @@ def reproduction_markdown(
         mark = f" {OUTSIDE_MARK}" if row["outside"][metric] else ""
         return f"{_pct(m['rate'])} [{_pct(m['ci95'][0])}, {_pct(m['ci95'][1])}]{mark}"
 
+    stand_ins = {}  # row label -> the paper method it stands for, in order of appearance
     for row in rep["rows"]:
-        method = row["agent"] + (f" ({row['row']})" if row.get("row") else "")
+        if row.get("row"):
+            stand_ins.setdefault(row["row"], row["agent"])
+        method = row["agent"] + ("*" * (list(stand_ins).index(row["row"]) + 1) if row.get("row") else "")
         out.append(
             f"| {row['paper_cell']} | {method} | {row['cell']} | {100 * row['paper']['success']:.1f} | {ours(row, 'success')} "
             f"| {100 * row['paper']['collision']:.1f} | {ours(row, 'collision')} |"
         )
+    for i, (label, method) in enumerate(stand_ins.items()):
+        stars = "\\*" * (i + 1)  # escaped: a line that starts with "*" is a Markdown list item
+        out += ["", f'{stars} {method} measured on the row "{label}" (see the protocol differences).']
     out += ["", "Known protocol differences:", ""]
     out += [f"- {line}" for line in rep["differences"]]
     out.append("")
