@@ -24,6 +24,7 @@ import json
 import os
 import signal
 import sys
+import textwrap
 import time
 from collections import defaultdict
 from itertools import combinations
@@ -1220,8 +1221,6 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     ax.set_xticks(np.arange(len(cells)), _tick_labels(cells), rotation=25, ha="right")
     ax.set_ylabel("outcomes [%]")
     ax.set_ylim(0, 100)
-    import textwrap
-
     ax.set_title(
         textwrap.fill(
             "all outcomes per cell (bars " + ", ".join(f"{i + 1} = {a}" for i, a in enumerate(agents)) + ")", 160

@@ -185,7 +185,7 @@ SUITES = {
         SUITE_AGENTS + (PUBLISHED_MERGE_MPC,),
         PAPER_CELLS,
         1000,
-        description="the paper's protocol (its 3 methods x its 6 cells + merge-paper, the published merge) "
+        description="the paper's protocol (its 3 methods x its 6 cells + merge-paper, the published merge), "
         "mabench's own MPC+, and Pure MPC without collision avoidance (the published code's merge MPC: Pure MPC's "
         "merge row of the reproduction table), 1,000 paired episodes per cell",
     ),
