@@ -155,15 +155,16 @@ def test_shipped_checkpoints_record_their_inputs_rule_and_budget():
 
     env = mabench.make("intersection-hard")
     obs, _ = env.reset(seed=0)
-    for name in ("ppo", "mpc_rl"):
+    for name in ("ppo", "mpc_rl", "mpc_rl_plus"):
         meta = json.loads(open(default_checkpoint(name) + ".json").read())
-        assert meta["observation_fields"] == ["features", "navigation"] and meta["steps"] >= 1_000_000
-        assert meta["scenario"] == "intersection-hard"
-    rl = mabench.make_agent("mpc_rl", env.observation_space("ego"), env.action_space("ego"))
-    assert rl.avoidance == "published" and rl.v_ref_scaling == "speed_limit"
-    rl.reset("ego", 0)
-    rl.act(obs["ego"])
-    assert 0.0 <= rl.last_v_ref <= 1.5 * 10.0  # 1.5 x the intersection's limit at most
+        assert meta["agent"] == name and meta["observation_fields"] == ["features", "navigation"]
+        assert meta["scenario"] == "intersection-hard" and meta["steps"] >= 1_000_000
+    for name, rule in (("mpc_rl", "published"), ("mpc_rl_plus", "plus")):
+        rl = mabench.make_agent(name, env.observation_space("ego"), env.action_space("ego"))
+        assert rl.avoidance == rule and rl.v_ref_scaling == "speed_limit"
+        rl.reset("ego", 0)
+        rl.act(obs["ego"])
+        assert 0.0 <= rl.last_v_ref <= 1.5 * 10.0  # 1.5 x the intersection's limit at most
 
 
 def test_legacy_checkpoints_act_as_before(tmp_path):
@@ -189,12 +190,10 @@ def test_legacy_checkpoints_act_as_before(tmp_path):
     assert rl.last_v_ref == pytest.approx(15.0 * (float(rl.actor(o["features"])[0]) + 1) / 2)
 
 
-def test_mpc_rl_plus_without_a_checkpoint_says_how_to_train_one():
-    import os
+def test_a_learned_agent_without_a_shipped_checkpoint_says_how_to_train_one(tmp_path, monkeypatch):
+    from mabench.agents import checkpoint
 
-    from mabench.agents.checkpoint import default_checkpoint
-
-    if os.path.exists(default_checkpoint("mpc_rl_plus") + ".json"):
-        pytest.skip("an mpc_rl_plus checkpoint is shipped")
-    with pytest.raises(CheckpointError, match="mabench train --agent mpc_rl_plus"):
-        mabench.make_agent("mpc_rl_plus", _obs_space(), None)
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_DIR", str(tmp_path))  # as if none were shipped
+    for name in checkpoint.LEARNED_AGENTS:
+        with pytest.raises(CheckpointError, match=f"mabench train --agent {name} "):
+            mabench.make_agent(name, _obs_space(), None)

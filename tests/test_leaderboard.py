@@ -30,12 +30,13 @@ def counts(board):
 
 def test_builtin_suites():
     paper = get_suite("paper")
-    assert len(paper.tasks()) == 5 * 7 * 1000
+    assert len(paper.tasks()) == 6 * 7 * 1000
     assert [(a.name, a.label) for a in paper.agents] == [
         ("mpc", "Pure MPC"),
         ("ppo", "Pure PPO"),
         ("mpc_rl", "MPC-RL"),
         ("mpc_plus", "MPC+ (mabench)"),
+        ("mpc_rl_plus", "MPC-RL+ (mabench)"),
         ("mpc", "Pure MPC without avoidance (published merge MPC)"),
     ]
     assert paper.agents[-1].options == {"avoidance": "none"}
@@ -168,7 +169,8 @@ def test_comparisons_put_the_later_agent_first_like_the_paper():
     # "MPC-RL vs Pure MPC" (the paper's framing): the relative change is MPC-RL's gain.
     paper = get_suite("paper")
     none = "Pure MPC without avoidance (published merge MPC)"
-    rates = {"Pure MPC": 0.5, "Pure PPO": 0.1, "MPC-RL": 0.6, "MPC+ (mabench)": 0.7, none: 0.3}
+    plus = "MPC-RL+ (mabench)"
+    rates = {"Pure MPC": 0.5, "Pure PPO": 0.1, "MPC-RL": 0.6, "MPC+ (mabench)": 0.7, plus: 0.8, none: 0.3}
     by_cell = {}
     for a in paper.agents:
         for c in paper.cells:
@@ -183,7 +185,8 @@ def test_comparisons_put_the_later_agent_first_like_the_paper():
         ("MPC+ (mabench)", "Pure MPC"),
         ("MPC+ (mabench)", "Pure PPO"),
         ("MPC+ (mabench)", "MPC-RL"),
-        *((none, b) for b in ("Pure MPC", "Pure PPO", "MPC-RL", "MPC+ (mabench)")),
+        *((plus, b) for b in ("Pure MPC", "Pure PPO", "MPC-RL", "MPC+ (mabench)")),
+        *((none, b) for b in ("Pure MPC", "Pure PPO", "MPC-RL", "MPC+ (mabench)", plus)),
     }
     row = next(
         r
@@ -195,9 +198,10 @@ def test_comparisons_put_the_later_agent_first_like_the_paper():
     assert 0 < row["p"] <= row["p_holm"] <= 1
 
 
-def test_ablation_rows_are_tested_against_the_full_method_only():
+def test_ablation_rows_are_tested_against_their_own_full_method_only():
     abl = get_suite("ablation")
-    assert abl.reference == "MPC-RL" and abl.to_json()["reference"] == "MPC-RL"
+    refs = ["MPC-RL", "MPC-RL+ (mabench)"]
+    assert list(abl.reference) == refs and abl.to_json()["reference"] == refs
     assert "reference" not in get_suite("paper").to_json()  # boards of other suites keep their suite block
     by_cell = {
         (a.label, c): {"episodes": 100, "counts": {"success": 50 + i, "collision": 10}}
@@ -205,11 +209,25 @@ def test_ablation_rows_are_tested_against_the_full_method_only():
         for c in abl.cells
     }
     rows = lb._comparisons(abl, by_cell)
-    variants = {a.label for a in abl.agents} - {"MPC-RL"}
-    assert {r["b"] for r in rows} == {"MPC-RL"} and {r["a"] for r in rows} == variants
-    # 6 variants x (3 cells + the pooled intersection) x (success, collision), Holm over exactly these
-    assert len(rows) == len(variants) * 4 * 2
+    agent_of = {a.label: a.name for a in abl.agents}
+    variants = {a.label for a in abl.agents} - set(refs)
+    assert {r["a"] for r in rows} == variants and {r["b"] for r in rows} == set(refs)
+    # every variant against the full method of its own agent, never across agents
+    assert all(agent_of[r["a"]] == agent_of[r["b"]] for r in rows)
+    assert {r["b"] for r in rows if r["a"] == "MPC+ (mabench) + random v_ref"} == {"MPC-RL+ (mabench)"}
+    # 12 variants x (3 cells + the pooled intersection) x (success, collision), Holm over exactly these
+    assert len(variants) == 12 and len(rows) == len(variants) * 4 * 2
     assert all(r["p"] <= r["p_holm"] for r in rows)
+
+
+def test_a_suite_refuses_references_it_cannot_use():
+    rows = (SuiteAgent("mpc_rl", "A"), SuiteAgent("mpc_rl", "A'"), SuiteAgent("mpc", "B"))
+    with pytest.raises(MabenchError, match="not rows of the suite"):
+        Suite("s", rows, ("intersection-easy",), 1, reference=("C",))
+    with pytest.raises(MabenchError, match="share an agent"):
+        Suite("s", rows, ("intersection-easy",), 1, reference=("A", "A'"))
+    with pytest.raises(MabenchError, match=r"\['B'\] have no reference row"):
+        Suite("s", rows, ("intersection-easy",), 1, reference=("A",))
 
 
 def test_in_process_run_leaves_the_callers_reset_cache_as_it_was():

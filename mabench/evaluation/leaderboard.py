@@ -469,9 +469,9 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
     rows = []
     # A later agent of the suite against an earlier one ("MPC-RL vs Pure MPC"): the paper's
     # framing, the new method against the baseline, so a relative change is A's gain over B.
-    # A suite with a reference row (an ablation) tests every other row against it only.
-    if suite.reference is not None:
-        pairs = [(suite.reference, a) for a in labels if a != suite.reference]
+    # A suite with reference rows (an ablation) tests every other row against its agent's reference only.
+    if suite.reference:
+        pairs = [(suite.reference_of(a), a) for a in labels if a not in suite.reference]
     else:
         pairs = list(combinations(labels, 2))
     for b, a in pairs:
@@ -725,7 +725,7 @@ def reproduction(
     when it tests its rows against a reference row of its own (an ablation: its full method
     on other seeds is not a reproduction).
     """
-    if suite.reference is not None:
+    if suite.reference:
         return None
     labels = {a.label for a in suite.agents}
     methods = [m for m in PAPER_METHODS if m in labels]

@@ -5,8 +5,8 @@ agents face the same initial traffic). Built-in suites:
 
 - ``paper``: the paper's protocol, Pure MPC / Pure PPO / MPC-RL (the paper's methods) on the
   six scenario cells plus ``merge-paper`` (the published code's merge, for the reproduction
-  table), and mabench's own ``mpc_plus`` on the same seeds, 1,000 episodes each
-  (4 x 7 x 1,000 = 28,000 episodes).
+  table), mabench's own ``mpc_plus`` and ``mpc_rl_plus``, and Pure MPC without collision
+  avoidance (the published merge MPC) on the same seeds, 1,000 episodes each (6 x 7 x 1,000 = 42,000 episodes).
 - ``marl``: the multi-agent track (:data:`MARL_CELLS`): every controlled car runs its own
   instance of the agent under test (learned agents: the same policy), 500 episodes per cell,
   seeds from :data:`MARL_SEED`; cells carry per-car and joint metrics (``mabench.evaluation.marl``).
@@ -123,8 +123,29 @@ class Suite:
     episodes: int
     base_seed: int = EVAL_SEED
     description: str = ""
-    #: label of the row every other row is tested against (an ablation's full method); None: every pair
-    reference: str | None = None
+    #: labels of the rows the others are tested against (an ablation's full methods): each other row
+    #: against the reference row of the same registered agent (:meth:`reference_of`); empty: every pair
+    reference: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        labels = {a.label for a in self.agents}
+        refs = {a.name: a.label for a in self.agents if a.label in self.reference}
+        missing = [r for r in self.reference if r not in labels]
+        if missing:
+            raise MabenchError(f"suite {self.name!r}: reference rows {missing} are not rows of the suite")
+        if len(refs) != len(self.reference):
+            raise MabenchError(f"suite {self.name!r}: reference rows {list(self.reference)} share an agent")
+        orphans = [a.label for a in self.agents if self.reference and a.name not in refs]
+        if orphans:
+            raise MabenchError(f"suite {self.name!r}: rows {orphans} have no reference row of their agent")
+
+    def reference_of(self, label: str) -> str | None:
+        """Label of the row that row ``label`` is tested against: the reference row of the same
+        registered agent; None for a reference row, or in a suite without references."""
+        if not self.reference or label in self.reference:
+            return None
+        name = next(a.name for a in self.agents if a.label == label)
+        return next(a.label for a in self.agents if a.name == name and a.label in self.reference)
 
     def tasks(self) -> list[tuple[SuiteAgent, str, int]]:
         """Every (agent, cell, seed) of the suite, seed-major: a partial run holds the first
@@ -137,8 +158,10 @@ class Suite:
         d = asdict(self)
         d["agents"] = [_agent_json(a) for a in self.agents]
         d["cells"] = list(self.cells)
-        if d["reference"] is None:  # absent unless set: boards of suites without one stay as they were
+        if not self.reference:  # absent unless set: boards of suites without one stay as they were
             del d["reference"]
+        else:
+            d["reference"] = list(self.reference)
         return d
 
 
@@ -149,7 +172,10 @@ PAPER_AGENTS = (
     SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"),
 )
 #: mabench's own agents, rows of the same suites on the same seeds
-MABENCH_AGENTS = (SuiteAgent("mpc_plus", "MPC+ (mabench)"),)
+MABENCH_AGENTS = (
+    SuiteAgent("mpc_plus", "MPC+ (mabench)"),
+    SuiteAgent("mpc_rl_plus", "MPC-RL+ (mabench)", trained_on="intersection-hard"),
+)
 SUITE_AGENTS = PAPER_AGENTS + MABENCH_AGENTS
 #: the published code's merge MPC had no collision avoidance (its merge env checks none), and the
 #: paper's Pure MPC merge rows come from it: this row is Pure MPC's merge row of the reproduction
@@ -160,17 +186,27 @@ PUBLISHED_MERGE_MPC = SuiteAgent(
     {"avoidance": "none"},
     reproduces=("Pure MPC", ("merge-paper",)),
 )
-#: MPC-RL and its published ablations (collision avoidance, the reference speed's source, the MPC horizon)
+
+
+def _ablations(agent: str, label: str, mpc: str) -> tuple[SuiteAgent, ...]:
+    """An MPC-RL agent and the published code's ablations of it (collision avoidance, the
+    reference speed's source, the MPC horizon); ``mpc`` names its MPC alone (the no-RL rows)."""
+    learned = {"trained_on": "intersection-hard"}
+    return (
+        SuiteAgent(agent, label, **learned),
+        SuiteAgent(agent, f"{label} without collision avoidance", {"avoidance": "none"}, **learned),
+        SuiteAgent(agent, f"{mpc} + constant v_ref 7.5 m/s", {"v_ref_policy": "constant"}),
+        SuiteAgent(agent, f"{mpc} + random v_ref", {"v_ref_policy": "random"}),
+        *(SuiteAgent(agent, f"{label} (MPC horizon {h})", {"mpc_horizon": h}, **learned) for h in (4, 8, 24)),
+    )
+
+
+#: MPC-RL and mabench's own MPC-RL+ (over the ``plus`` rule), each with the published ablations
 ABLATION_AGENTS = (
-    SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"),
-    SuiteAgent("mpc_rl", "MPC-RL without collision avoidance", {"avoidance": "none"}, trained_on="intersection-hard"),
-    SuiteAgent("mpc_rl", "MPC + constant v_ref 7.5 m/s", {"v_ref_policy": "constant"}),
-    SuiteAgent("mpc_rl", "MPC + random v_ref", {"v_ref_policy": "random"}),
-    *(
-        SuiteAgent("mpc_rl", f"MPC-RL (MPC horizon {h})", {"mpc_horizon": h}, trained_on="intersection-hard")
-        for h in (4, 8, 24)
-    ),
+    *_ablations("mpc_rl", "MPC-RL", "MPC"),
+    *_ablations("mpc_rl_plus", "MPC-RL+ (mabench)", "MPC+ (mabench)"),
 )
+
 #: the multi-agent track's rows: every controlled car runs its own instance of the agent
 MARL_AGENTS = (
     SuiteAgent("mpc", "Pure MPC"),
@@ -186,7 +222,7 @@ SUITES = {
         PAPER_CELLS,
         1000,
         description="the paper's protocol (its 3 methods x its 6 cells + merge-paper, the published merge), "
-        "mabench's own MPC+, and Pure MPC without collision avoidance (the published code's merge MPC: Pure MPC's "
+        "mabench's own MPC+ and MPC-RL+, and Pure MPC without collision avoidance (the published code's merge MPC: Pure MPC's "
         "merge row of the reproduction table), 1,000 paired episodes per cell",
     ),
     "marl": Suite(
@@ -205,10 +241,11 @@ SUITES = {
         PAPER_CELLS[:3],
         500,
         base_seed=ABLATION_SEED,
-        reference="MPC-RL",
-        description="ablations of MPC-RL (the published code's): without collision avoidance, a constant 7.5 m/s "
-        "reference (no RL), a random reference every step, MPC horizons 4 / 8 / 24 (against 16), against the full method, on the three intersection "
-        "densities, 500 paired episodes each",
+        reference=("MPC-RL", "MPC-RL+ (mabench)"),
+        description="the published code's ablations of MPC-RL and of mabench's own MPC-RL+ (the plus rule): "
+        "without collision avoidance, a constant 7.5 m/s reference (no RL), a random reference every step, MPC "
+        "horizons 4 / 8 / 24 (against 16), each against its full method, on the three intersection densities, "
+        "500 paired episodes each",
     ),
     "robustness": Suite(
         "robustness",

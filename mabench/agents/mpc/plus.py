@@ -363,11 +363,12 @@ class PlusAvoidance:
         s_path = _arc_length(path)
         t_ego = _profile_times(s_path, v, targets, self.accel, self.decel)
         m = int(round(self.horizon / self.dt)) + 1
-        yaw, acc = self._motion(nb)
-        if self.prediction != "ctra":
-            acc[:] = 0.0
-        if self.prediction in ("cv", "turns"):
-            yaw[:] = 0.0
+        if self.prediction in ("ctrv", "ctra"):  # the only models that use the estimated rates
+            yaw, acc = self._motion(nb)
+            if self.prediction != "ctra":
+                acc[:] = 0.0
+        else:
+            yaw, acc = np.zeros(len(nb)), np.zeros(len(nb))
         traj = _predict(nb, yaw, acc, m, self.dt, self.max_turn)
         # Extra hypotheses, each owned by a neighbour: a standing car that sets off, a moving
         # car that turns left or right (at the lateral acceleration ``turn_accel``).
