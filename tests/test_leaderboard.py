@@ -56,6 +56,10 @@ def test_builtin_suites():
     for a, c, s in ci.tasks():
         seeds[(a.label, c)].append(s)
     assert len({tuple(v) for v in seeds.values()}) == 1
+    # every board beyond the paper's has mabench's own MPC-RL+ beside the paper's methods
+    for name in ("marl", "robustness", "sweep", "ablation"):
+        labels = {a.label for a in get_suite(name).agents}
+        assert "MPC-RL+ (mabench)" in labels and "MPC-RL" in labels, name
     with pytest.raises(UnknownNameError, match="paper"):
         get_suite("papr")
 

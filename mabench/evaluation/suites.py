@@ -213,6 +213,7 @@ MARL_AGENTS = (
     SuiteAgent("mpc_plus", "MPC+ (mabench)"),
     SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"),
     SuiteAgent("ppo", "Pure PPO", trained_on="intersection-hard"),
+    SuiteAgent("mpc_rl_plus", "MPC-RL+ (mabench)", trained_on="intersection-hard"),
 )
 
 SUITES = {
