@@ -194,3 +194,27 @@ def test_stop_times_stand_at_the_stop_point():
     assert t_in[20] == pytest.approx(4.0)  # 20 m at a uniform 2.5 m/s^2 from 10 m/s
     t_in, t_out = stop_times(s, 0.0, 10.0, 5.0)  # standing: where it is
     assert t_in[0] == 0.0 and np.isinf(t_out[0]) and np.isinf(t_in[1:]).all()
+
+
+def test_plus_rule_caps_the_reference_at_the_speed_it_can_stop_from_within_the_route():
+    """Sight speed: sqrt(2 A_MAX (L - stop_margin)) for a route of arc length L (21 m/s for the
+    observation's 49 m); no cap for a route clamped at its end; references below it untouched."""
+    from mabench.agents.mpc.model import A_MAX
+
+    rule = PlusAvoidance()
+    assert rule.sight_speed(straight_route(k=50)) == pytest.approx(np.sqrt(2 * A_MAX * (49.0 - 5.0)))
+    assert rule.sight_speed(straight_route(k=20)) == pytest.approx(np.sqrt(2 * A_MAX * 14.0))
+    clamped = straight_route(k=50)
+    clamped[40:, 0] = clamped[40, 0]  # the route ends 40 m ahead: its last points repeat
+    assert rule.sight_speed(clamped) == np.inf
+    obs = {"state": np.array([0.0, 0.0, 0.0, 20.0]), "route": straight_route(20.0), "neighbours": np.zeros((9, 6))}
+    for v_ref, expected in ((30.0, np.sqrt(2 * A_MAX * 44.0)), (20.0, 20.0)):
+        plus = make_mpc_plus()
+        plus.reset("ego")
+        plus.act_with_speed(obs, v_ref)
+        assert np.max(plus.last_v_ref) == pytest.approx(expected), v_ref  # reached: 21 - 20 < one step's reach
+    # the other rules read the whole reference: the published rule's MPC asks 30 m/s
+    pub = make_mpc()
+    pub.reset("ego")
+    pub.act_with_speed(obs, 30.0)
+    assert np.max(pub.last_v_ref) > np.sqrt(2 * A_MAX * 44.0)

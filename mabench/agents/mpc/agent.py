@@ -165,6 +165,9 @@ class MPCAgent:
                 f"(K, 4), actually: {state.shape} and {route.shape}"
             )
         v_ref = np.maximum(np.asarray(v_ref, dtype=float), 0.0)
+        sight = getattr(self.collision, "sight_speed", None)  # the plus rule's cap (its module doc, 5.)
+        if sight is not None:
+            v_ref = np.minimum(v_ref, sight(route))
         # The nominal profile goes from the current speed to v_ref no faster than the input
         # bound allows: a reference the car cannot follow (e.g. 20 -> 10 m/s in one step at the
         # merge's start) makes IPOPT exhaust its iterations. Equal to v_ref once reached.

@@ -25,6 +25,11 @@ This rule asks, every control step, *which speed can I drive at without conflict
 4. Hysteresis: after a step without a clear profile, a faster profile is taken only once it
    has been clear for ``release_steps`` steps in a row, so that one step of a flickering
    prediction does not send the car into a crossing it has just braked for.
+5. Sight speed (:meth:`PlusAvoidance.sight_speed`): the rule checks only the route the
+   observation holds (50 m), so the caller's reference speed is capped at the speed from which
+   the car can stop within it, ``sqrt(2 A_MAX (L - stop_margin))`` (21 m/s for L = 49 m). Below
+   the cap nothing changes (``mpc_plus`` drives at the road's limit, 10 or 20 m/s); it binds for
+   MPC-RL+, whose reference reaches 1.5 x the limit (30 m/s on the merge road).
 
 ``docs/mpc_plus.md`` says how the defaults were chosen (on seeds below 10,000, outside the
 leaderboards').
@@ -353,6 +358,17 @@ class PlusAvoidance:
                         yaw[i] = np.arctan2(np.sin(dh), np.cos(dh)) / self.dt
         self._prev_nb = nb.copy()
         return yaw, np.clip(acc, -6.0, 6.0)
+
+    def sight_speed(self, route: np.ndarray) -> float:
+        """Highest reference speed [m/s] from which the car stops (at ``A_MAX``, ``stop_margin``
+        short) within the route it checks, ``sqrt(2 A_MAX (L - stop_margin))`` with ``L`` the
+        route's arc length; inf for a route that ends inside the observation (its last point
+        repeats: the clamped end of the agent's route, nothing beyond it is unseen)."""
+        path = np.asarray(route, dtype=float)[:, :2]
+        if len(path) < 2 or np.array_equal(path[-1], path[-2]):
+            return np.inf
+        length = float(np.sum(np.hypot(*np.diff(path, axis=0).T)))
+        return float(np.sqrt(2.0 * A_MAX * max(length - self.stop_margin, 0.0)))
 
     def update(self, state: np.ndarray, route: np.ndarray, neighbours: np.ndarray, v_cruise: float = 0.0) -> bool:
         path = np.ascontiguousarray(np.asarray(route, dtype=float)[:, :2])
