@@ -164,25 +164,30 @@ def test_each_ablation_row_changes_what_it_names_and_nothing_else():
 
     env = mabench.make("intersection-hard")
     space, act = env.observation_space("ego"), env.action_space("ego")
-    rows = SUITES["ablation"].agents
-    full = _mpc_rl_signature(mabench.make_agent(rows[0].name, space, act, **rows[0].options))
-    assert rows[0].options == {} and full["avoidance"] == "published" and full["mpc_horizon"] == 16
+    suite = SUITES["ablation"]
     changed = {
         "avoidance": {"avoidance", "rule"},
         "v_ref_policy": {"v_ref_policy"},
         "mpc_horizon": {"mpc_horizon"},
     }
-    for row in rows[1:]:
-        sig = _mpc_rl_signature(mabench.make_agent(row.name, space, act, **row.options))
-        (option,) = row.options
-        assert {k for k in full if sig[k] != full[k]} == changed[option], row.label
-    # the constant-reference row is the MPC tracking 7.5 m/s: the same actions as Pure MPC told v_ref=7.5
-    const = mabench.make_agent("mpc_rl", space, act, v_ref_policy="constant")
-    mpc = mabench.make_agent("mpc", space, act, v_ref=7.5)
-    obs, _ = env.reset(seed=3)
-    const.reset("ego", 3)
-    mpc.reset("ego", 3)
-    for _ in range(8):
-        u = const.act(obs["ego"])
-        assert np.array_equal(u, mpc.act(obs["ego"]))
-        obs, *_ = env.step({"ego": u})
+    for ref, rule in (("MPC-RL", "published"), ("MPC-RL+ (mabench)", "plus")):
+        (base,) = [a for a in suite.agents if a.label == ref]
+        full = _mpc_rl_signature(mabench.make_agent(base.name, space, act, **base.options))
+        assert base.options == {} and full["avoidance"] == rule and full["mpc_horizon"] == 16
+        variants = [a for a in suite.agents if suite.reference_of(a.label) == ref]
+        assert len(variants) == 6 and all(a.name == base.name for a in variants)
+        for row in variants:
+            sig = _mpc_rl_signature(mabench.make_agent(row.name, space, act, **row.options))
+            (option,) = row.options
+            assert {k for k in full if sig[k] != full[k]} == changed[option], row.label
+    # the constant-reference rows are the MPC tracking 7.5 m/s: the same actions as the MPC told v_ref=7.5
+    for rl_name, mpc_name in (("mpc_rl", "mpc"), ("mpc_rl_plus", "mpc_plus")):
+        const = mabench.make_agent(rl_name, space, act, v_ref_policy="constant")
+        mpc = mabench.make_agent(mpc_name, space, act, v_ref=7.5)
+        obs, _ = env.reset(seed=3)
+        const.reset("ego", 3)
+        mpc.reset("ego", 3)
+        for _ in range(8):
+            u = const.act(obs["ego"])
+            assert np.array_equal(u, mpc.act(obs["ego"])), rl_name
+            obs, *_ = env.step({"ego": u})
