@@ -1223,7 +1223,7 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     ax.set_ylim(0, 100)
     ax.set_title(
         textwrap.fill(
-            "all outcomes per cell (bars " + ", ".join(f"{i + 1} = {a}" for i, a in enumerate(agents)) + ")", 160
+            "all outcomes per cell (bars " + ", ".join(f"{i + 1} = {a}" for i, a in enumerate(agents)) + ")", 120
         ),
         fontsize=9,
     )
