@@ -39,7 +39,9 @@ def plot_training(runs: list[str], out: str) -> str:
         label = os.path.basename(os.path.normpath(run))
         try:
             with open(os.path.join(run, "run.json")) as fh:
-                label = {"mpc_rl": "MPC-RL", "ppo": "Pure PPO"}.get(json.load(fh)["agent"], label)
+                label = {"mpc_rl": "MPC-RL", "ppo": "Pure PPO", "mpc_rl_plus": "MPC-RL+ (mabench)"}.get(
+                    json.load(fh)["agent"], label
+                )
         except (OSError, KeyError, ValueError):
             pass
         x = data.get("time/total_timesteps")
