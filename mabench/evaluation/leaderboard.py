@@ -1107,13 +1107,22 @@ def _joint_plot(board: dict[str, Any], out_dir: str) -> None:
     )
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.4), constrained_layout=True)
     width = 0.8 / max(len(agents), 1)
+    colors = _row_colors(len(agents))
     for ax, (title, get) in zip(axes, panels):
         for i, agent in enumerate(agents):
             rates = [get(by[(agent, c)]) if (agent, c) in by else {"rate": None, "ci95": [0, 0]} for c in cells]
             y = np.array([np.nan if r["rate"] is None else 100 * r["rate"] for r in rates])
             lo, hi = np.array([100 * r["ci95"][0] for r in rates]), np.array([100 * r["ci95"][1] for r in rates])
             x = np.arange(len(cells)) + (i - (len(agents) - 1) / 2) * width
-            ax.bar(x, y, width, label=agent, yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)], capsize=2)
+            ax.bar(
+                x,
+                y,
+                width,
+                label=agent,
+                color=colors[i],
+                yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)],
+                capsize=2,
+            )
         ax.set_xticks(np.arange(len(cells)), cells, rotation=25, ha="right")
         ax.set_title(title, fontsize=10)
         ax.set_ylim(0, 105)
@@ -1171,6 +1180,14 @@ def _sweep_plot(board: dict[str, Any], out_dir: str, key: str, values: list[floa
     save_figure_atomic(fig, os.path.join(out_dir, f"{s['name']}_sweep.png"))
 
 
+def _row_colors(n: int) -> list:
+    """One colour per row: matplotlib's default cycle (tab10) up to 10 rows, tab20 beyond, so
+    that no two rows of a large suite (the ablation's 14) share a colour."""
+    import matplotlib
+
+    return [matplotlib.colormaps["tab10" if n <= 10 else "tab20"](i % 20) for i in range(n)]
+
+
 def plots(board: dict[str, Any], out_dir: str) -> None:
     import matplotlib
 
@@ -1185,6 +1202,7 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     grid = fig.add_gridspec(2, 2)
     axes = [fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1])]
     width = 0.8 / max(len(agents), 1)
+    colors = _row_colors(len(agents))
     for ax, metric in zip(axes, ("success", "collision")):
         for i, agent in enumerate(agents):
             rates = [by[(agent, c)]["rates"][metric] for c in cells]
@@ -1192,7 +1210,15 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
             lo = np.array([100 * r["ci95"][0] for r in rates])
             hi = np.array([100 * r["ci95"][1] for r in rates])
             x = np.arange(len(cells)) + (i - (len(agents) - 1) / 2) * width
-            ax.bar(x, y, width, label=agent, yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)], capsize=2)
+            ax.bar(
+                x,
+                y,
+                width,
+                label=agent,
+                color=colors[i],
+                yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)],
+                capsize=2,
+            )
         ax.set_xticks(np.arange(len(cells)), _tick_labels(cells), rotation=25, ha="right")
         ax.set_ylabel(f"{metric} rate [%]")
         ax.set_ylim(0, 105)
