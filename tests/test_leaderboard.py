@@ -50,7 +50,14 @@ def test_builtin_suites():
         "merge-hard",
     ) and paper.cells[6:] == ("merge-paper",)
     ci = get_suite("ci")
-    assert ci.cells[:7] == paper.cells and ci.agents == paper.agents and ci.episodes < 10
+    assert ci.cells[:7] == paper.cells and ci.agents[:6] == paper.agents and ci.episodes < 10
+    # a few cells of every track: marl, robustness, sweep, and one ablation row of each MPC-RL
+    for name in ("marl", "robustness", "sweep"):
+        assert set(ci.cells) & set(get_suite(name).cells), name
+    ablation = get_suite("ablation")
+    extra = ci.agents[6:]
+    assert all(a in ablation.agents and a.label not in ablation.reference for a in extra)
+    assert {ablation.reference_of(a.label) for a in extra} == set(ablation.reference)
     # paired: every agent sees the same seeds in every cell
     seeds = {(a.label, c): [] for a in ci.agents for c in ci.cells}
     for a, c, s in ci.tasks():

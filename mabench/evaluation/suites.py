@@ -10,8 +10,9 @@ agents face the same initial traffic). Built-in suites:
 - ``marl``: the multi-agent track (:data:`MARL_CELLS`): every controlled car runs its own
   instance of the agent under test (learned agents: the same policy), 500 episodes per cell,
   seeds from :data:`MARL_SEED`; cells carry per-car and joint metrics (``mabench.evaluation.marl``).
-- ``ci``: the paper suite's agents and cells plus two ``marl`` cells, 3 episodes each: small
-  enough for CI, regenerated there and compared with the committed ``leaderboards/ci.json``.
+- ``ci``: the paper suite's agents and cells plus two ``marl`` cells, a ``robustness`` and a
+  ``sweep`` cell and one ablation row of each MPC-RL, 3 episodes each: small enough for CI,
+  regenerated there and compared with the committed ``leaderboards/ci.json``.
 
 A cell is a scenario id, or ``<scenario id>@<k>`` for the scenario with ``controlled_vehicles=k``
 (:func:`parse_cell`).
@@ -207,6 +208,8 @@ ABLATION_AGENTS = (
     *_ablations("mpc_rl_plus", "MPC-RL+ (mabench)", "MPC+ (mabench)"),
 )
 
+#: one ablation of each MPC-RL, rows of the ``ci`` suite (it checks a few cells of every track)
+CI_ABLATION_AGENTS = (ABLATION_AGENTS[1], ABLATION_AGENTS[7 + 3])
 #: the multi-agent track's rows: every controlled car runs its own instance of the agent
 MARL_AGENTS = (
     SuiteAgent("mpc", "Pure MPC"),
@@ -269,11 +272,11 @@ SUITES = {
     ),
     "ci": Suite(
         "ci",
-        SUITE_AGENTS + (PUBLISHED_MERGE_MPC,),
-        PAPER_CELLS + ("intersection-hard@4", "merge-hard@3"),
+        SUITE_AGENTS + (PUBLISHED_MERGE_MPC,) + CI_ABLATION_AGENTS,
+        PAPER_CELLS + ("intersection-hard@4", "merge-hard@3", ROBUSTNESS_CELLS[2], SWEEP_CELLS[7]),
         3,
-        description="the paper suite's agents and cells and two cells of the marl suite, 3 paired episodes each: "
-        "regenerated and checked in CI",
+        description="the paper suite's agents and cells, two cells each of the marl suite and of the robustness "
+        "and sweep tracks, and one ablation row of each MPC-RL, 3 paired episodes each: regenerated and checked in CI",
     ),
 }
 
