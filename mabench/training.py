@@ -563,6 +563,7 @@ def export(
 ) -> str:
     import mabench
     from mabench.agents.checkpoint import export_actor, space_meta
+    from mabench.agents.mpc.agent import rule_defaults
     from mabench.provenance import git_commit, versions
 
     spec = _check_agent(cfg.agent)
@@ -582,7 +583,15 @@ def export(
         "observation_space": space_meta(concat_space(obs_space, fields)),
         "action_space": space_meta(action_space_of(cfg.agent)),
         "activation": "tanh",
-        **({"avoidance": spec["avoidance"], "v_ref_scaling": spec["v_ref_scaling"]} if cfg.agent != "ppo" else {}),
+        **(
+            {
+                "avoidance": spec["avoidance"],
+                "avoidance_options": rule_defaults(spec["avoidance"]),
+                "v_ref_scaling": spec["v_ref_scaling"],
+            }
+            if cfg.agent != "ppo"
+            else {}
+        ),
         **({"scenario_options": cfg.scenario_options} if cfg.scenario_options else {}),
         "versions": versions(),
         "git_commit": git_commit(),

@@ -150,6 +150,37 @@ def test_mpc_rl_uses_the_checkpoints_rule_and_scaling_unless_told(tmp_path):
         mabench.make_agent("mpc_rl", env.observation_space("ego"), None, checkpoint=path, v_max=20.0)
 
 
+def test_mpc_rl_uses_the_rule_parameters_it_was_trained_with(tmp_path):
+    """A checkpoint's MPC is the rule as recorded (``avoidance_options``), not today's defaults;
+    a checkpoint without them gets its rule's legacy parameters; another rule gets its defaults."""
+    from mabench.agents.checkpoint import LEGACY_AVOIDANCE_OPTIONS
+    from mabench.agents.mpc.plus import PlusAvoidance
+
+    space = _obs_space()
+    fields = ["features", "navigation"]
+    recorded, _ = _export_fields(
+        tmp_path,
+        fields,
+        out=1,
+        agent="mpc_rl_plus",
+        avoidance="plus",
+        v_ref_scaling="speed_limit",
+        avoidance_options={"time_gap": 0.45, "levels": [1.0, 0.5]},
+    )
+    rl = mabench.make_agent("mpc_rl_plus", space, None, checkpoint=recorded)
+    assert rl.mpc.collision.time_gap == 0.45 and list(rl.mpc.collision.levels) == [1.0, 0.5]
+    assert rl.mpc.collision.horizon == PlusAvoidance().horizon  # unrecorded: the default
+    told = mabench.make_agent("mpc_rl_plus", space, None, checkpoint=recorded, avoidance="cautious")
+    assert told.avoidance_options == {} and told.mpc.avoidance == "cautious"
+    (tmp_path / "legacy").mkdir()
+    legacy, _ = _export_fields(
+        tmp_path / "legacy", fields, out=1, agent="mpc_rl_plus", avoidance="plus", v_ref_scaling="speed_limit"
+    )
+    old = mabench.make_agent("mpc_rl_plus", space, None, checkpoint=legacy)
+    assert old.mpc.collision.time_gap == LEGACY_AVOIDANCE_OPTIONS["plus"]["time_gap"] == 0.3
+    assert PlusAvoidance().time_gap != 0.3  # the default moved on; the shipped policy did not
+
+
 def test_shipped_checkpoints_record_their_inputs_rule_and_budget():
     from mabench.agents.checkpoint import default_checkpoint
 
@@ -162,6 +193,8 @@ def test_shipped_checkpoints_record_their_inputs_rule_and_budget():
     for name, rule in (("mpc_rl", "published"), ("mpc_rl_plus", "plus")):
         rl = mabench.make_agent(name, env.observation_space("ego"), env.action_space("ego"))
         assert rl.avoidance == rule and rl.v_ref_scaling == "speed_limit"
+        if rule == "plus":  # trained with the rule's 0.3 s time gap, recorded in full
+            assert meta["avoidance_options"]["time_gap"] == rl.mpc.collision.time_gap == 0.3
         rl.reset("ego", 0)
         rl.act(obs["ego"])
         assert 0.0 <= rl.last_v_ref <= 1.5 * 10.0  # 1.5 x the intersection's limit at most

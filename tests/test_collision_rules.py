@@ -164,9 +164,9 @@ def test_nominal_speed_follows_the_route_limit_per_reference_point():
 
 # --- plus ------------------------------------------------------------------------------------------
 def test_plus_slows_to_pass_behind_a_crossing_car_instead_of_stopping():
-    rule = PlusAvoidance(prediction="cv")
+    rule = PlusAvoidance(prediction="cv", time_gap=0.3)
     state = np.array([0.0, 0.0, 0.0, 10.0])
-    # a car crossing 20 m ahead, 0.8 s before the ego would be there at 10 m/s
+    # a car crossing 20 m ahead, 0.8 s before the ego would be there at 10 m/s (a conflict at a 0.3 s gap)
     assert rule.update(state, straight_route(), crossing_car(20.0, 1.2), v_cruise=10.0)
     assert 0 < rule.level < len(rule.levels)  # a slower profile, not a stop
     v, w_v = rule.reference_speed(10.0, 10.0, N + 1, 0.1)

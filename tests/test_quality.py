@@ -183,7 +183,7 @@ def test_each_ablation_row_changes_what_it_names_and_nothing_else():
     # the constant-reference rows are the MPC tracking 7.5 m/s: the same actions as the MPC told v_ref=7.5
     for rl_name, mpc_name in (("mpc_rl", "mpc"), ("mpc_rl_plus", "mpc_plus")):
         const = mabench.make_agent(rl_name, space, act, v_ref_policy="constant")
-        mpc = mabench.make_agent(mpc_name, space, act, v_ref=7.5)
+        mpc = mabench.make_agent(mpc_name, space, act, v_ref=7.5, **const.avoidance_options)  # the rule as trained
         obs, _ = env.reset(seed=3)
         const.reset("ego", 3)
         mpc.reset("ego", 3)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import mabench
+from mabench.agents.mpc.agent import rule_defaults
 from mabench.cli.plot import plot_training
 from mabench.training import (
     AGENTS,
@@ -152,6 +153,7 @@ def test_tiny_training_run_exports_a_loadable_policy(agent, k, tmp_path):
     if agent != "ppo":
         assert meta["avoidance"] == {"mpc_rl": "published", "mpc_rl_plus": "plus"}[agent]
         assert meta["v_ref_scaling"] == "speed_limit"
+        assert meta["avoidance_options"] == rule_defaults(meta["avoidance"])  # the rule as trained, in full
     rows = (out / "progress.csv").read_text().splitlines()
     assert len(rows) >= 2 and "train/value_loss" in rows[0] and "rollout/success_rate" in rows[0]
     # nothing pickled, no TensorBoard files

@@ -16,6 +16,10 @@ What a policy reads and drives is recorded, and an agent acts as its checkpoint 
 - ``avoidance`` (MPC-RL): the collision rule the policy was trained with (``"published"``,
   ``"plus"``, ``"cautious"`` or ``"none"``). Legacy: ``"cautious"`` (the rule the first
   MPC-RL was trained with, mabench's first rule).
+- ``avoidance_options`` (MPC-RL): that rule's parameters at training time (every constructor
+  argument), so that a later change of a rule's defaults does not change a shipped policy's
+  MPC. Legacy: ``LEGACY_AVOIDANCE_OPTIONS`` of its rule (the ``plus`` rule's time gap was 0.3 s
+  when MPC-RL+ was trained).
 - ``v_ref_scaling`` (MPC-RL): ``"speed_limit"``, ``v_ref = 1.5 * speed_limit * (alpha + 1) / 2``
   with the speed limit of the route's first waypoint (``observation["route"][0, 3]``), or
   legacy ``"v_max"``, ``v_ref = 15 (alpha + 1) / 2``.
@@ -54,6 +58,9 @@ LEGACY_AVOIDANCE = "cautious"
 LEGACY_V_REF_SCALING = "v_max"
 AVOIDANCE_RULES = ("published", "plus", "cautious", "none")
 V_REF_SCALINGS = ("speed_limit", "v_max")
+#: the rule parameters a checkpoint without ``avoidance_options`` was trained with, where they
+#: differ from today's defaults (``mpc_plus``'s time gap became 0.15 s after MPC-RL+ was trained)
+LEGACY_AVOIDANCE_OPTIONS: dict[str, dict[str, Any]] = {"plus": {"time_gap": 0.3}}
 
 
 def observation_fields(meta: dict[str, Any]) -> list[str]:
@@ -64,6 +71,15 @@ def observation_fields(meta: dict[str, Any]) -> list[str]:
 def avoidance(meta: dict[str, Any]) -> str:
     """The collision rule an MPC-RL checkpoint was trained with."""
     return str(meta.get("avoidance") or LEGACY_AVOIDANCE)
+
+
+def avoidance_options(meta: dict[str, Any]) -> dict[str, Any]:
+    """The collision rule's parameters an MPC-RL checkpoint was trained with (lists as tuples)."""
+    if "avoidance_options" in meta:
+        options = dict(meta["avoidance_options"] or {})
+    else:
+        options = dict(LEGACY_AVOIDANCE_OPTIONS.get(avoidance(meta), {}))
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()}
 
 
 def v_ref_scaling(meta: dict[str, Any]) -> str:

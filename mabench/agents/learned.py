@@ -99,7 +99,8 @@ class MPCRLAgent:
     """MPC-RL: PPO picks the reference speed, the MPC (with its collision rule) tracks it.
 
     :param actor: the checkpoint's actor (alpha in [-1, 1])
-    :param avoidance: the MPC's collision rule (default: the checkpoint's)
+    :param avoidance: the MPC's collision rule (default: the checkpoint's, with the parameters it
+        recorded, ``avoidance_options``)
     :param v_ref_scaling: how alpha becomes v_ref (default: the checkpoint's)
     :param v_max: [m/s] of the legacy ``"v_max"`` scaling
     :param v_ref_policy: where v_ref comes from: ``"policy"`` (the checkpoint, default), or the
@@ -133,7 +134,10 @@ class MPCRLAgent:
             raise MabenchError(f"constant_v_ref must be a finite speed >= 0 m/s, got {constant_v_ref!r}")
         self.v_max = float(v_max)
         self.v_ref_policy, self.constant_v_ref = v_ref_policy, float(constant_v_ref)
-        self.mpc = make_mpc(avoidance=self.avoidance, **mpc_options)
+        # the rule as the policy was trained with it (its recorded parameters), unless another rule is asked for
+        trained = ckpt.avoidance_options(actor.meta) if self.avoidance == ckpt.avoidance(actor.meta) else {}
+        self.avoidance_options = trained
+        self.mpc = make_mpc(avoidance=self.avoidance, **{**trained, **mpc_options})
         self.last_v_ref = None
         self._rng = np.random.default_rng()
 

@@ -20,7 +20,7 @@ from .model import A_MAX, TS, N
 from .plus import PREDICTIONS, PlusAvoidance
 from .published import PublishedAvoidance
 
-__all__ = ["MPCAgent", "make_mpc", "make_mpc_plus", "AVOIDANCE_RULES", "route_speed_limits"]
+__all__ = ["MPCAgent", "make_mpc", "make_mpc_plus", "AVOIDANCE_RULES", "route_speed_limits", "rule_defaults"]
 
 
 #: collision rules (``avoidance=``): the paper's published rule, mabench's own, mabench's first
@@ -35,6 +35,16 @@ def rule_option_names(avoidance: str) -> list[str]:
     if cls is None:
         return []
     return [p for p in inspect.signature(cls.__init__).parameters if p != "self"]
+
+
+def rule_defaults(avoidance: str) -> dict[str, Any]:
+    """Every parameter of the collision rule ``avoidance`` with its default (tuples as lists,
+    for JSON): what a checkpoint records as the rule it was trained with."""
+    cls = _RULE_CLASSES.get(avoidance)
+    if cls is None:
+        return {}
+    params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+    return {p.name: list(p.default) if isinstance(p.default, tuple) else p.default for p in params}
 
 
 #: every rule option of any rule (for the factory's unknown-option check)

@@ -296,7 +296,7 @@ class PlusAvoidance:
         decel: float = 3.0,
         horizon: float = 3.5,
         dt: float = 0.1,
-        time_gap: float = 0.3,
+        time_gap: float = 0.15,
         radius: float = 100.0,
         d_along: float = 3.0,
         d_across: float = 1.5,
