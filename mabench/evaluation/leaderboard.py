@@ -1111,18 +1111,7 @@ def _joint_plot(board: dict[str, Any], out_dir: str) -> None:
     for ax, (title, get) in zip(axes, panels):
         for i, agent in enumerate(agents):
             rates = [get(by[(agent, c)]) if (agent, c) in by else {"rate": None, "ci95": [0, 0]} for c in cells]
-            y = np.array([np.nan if r["rate"] is None else 100 * r["rate"] for r in rates])
-            lo, hi = np.array([100 * r["ci95"][0] for r in rates]), np.array([100 * r["ci95"][1] for r in rates])
-            x = np.arange(len(cells)) + (i - (len(agents) - 1) / 2) * width
-            ax.bar(
-                x,
-                y,
-                width,
-                label=agent,
-                color=colors[i],
-                yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)],
-                capsize=2,
-            )
+            _rate_bars(ax, rates, i, len(agents), width, agent, colors[i])
         ax.set_xticks(np.arange(len(cells)), cells, rotation=25, ha="right")
         ax.set_title(title, fontsize=10)
         ax.set_ylim(0, 105)
@@ -1180,6 +1169,16 @@ def _sweep_plot(board: dict[str, Any], out_dir: str, key: str, values: list[floa
     save_figure_atomic(fig, os.path.join(out_dir, f"{s['name']}_sweep.png"))
 
 
+def _rate_bars(ax, rates: list[dict[str, Any]], i: int, n: int, width: float, label: str, color) -> None:
+    """Row ``i`` of ``n`` as grouped bars, one per cell: the rate [%] with its Wilson 95 % interval
+    as error bars (a missing rate, ``None``, draws no bar)."""
+    y = np.array([np.nan if r["rate"] is None else 100 * r["rate"] for r in rates])
+    lo = np.array([100 * r["ci95"][0] for r in rates])
+    hi = np.array([100 * r["ci95"][1] for r in rates])
+    x = np.arange(len(rates)) + (i - (n - 1) / 2) * width
+    ax.bar(x, y, width, label=label, color=color, yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)], capsize=2)
+
+
 def _row_colors(n: int) -> list:
     """One colour per row: matplotlib's default cycle (tab10) up to 10 rows, tab20 beyond, so
     that no two rows of a large suite (the ablation's 14) share a colour."""
@@ -1206,19 +1205,7 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     for ax, metric in zip(axes, ("success", "collision")):
         for i, agent in enumerate(agents):
             rates = [by[(agent, c)]["rates"][metric] for c in cells]
-            y = np.array([np.nan if r["rate"] is None else 100 * r["rate"] for r in rates])
-            lo = np.array([100 * r["ci95"][0] for r in rates])
-            hi = np.array([100 * r["ci95"][1] for r in rates])
-            x = np.arange(len(cells)) + (i - (len(agents) - 1) / 2) * width
-            ax.bar(
-                x,
-                y,
-                width,
-                label=agent,
-                color=colors[i],
-                yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)],
-                capsize=2,
-            )
+            _rate_bars(ax, rates, i, len(agents), width, agent, colors[i])
         ax.set_xticks(np.arange(len(cells)), _tick_labels(cells), rotation=25, ha="right")
         ax.set_ylabel(f"{metric} rate [%]")
         ax.set_ylim(0, 105)
