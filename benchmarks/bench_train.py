@@ -15,7 +15,9 @@ load hits all of them; ratios are against the anchor of the same round):
 - ``ppo``, ``mpc_rl``: ``python -m mabench train --agent ppo|mpc_rl --envs 2`` (the default
   ``--rollout workers``);
 - extras: ``ppo-supersuit`` / ``mpc_rl-supersuit`` (``--rollout supersuit``, the previous
-  path: SuperSuit's vector env and SB3's lockstep loop), ``ppo-envs1`` (``--envs 1``).
+  path: SuperSuit's vector env and SB3's lockstep loop), ``ppo-envs1`` (``--envs 1``),
+  ``mpc_rl-warm`` (the MPC always warm-started, as before ``cold_start_jump``:
+  ``--mpc-option cold_start_jump=none``).
 
 All on ``--scenario`` (default intersection-hard), seed 0, ``--steps`` environment steps each.
 Figures per run [steps/s]:
@@ -71,6 +73,7 @@ VARIANTS = {
     "mpc_rl-supersuit": ["--agent", "mpc_rl", "--envs", "2", "--rollout", "supersuit"],
     "ppo-envs1": ["--agent", "ppo", "--envs", "1"],
     "mpc_rl-envs1": ["--agent", "mpc_rl", "--envs", "1"],
+    "mpc_rl-warm": ["--agent", "mpc_rl", "--envs", "2", "--mpc-option", "cold_start_jump=none"],
 }
 
 

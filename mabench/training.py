@@ -106,6 +106,11 @@ AGENTS: dict[str, dict[str, Any]] = {
     },
 }
 
+#: MPC options of MPC-RL training (recorded in the run and its checkpoint, whose agent uses
+#: them): with the policy's v_ref drawn afresh every step the warm-started solve is slow after
+#: each jump, a cold start is not (``MPCController``'s ``cold_start_jump``; same NLP, same tolerance)
+TRAIN_MPC_OPTIONS: dict[str, Any] = {"cold_start_jump": 1.0}
+
 STATE_FORMAT = "mabench.train-state/1"
 STATE_DIR = "resume"
 
@@ -204,6 +209,8 @@ class TrainConfig:
     scenario_options: dict[str, Any] = field(default_factory=dict)  #: overrides passed to mabench.make
     tensorboard: bool = False  #: also write TensorBoard logs to <out>/tb (the CSV holds the same curves)
     rollout: str = "workers"  #: "workers" (mabench.rollout) or "supersuit" (the previous, lockstep path)
+    #: options of the MPC under MPC-RL (not the rule's, which are the agent's; ignored for ppo)
+    mpc_options: dict[str, Any] = field(default_factory=lambda: dict(TRAIN_MPC_OPTIONS))
 
     def fields(self) -> list[str]:
         return list(self.observation_fields or _check_agent(self.agent)["observation_fields"])
@@ -222,7 +229,7 @@ def _agent_slots(cfg: TrainConfig):
     from mabench.scenarios.views import AgentSlots
 
     par = mabench.make(cfg.scenario, controlled_vehicles=cfg.controlled_vehicles, **cfg.scenario_options)
-    return AgentSlots(PolicyActionEnv(par, cfg.agent, cfg.fields()))
+    return AgentSlots(PolicyActionEnv(par, cfg.agent, cfg.fields(), mpc_options=cfg.mpc_options))
 
 
 def make_vec_env(cfg: TrainConfig):
@@ -283,7 +290,7 @@ def make_vec_env(cfg: TrainConfig):
             return observations, rewards, dones, marked
 
     par = mabench.make(cfg.scenario, controlled_vehicles=cfg.controlled_vehicles, **cfg.scenario_options)
-    env = PolicyActionEnv(par, cfg.agent, cfg.fields())
+    env = PolicyActionEnv(par, cfg.agent, cfg.fields(), mpc_options=cfg.mpc_options)
     vec = vector_env(env)
     num_cpus = cfg.envs if cfg.envs > 1 else 0
     return SB3VecEnv(ss.concat_vec_envs_v1(vec, cfg.envs, num_cpus=num_cpus, base_class="gymnasium"))
@@ -587,6 +594,7 @@ def export(
             {
                 "avoidance": spec["avoidance"],
                 "avoidance_options": rule_defaults(spec["avoidance"]),
+                "mpc_options": dict(cfg.mpc_options),
                 "v_ref_scaling": spec["v_ref_scaling"],
             }
             if cfg.agent != "ppo"

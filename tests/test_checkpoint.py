@@ -195,6 +195,7 @@ def test_shipped_checkpoints_record_their_inputs_rule_and_budget():
         assert rl.avoidance == rule and rl.v_ref_scaling == "speed_limit"
         if rule == "plus":  # trained with the rule's 0.3 s time gap, recorded in full
             assert meta["avoidance_options"]["time_gap"] == rl.mpc.collision.time_gap == 0.3
+        assert rl.mpc.controller.cold_start_jump is None  # trained before the solver's cold starts: none
         rl.reset("ego", 0)
         rl.act(obs["ego"])
         assert 0.0 <= rl.last_v_ref <= 1.5 * 10.0  # 1.5 x the intersection's limit at most

@@ -262,7 +262,7 @@ def test_buffered_solver_equals_the_plain_call_to_the_bit(method):
 
     plain = MPCController(method=method)
     buffered = MPCController(method=method)
-    plain._solver = lambda: plain.problem.solver  # the kwargs path
+    plain._solver = lambda pb=None: plain.problem.solver  # the kwargs path
     assert_same_closed_loop(plain, buffered)
     assert isinstance(buffered._call, BufferedSolver)
     # cold start (no multipliers given): the buffer takes the solver's default inputs
@@ -326,7 +326,7 @@ def test_failures_raise_from_the_buffer_and_match_the_reported_status():
     solves fail and some succeed, it must count the same failures, in the same steps, with
     the same statuses and warm starts, as the plain call judged by ``stats()["success"]``."""
     first, second = MPCController(max_iter=10), MPCController(max_iter=10)
-    first._solver = lambda: first.problem.solver  # the kwargs path; success read from stats()
+    first._solver = lambda pb=None: first.problem.solver  # the kwargs path; success read from stats()
     assert_same_closed_loop(first, second)
     assert 0 < second.solver_failures < 12 and second._call.raises_on_failure
     with pytest.raises(RuntimeError, match="process failed"):  # a failure does raise
@@ -530,6 +530,33 @@ def test_near_optimal_warm_start_matches_the_centred_one_in_fewer_iterations():
             assert abs(v) < 0.01 and i_ours < i_centred, (k, i_ours, i_centred)
     assert ours.solver_failures == centred.solver_failures == 0
     assert total["ours"] < total["centred"], total
+
+
+def test_cold_start_after_a_jump_finds_the_same_solutions_in_fewer_iterations():
+    """``cold_start_jump``: a jump of the reference speed larger than it starts the solve cold,
+    a steady or slowly moving reference keeps the warm start. Along a curve with v_ref drawn
+    afresh every step (as an untrained MPC-RL policy does), then held: the inputs agree with the
+    always-warm MPC's within 1e-3, only the jumps start cold, and the jumps take fewer iterations
+    in total."""
+    rng = np.random.default_rng(3)
+    draws = rng.uniform(0.0, 15.0, 30)
+    speeds = lambda k: float(draws[k]) if k < 30 else 8.0 + 0.02 * k  # noqa: E731  jumps, then smooth
+    warm, switch = MPCAgent(), MPCAgent(cold_start_jump=1.0)
+    iters = {"warm": 0, "switch": 0}
+    for k, _, a, b in side_by_side_on_a_curve(warm, switch, 45, speeds):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-3)
+        if 0 < k < 30:
+            iters["warm"] += warm.controller._call.stats()["iter_count"]
+            iters["switch"] += switch.controller._call.stats()["iter_count"]
+    jumps = sum(abs(speeds(k) - speeds(k - 1)) > 1.0 for k in range(1, 45))
+    assert 20 < jumps < 30
+    assert switch.controller.cold_starts == jumps
+    assert iters["switch"] < iters["warm"], iters
+    assert warm.controller.cold_starts == 0 and warm.solver_failures == switch.solver_failures == 0
+    with pytest.raises(ValueError, match="cold_start_jump must be a finite speed >= 0"):
+        make_mpc(cold_start_jump=-1.0)
+    with pytest.raises(ValueError, match="cold_start_jump"):
+        make_mpc(cold_start_jump="fast")
 
 
 def test_fast_step_computation_finds_the_same_solutions():

@@ -14,6 +14,7 @@ from mabench.cli.plot import plot_training
 from mabench.training import (
     AGENTS,
     PAPER_HYPERPARAMETERS,
+    TRAIN_MPC_OPTIONS,
     TrainConfig,
     _build_model,
     config_from_state,
@@ -154,6 +155,7 @@ def test_tiny_training_run_exports_a_loadable_policy(agent, k, tmp_path):
         assert meta["avoidance"] == {"mpc_rl": "published", "mpc_rl_plus": "plus"}[agent]
         assert meta["v_ref_scaling"] == "speed_limit"
         assert meta["avoidance_options"] == rule_defaults(meta["avoidance"])  # the rule as trained, in full
+        assert meta["mpc_options"] == TRAIN_MPC_OPTIONS == {"cold_start_jump": 1.0}  # the solver as trained
     rows = (out / "progress.csv").read_text().splitlines()
     assert len(rows) >= 2 and "train/value_loss" in rows[0] and "rollout/success_rate" in rows[0]
     # nothing pickled, no TensorBoard files
@@ -172,6 +174,7 @@ def test_tiny_training_run_exports_a_loadable_policy(agent, k, tmp_path):
     assert np.array_equal(a1, policy.act(obs["ego"]))
     if agent != "ppo":
         assert policy.avoidance == meta["avoidance"] and policy.mpc.avoidance == meta["avoidance"]
+        assert policy.mpc.controller.cold_start_jump == 1.0  # the recorded solver options are used
         limit = obs["ego"]["route"][0, 3]
         alpha = float(policy.actor(np.concatenate([obs["ego"]["features"], obs["ego"]["navigation"]]))[0])
         assert policy.last_v_ref == pytest.approx(1.5 * limit * (alpha + 1) / 2)
@@ -249,6 +252,24 @@ def test_cli_resume_uses_the_runs_configuration(tmp_path, capsys):
     os.remove(out / "resume" / "state.json")
     assert main(["train", "--resume", str(out)]) == 2
     assert "no resumable state" in capsys.readouterr().err
+
+
+def test_cli_mpc_options_are_checked_before_training(tmp_path, capsys):
+    from mabench.cli import main
+    from mabench.cli.train import _mpc_options
+
+    assert _mpc_options(["cold_start_jump=none"], TRAIN_MPC_OPTIONS) == {"cold_start_jump": None}
+    assert _mpc_options(["max_iter=50"], {}) == {"max_iter": 50}
+    out = str(tmp_path / "run")
+    for option, message in (
+        ("cold_start_jmp=1", "did you mean 'cold_start_jump'?"),
+        ("cold_start_jump=-1", "cold_start_jump must be a finite speed >= 0 m/s"),
+        ("cold_start_jump", "expects KEY=VALUE"),
+        ("avoidance=plus", "the agent decides these"),
+    ):
+        assert main(["train", "--agent", "mpc_rl", "--steps", "8", "--out", out, "--mpc-option", option]) == 2
+        assert message in capsys.readouterr().err, option
+    assert not os.path.exists(out)  # refused before anything was written
 
 
 def test_an_interrupted_run_saves_the_last_updates_state_and_resumes(tmp_path, monkeypatch):

@@ -20,6 +20,9 @@ What a policy reads and drives is recorded, and an agent acts as its checkpoint 
   argument), so that a later change of a rule's defaults does not change a shipped policy's
   MPC. Legacy: ``LEGACY_AVOIDANCE_OPTIONS`` of its rule (the ``plus`` rule's time gap was 0.3 s
   when MPC-RL+ was trained).
+- ``mpc_options`` (MPC-RL): options of the MPC the policy was trained over that are not its
+  defaults (``mabench.training.TRAIN_MPC_OPTIONS``: the solver's cold start after a jump of
+  v_ref); its agent uses them. Legacy: none.
 - ``v_ref_scaling`` (MPC-RL): ``"speed_limit"``, ``v_ref = 1.5 * speed_limit * (alpha + 1) / 2``
   with the speed limit of the route's first waypoint (``observation["route"][0, 3]``), or
   legacy ``"v_max"``, ``v_ref = 15 (alpha + 1) / 2``.
@@ -80,6 +83,11 @@ def avoidance_options(meta: dict[str, Any]) -> dict[str, Any]:
     else:
         options = dict(LEGACY_AVOIDANCE_OPTIONS.get(avoidance(meta), {}))
     return {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()}
+
+
+def mpc_options(meta: dict[str, Any]) -> dict[str, Any]:
+    """The MPC options (beyond the rule's) an MPC-RL checkpoint was trained with."""
+    return dict(meta.get("mpc_options") or {})
 
 
 def v_ref_scaling(meta: dict[str, Any]) -> str:

@@ -100,7 +100,8 @@ class MPCRLAgent:
 
     :param actor: the checkpoint's actor (alpha in [-1, 1])
     :param avoidance: the MPC's collision rule (default: the checkpoint's, with the parameters it
-        recorded, ``avoidance_options``)
+        recorded, ``avoidance_options``); the MPC takes the options the checkpoint recorded
+        (``mpc_options``), then ``**mpc_options``
     :param v_ref_scaling: how alpha becomes v_ref (default: the checkpoint's)
     :param v_max: [m/s] of the legacy ``"v_max"`` scaling
     :param v_ref_policy: where v_ref comes from: ``"policy"`` (the checkpoint, default), or the
@@ -137,7 +138,8 @@ class MPCRLAgent:
         # the rule as the policy was trained with it (its recorded parameters), unless another rule is asked for
         trained = ckpt.avoidance_options(actor.meta) if self.avoidance == ckpt.avoidance(actor.meta) else {}
         self.avoidance_options = trained
-        self.mpc = make_mpc(avoidance=self.avoidance, **{**trained, **mpc_options})
+        self.trained_mpc_options = ckpt.mpc_options(actor.meta)  # e.g. the solver's cold starts
+        self.mpc = make_mpc(avoidance=self.avoidance, **{**self.trained_mpc_options, **trained, **mpc_options})
         self.last_v_ref = None
         self._rng = np.random.default_rng()
 

@@ -6,7 +6,7 @@ import os
 
 
 def add_parser(sub, help_text: str) -> None:
-    from mabench.training import AGENTS, TrainConfig
+    from mabench.training import AGENTS, TRAIN_MPC_OPTIONS, TrainConfig
 
     t = sub.add_parser(
         "train",
@@ -68,7 +68,38 @@ def add_parser(sub, help_text: str) -> None:
         help="rollout collection: workers (default: each env copy runs its share of every rollout on its own, "
         "in its own process) or supersuit (the previous SuperSuit vector env + SB3's lockstep loop, for comparisons)",
     )
+    t.add_argument(
+        "--mpc-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an option of the MPC under MPC-RL (repeatable; VALUE none for None), over the training defaults "
+        f"{TRAIN_MPC_OPTIONS} (cold_start_jump: the solver's cold start after a jump of v_ref, m/s)",
+    )
     t.set_defaults(handler=cmd_train)
+
+
+def _mpc_options(pairs: list[str], base: dict) -> dict:
+    """``--mpc-option KEY=VALUE`` pairs over ``base``, checked by building an MPC with them."""
+    from mabench.agents.mpc import make_mpc
+    from mabench.errors import MabenchError
+    from mabench.options import parse_literal
+
+    options = dict(base)
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise MabenchError(f"--mpc-option expects KEY=VALUE, got {pair!r}")
+        options[key.strip()] = None if value.strip().lower() == "none" else parse_literal(value.strip())
+    if pairs:
+        rule = {k for k in options if k in ("avoidance", "v_ref")}
+        if rule:
+            raise MabenchError(f"--mpc-option {sorted(rule)}: the agent decides these, not an MPC option")
+        try:
+            make_mpc(**options)
+        except (TypeError, ValueError) as exc:
+            raise MabenchError(f"--mpc-option: {exc}") from None
+    return options
 
 
 def cmd_train(args) -> int:
@@ -92,6 +123,7 @@ def cmd_train(args) -> int:
             tensorboard=args.tensorboard or None,
             rollout=args.rollout,
         )
+        cfg.mpc_options = _mpc_options(args.mpc_option, cfg.mpc_options)
         given = {
             "agent": args.agent,
             "scenario": args.scenario,
@@ -117,6 +149,7 @@ def cmd_train(args) -> int:
             observation_fields=fields,
             tensorboard=args.tensorboard,
             rollout=args.rollout or d.rollout,
+            mpc_options=_mpc_options(args.mpc_option, d.mpc_options),
         )
     registry.scenario_spec(cfg.scenario)
     summary = train(cfg, resume=bool(args.resume))

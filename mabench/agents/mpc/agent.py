@@ -72,6 +72,9 @@ class MPCAgent:
         jit: compile the NLP to C (slower start-up).
         mpc_horizon: prediction steps of the MPC (the paper's N = 16; the published ablations
             use 4, 8 and 24). Not the rules' ``horizon``, which is a prediction time in seconds.
+        cold_start_jump: [m/s] start the solve cold after a jump of the reference speed larger
+            than this (``MPCController``; None, the default: always warm). MPC-RL training
+            sets it (``mabench.training.TRAIN_MPC_OPTIONS``) and its checkpoints record it.
         **rule_options: parameters of the chosen rule (``plus``: ``PlusAvoidance``,
             ``mabench.agents.mpc.plus``; ``cautious``: ``CollisionAvoidance``,
             ``mabench.agents.mpc.collision``); an option the rule does not take is refused.
@@ -94,6 +97,7 @@ class MPCAgent:
         tol: float = 1e-6,
         jit: bool = False,
         mpc_horizon: int = N,
+        cold_start_jump: float | None = None,
         **rule_options: float,
     ) -> None:
         if v_ref is not None and not (np.isfinite(v_ref) and v_ref >= 0):
@@ -124,6 +128,7 @@ class MPCAgent:
             tol=tol,
             jit=jit,
             horizon=self.horizon,
+            cold_start_jump=cold_start_jump,
         )
         self._speed_reach = np.arange(self.horizon + 1) * TS * A_MAX  # (H + 1,) k Ts a_max
         cls = _RULE_CLASSES.get(avoidance)

@@ -228,6 +228,14 @@ class MPCController:
         tol: IPOPT tolerance.
         jit: compile the NLP to C (``problem.build_problem``).
         horizon: prediction steps H (the paper's N = 16).
+        cold_start_jump: [m/s] solve from a cold start (zero inputs, IPOPT's own barrier
+            start) when the reference speed moved by more than this at some point of the
+            horizon since the last solve (compared one step shifted); None (default): always
+            warm. The near-optimal warm start (``problem.ipopt_options``) is fast while the
+            reference is continuous, and slow right after a jump: on intersection-hard with
+            v_ref drawn afresh every step (an untrained MPC-RL policy) it needed 17.0 IPOPT
+            iterations per solve on average (p95 60), a cold start 10.0 and this switch at
+            1 m/s 9.0 (docs/decisions.md, "Solver settings"). Same NLP, same tolerance.
 
     Attributes:
         last_plan: (H + 1, 4) predicted states of the last successful solve (None before).
@@ -247,27 +255,42 @@ class MPCController:
         tol: float = 1e-6,
         jit: bool = False,
         horizon: int = N,
+        cold_start_jump: float | None = None,
     ) -> None:
         self.warm_start = bool(warm_start)
         self.problem: MPCProblem = build_problem(
             method, shooting, hessian, int(max_iter), float(tol), self.warm_start, bool(jit), int(horizon)
         )
+        if cold_start_jump is not None and not (
+            isinstance(cold_start_jump, (int, float)) and np.isfinite(cold_start_jump) and cold_start_jump >= 0
+        ):
+            raise ValueError(f"cold_start_jump must be a finite speed >= 0 m/s or None, got {cold_start_jump!r}")
+        self.cold_start_jump = None if cold_start_jump is None else float(cold_start_jump)
+        #: the same problem without IPOPT's warm-start options, for the cold starts after a jump
+        self.cold_problem: MPCProblem | None = (
+            build_problem(method, shooting, hessian, int(max_iter), float(tol), False, bool(jit), int(horizon))
+            if self.cold_start_jump is not None and self.warm_start
+            else None
+        )
+        self.cold_starts = 0  # solves started cold because of cold_start_jump, since construction
         self.solver_failures = 0
-        self._call = None  # BufferedSolver of self.problem.solver, made on first use
+        self._calls: dict[int, tuple] = {}  # id(solver) -> (solver, its BufferedSolver), made on first use
+        self._call: BufferedSolver | None = None  # the one the last solve used
         self.reset()
 
-    def _solver(self):
-        """The callable that solves: a :class:`BufferedSolver` around the problem's CasADi
-        solver (rebuilt if ``problem`` was swapped), or the object itself if it is not a
-        CasADi ``Function`` (a stand-in, as in the tests)."""
-        pb = self.problem
+    def _solver(self, pb: MPCProblem | None = None):
+        """The callable that solves ``pb`` (default ``problem``): a :class:`BufferedSolver` around
+        its CasADi solver (one per solver, so a swapped ``problem`` gets its own), or the object
+        itself if it is not a CasADi ``Function`` (a stand-in, as in the tests)."""
+        pb = pb or self.problem
         solver = pb.solver
-        call = self._call
-        if call is None or call.solver is not solver:
-            call = self._call = (
-                BufferedSolver(solver, pb.raises_on_failure) if isinstance(solver, ca.Function) else None
-            )
-        return call if call is not None else solver
+        if not isinstance(solver, ca.Function):
+            return solver
+        entry = self._calls.get(id(solver))
+        if entry is None or entry[0] is not solver:
+            entry = self._calls[id(solver)] = (solver, BufferedSolver(solver, pb.raises_on_failure))
+        self._call = entry[1]
+        return entry[1]
 
     def reset(self) -> None:
         """Forget the warm start, the plan and the previous input (new episode)."""
@@ -283,7 +306,18 @@ class MPCController:
         self._plan_u: np.ndarray | None = None  # (m, 2) remaining inputs of the last good plan
 
     # -- warm start -------------------------------------------------------------------------
-    def _shifted_guess(self, x0: np.ndarray):
+    def _jumped(self, reference: np.ndarray) -> bool:
+        """The reference speeds moved by more than ``cold_start_jump`` since the last solve
+        (point k now against point k + 1 then); False without a warm start to lose."""
+        prev = self.last_reference
+        if self.cold_start_jump is None or self.cold_problem is None or self._z is None or prev is None:
+            return False
+        ref = np.asarray(reference, dtype=float)
+        if prev.shape != ref.shape:
+            return True
+        return bool(np.max(np.abs(ref[:-1, 3] - prev[1:, 3])) > self.cold_start_jump)
+
+    def _shifted_guess(self, x0: np.ndarray, cold: bool = False):
         """Primal/dual initial guess: previous solution shifted one step, or a cold start.
 
         Shifted: every block (inputs, states, their multipliers, the dynamics' multipliers)
@@ -291,7 +325,7 @@ class MPCController:
         the model's prediction from the last state and input.
         """
         pb = self.problem
-        if not self.warm_start or self._z is None:
+        if cold or not self.warm_start or self._z is None:
             us = np.zeros((pb.horizon, 2))
             return pb.initial_guess(x0, us), None, None
         z, lam_x, lam_g = self._z, self._lam_x, self._lam_g
@@ -323,14 +357,17 @@ class MPCController:
         # infeasible, so the model starts from the clamped speed.
         x0[3] = min(max(x0[3], V_MIN), V_MAX)
         p = self.last_params = pack_params(x0, reference, w_v, self._u_prev)
-        z0, lam_x0, lam_g0 = self._shifted_guess(x0)
+        cold = self._jumped(reference)
+        z0, lam_x0, lam_g0 = self._shifted_guess(x0, cold)
         args = dict(x0=z0, p=p, lbx=pb.lbx, ubx=pb.ubx, lbg=pb.lbg, ubg=pb.ubg)
         if lam_x0 is not None:
             args.update(lam_x0=lam_x0, lam_g0=lam_g0)
         self.last_reference = np.asarray(reference, dtype=float)
+        if cold:
+            self.cold_starts += 1
         solver = None
         try:
-            solver = self._solver()
+            solver = self._solver(self.cold_problem if cold else pb)
             sol = solver(**args)
             if getattr(solver, "raises_on_failure", False):
                 ok = True  # returned: a success; its status is read only if asked for
