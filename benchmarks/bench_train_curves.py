@@ -1,6 +1,7 @@
 """Learning curves of ``mabench train`` by the previous path and the new one, side by side.
 
     python benchmarks/bench_train_curves.py [--agent ppo] [--scenario intersection-easy] [--seeds 0 1] [--steps 40960]
+    python benchmarks/bench_train_curves.py --compare cold_start --agent mpc_rl --scenario intersection-hard
 
 Runs ``mabench train --rollout supersuit`` (SuperSuit's vector env + SB3's lockstep loop) and
 ``--rollout workers`` (the default) with ``--envs 2``, the same seeds and hyper-parameters, and
@@ -10,6 +11,10 @@ difference of the per-update returns between the paths at one seed, and between 
 path). The two paths draw different random numbers (SB3 samples the action noise step by
 step, the workers path a rollout's noise at its start), so the runs differ episode by episode;
 what should match is the distribution of the curves.
+
+``--compare cold_start`` (MPC-RL): the MPC always warm-started (``--mpc-option
+cold_start_jump=none``, the previous solver path) against the default cold start after a jump of
+v_ref (``TRAIN_MPC_OPTIONS``), both ``--rollout workers``.
 """
 
 from __future__ import annotations
@@ -28,10 +33,16 @@ sys.path.insert(0, str(REPO))
 
 from mabench.training import read_progress  # noqa: E402
 
-PATHS = ("supersuit", "workers")
+#: per comparison: (previous, new) path -> its extra ``mabench train`` arguments
+COMPARISONS = {
+    "rollout": {"supersuit": ["--rollout", "supersuit"], "workers": ["--rollout", "workers"]},
+    "cold_start": {"warm": ["--mpc-option", "cold_start_jump=none"], "cold": []},
+}
 
 
-def run(agent: str, scenario: str, seed: int, steps: int, rollout: str, envs: int, out: str) -> dict[str, np.ndarray]:
+def run(
+    agent: str, scenario: str, seed: int, steps: int, extra: list[str], envs: int, out: str
+) -> dict[str, np.ndarray]:
     cmd = [
         sys.executable,
         "-m",
@@ -47,8 +58,7 @@ def run(agent: str, scenario: str, seed: int, steps: int, rollout: str, envs: in
         str(seed),
         "--envs",
         str(envs),
-        "--rollout",
-        rollout,
+        *extra,
         "--out",
         out,
         "--checkpoint-every",
@@ -72,18 +82,28 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--steps", type=int, default=40960)
     ap.add_argument("--envs", type=int, default=2)
+    ap.add_argument("--compare", default="rollout", choices=list(COMPARISONS))
     ap.add_argument("--out", default=None, help="also append the results (text) here")
     args = ap.parse_args()
+    paths = COMPARISONS[args.compare]
+    PATHS = tuple(paths)  # noqa: N806  (previous, new)
+    old, new = PATHS
     curves: dict[tuple[str, int], dict[str, np.ndarray]] = {}
     with tempfile.TemporaryDirectory(prefix="curves_") as tmp:
         for seed in args.seeds:
             for path in PATHS:
                 curves[(path, seed)] = run(
-                    args.agent, args.scenario, seed, args.steps, path, args.envs, os.path.join(tmp, f"{path}_{seed}")
+                    args.agent,
+                    args.scenario,
+                    seed,
+                    args.steps,
+                    paths[path],
+                    args.envs,
+                    os.path.join(tmp, f"{path}_{seed}"),
                 )
     lines = [
-        f"learning curves: {args.agent} on {args.scenario}, --envs {args.envs}, {args.steps} steps, seeds {args.seeds}; "
-        "per update: mean return / success rate / rollout steps/s"
+        f"learning curves ({args.compare}: {old} vs {new}): {args.agent} on {args.scenario}, --envs {args.envs}, "
+        f"{args.steps} steps, seeds {args.seeds}; per update: mean return / success rate / rollout steps/s"
     ]
     n = min(len(c["rollout/mean_return"]) for c in curves.values())
     header = "update  " + "  ".join(f"{p[:9]:>9} s{s}" + " " * 12 for s in args.seeds for p in PATHS)
@@ -107,17 +127,17 @@ def main() -> None:
     # Paths against seed noise: the mean |difference| of the per-update returns between the two
     # paths at the same seed, against that between two seeds of the same path.
     ret = {key: c["rollout/mean_return"][:n] for key, c in curves.items()}
-    between_paths = np.mean([np.abs(ret[("workers", s)] - ret[("supersuit", s)]).mean() for s in args.seeds])
+    between_paths = np.mean([np.abs(ret[(new, s)] - ret[(old, s)]).mean() for s in args.seeds])
     pairs = [(a, b) for i, a in enumerate(args.seeds) for b in args.seeds[i + 1 :]]
     between_seeds = (
         {p: np.mean([np.abs(ret[(p, a)] - ret[(p, b)]).mean() for a, b in pairs]) for p in PATHS} if pairs else {}
     )
     late = slice(n // 2, n)
-    diff = np.mean([ret[("workers", s)] - ret[("supersuit", s)] for s in args.seeds])
+    diff = np.mean([ret[(new, s)] - ret[(old, s)] for s in args.seeds])
     lines.append(
-        f"mean return, workers - supersuit: {diff:+.2f} over all updates; second half: workers "
-        f"{means['workers'][late].mean():.1f}, supersuit {means['supersuit'][late].mean():.1f}; success in the last "
-        f"update: workers {succ['workers'][-1]:.2f}, supersuit {succ['supersuit'][-1]:.2f}"
+        f"mean return, {new} - {old}: {diff:+.2f} over all updates; second half: {new} "
+        f"{means[new][late].mean():.1f}, {old} {means[old][late].mean():.1f}; success in the last "
+        f"update: {new} {succ[new][-1]:.2f}, {old} {succ[old][-1]:.2f}"
     )
     lines.append(
         f"mean |difference| of the per-update return: between the paths at the same seed {between_paths:.1f}; "
