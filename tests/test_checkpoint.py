@@ -33,8 +33,9 @@ def test_round_trip_keeps_actions(tmp_path):
     path, layers = _export(tmp_path)
     actor = load_actor(path, _obs_space()["features"], PPO_ACTION_SPACE)
     x = np.random.default_rng(1).uniform(-1, 1, size=86).astype(np.float32)
-    expected = np.clip(np.tanh(x @ layers[0][0].T + layers[0][1]) @ layers[1][0].T + layers[1][1], -1, 1)
-    assert np.array_equal(actor(x), expected)
+    w = [(a.astype(np.float64), b.astype(np.float64)) for a, b in layers]  # the actor computes in float64
+    expected = np.clip(np.tanh(x.astype(np.float64) @ w[0][0].T + w[0][1]) @ w[1][0].T + w[1][1], -1, 1)
+    np.testing.assert_allclose(actor(x), expected, rtol=0, atol=1e-12)
     agent = mabench.make_agent("ppo", _obs_space(), None, checkpoint=path)
     obs, _ = mabench.make("intersection-easy").reset(seed=0)
     a = agent.act(obs["ego"])
@@ -98,9 +99,10 @@ def test_agents_read_the_recorded_fields_in_order(tmp_path):
     path, layers = _export_fields(tmp_path, ["navigation", "features"])
     agent = mabench.make_agent("ppo", _obs_space(), None, checkpoint=path)
     obs, _ = mabench.make("intersection-easy").reset(seed=0)
-    x = np.concatenate([obs["ego"]["navigation"], obs["ego"]["features"]])
-    expected = np.clip(np.tanh(x @ layers[0][0].T + layers[0][1]) @ layers[1][0].T + layers[1][1], -1, 1)
-    assert np.array_equal(agent.act(obs["ego"]), expected.astype(np.float64) * [5.0, np.pi / 3])
+    x = np.concatenate([obs["ego"]["navigation"], obs["ego"]["features"]]).astype(np.float64)
+    w = [(a.astype(np.float64), b.astype(np.float64)) for a, b in layers]
+    expected = np.clip(np.tanh(x @ w[0][0].T + w[0][1]) @ w[1][0].T + w[1][1], -1, 1)
+    np.testing.assert_allclose(agent.act(obs["ego"]), expected * [5.0, np.pi / 3], rtol=0, atol=1e-11)
 
 
 def test_a_checkpoint_whose_inputs_the_observation_lacks_is_refused(tmp_path):
@@ -231,3 +233,26 @@ def test_a_learned_agent_without_a_shipped_checkpoint_says_how_to_train_one(tmp_
     for name in checkpoint.LEARNED_AGENTS:
         with pytest.raises(CheckpointError, match=f"mabench train --agent {name} "):
             mabench.make_agent(name, _obs_space(), None)
+
+
+def test_actor_is_the_plain_mlp_in_a_fixed_order():
+    """``MLPActor`` computes tanh layers and a linear head in float64, each sum in index order
+    (the same bits on every CPU): equal to NumPy's float64 formulation within rounding, a batch
+    row by row, clipped to [-1, 1]."""
+    from mabench.agents.checkpoint import MLPActor
+
+    rng = np.random.default_rng(0)
+    shapes = [(16, 7), (8, 16), (2, 8)]
+    weights = [(rng.normal(size=s).astype(np.float32), rng.normal(size=s[0]).astype(np.float32)) for s in shapes]
+    actor = MLPActor(weights, {})
+    x = rng.normal(size=(5, 7)).astype(np.float32)
+    h = x.astype(np.float64)
+    for i, (w, b) in enumerate(weights):
+        h = h @ w.astype(np.float64).T + b.astype(np.float64)
+        h = np.tanh(h) if i < len(weights) - 1 else h
+    expected = np.clip(h, -1.0, 1.0)
+    out = actor(x)
+    assert out.shape == (5, 2) and out.dtype == np.float64
+    np.testing.assert_allclose(out, expected, rtol=0, atol=1e-12)
+    assert np.array_equal(np.stack([actor(row) for row in x]), out)  # a batch is its rows, bit for bit
+    assert (np.abs(out) <= 1.0).all() and (np.abs(expected) == 1.0).any()

@@ -39,12 +39,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from mabench._jit import njit
 from mabench.errors import MabenchError
 
 FORMAT = "mabench.policy/1"
@@ -151,12 +153,45 @@ class MLPActor:
         return policy_input(observation, self.fields)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        h = np.asarray(x, dtype=np.float32)
-        for i, (w, b) in enumerate(self.weights):
-            h = h @ w.T + b
-            if i < len(self.weights) - 1:
-                h = np.tanh(h)
-        return np.clip(h, -1.0, 1.0)
+        """Actions in [-1, 1] of one input (d,) or a batch (n, d), in float64 with a fixed order
+        of operations (:func:`_dense`): the same bits on every x86 CPU. (A float32 ``@`` runs
+        OpenBLAS's kernel for the CPU, whose summation order differs between CPUs: on a chaotic
+        episode a last-bit difference of the action changed the outcome.)"""
+        layers = self._layers64()
+        x = np.asarray(x, dtype=np.float64)
+        rows = x.reshape(-1, x.shape[-1])
+        out = np.empty((rows.shape[0], layers[-1][0].shape[0]))
+        for r in range(rows.shape[0]):
+            h = np.ascontiguousarray(rows[r])
+            for i, (w, b) in enumerate(layers):
+                h = _dense(h, w, b, i < len(layers) - 1)
+            out[r] = h
+        out = np.clip(out, -1.0, 1.0)
+        return out.reshape(*x.shape[:-1], out.shape[-1])
+
+    def _layers64(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        cached = self.__dict__.get("_f64")
+        if cached is None:
+            cached = [
+                (np.ascontiguousarray(w, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64))
+                for w, b in self.weights
+            ]
+            self.__dict__["_f64"] = cached
+        return cached
+
+
+@njit
+def _dense(h, w, b, squash):
+    """``tanh(w @ h + b)`` (or without tanh), each sum in index order, no fused multiply-add
+    (numba without fastmath keeps IEEE order), ``tanh`` from the C library."""
+    out = np.empty(w.shape[0])
+    for i in range(w.shape[0]):
+        acc = 0.0
+        for j in range(w.shape[1]):
+            acc += w[i, j] * h[j]
+        acc += b[i]
+        out[i] = math.tanh(acc) if squash else acc
+    return out
 
 
 def export_actor(layers: list[tuple[np.ndarray, np.ndarray]], path: str, meta: dict[str, Any]) -> str:
