@@ -41,7 +41,7 @@ import hashlib
 import json
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -142,6 +142,13 @@ class MLPActor:
 
     weights: list[tuple[np.ndarray, np.ndarray]]
     meta: dict[str, Any]
+    _f64: list = field(init=False, repr=False, compare=False)  #: the weights in float64, for ``__call__``
+
+    def __post_init__(self) -> None:
+        self._f64 = [
+            (np.ascontiguousarray(w, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64))
+            for w, b in self.weights
+        ]
 
     @property
     def fields(self) -> list[str]:
@@ -157,7 +164,7 @@ class MLPActor:
         of operations (:func:`_dense`): the same bits on every x86 CPU. (A float32 ``@`` runs
         OpenBLAS's kernel for the CPU, whose summation order differs between CPUs: on a chaotic
         episode a last-bit difference of the action changed the outcome.)"""
-        layers = self._layers64()
+        layers = self._f64
         x = np.asarray(x, dtype=np.float64)
         rows = x.reshape(-1, x.shape[-1])
         out = np.empty((rows.shape[0], layers[-1][0].shape[0]))
@@ -168,16 +175,6 @@ class MLPActor:
             out[r] = h
         out = np.clip(out, -1.0, 1.0)
         return out.reshape(*x.shape[:-1], out.shape[-1])
-
-    def _layers64(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        cached = self.__dict__.get("_f64")
-        if cached is None:
-            cached = [
-                (np.ascontiguousarray(w, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64))
-                for w, b in self.weights
-            ]
-            self.__dict__["_f64"] = cached
-        return cached
 
 
 @njit

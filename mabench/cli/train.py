@@ -80,18 +80,15 @@ def add_parser(sub, help_text: str) -> None:
 
 
 def _mpc_options(pairs: list[str], base: dict) -> dict:
-    """``--mpc-option KEY=VALUE`` pairs over ``base``, checked by building an MPC with them."""
+    """``--mpc-option KEY=VALUE`` pairs (VALUE ``none``: None) over ``base``, checked by building
+    an MPC with them."""
     from mabench.agents.mpc import make_mpc
+    from mabench.cli.main import _parse_options
     from mabench.errors import MabenchError
-    from mabench.options import parse_literal
 
-    options = dict(base)
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key.strip():
-            raise MabenchError(f"--mpc-option expects KEY=VALUE, got {pair!r}")
-        options[key.strip()] = None if value.strip().lower() == "none" else parse_literal(value.strip())
-    if pairs:
+    given = _parse_options(pairs, "--mpc-option")
+    options = {**base, **{k: None if str(v).lower() == "none" else v for k, v in given.items()}}
+    if given:
         rule = {k for k in options if k in ("avoidance", "v_ref")}
         if rule:
             raise MabenchError(f"--mpc-option {sorted(rule)}: the agent decides these, not an MPC option")
