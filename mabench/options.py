@@ -95,6 +95,17 @@ def check_signature_options(
             check_value(where, name, value, str, choices=choices.get(name))
 
 
+def parse_key_values(pairs: list[str] | None, flag: str) -> dict[str, Any]:
+    """``KEY=VALUE`` command-line pairs of ``flag`` as a dict (values by :func:`parse_literal`)."""
+    out: dict[str, Any] = {}
+    for pair in pairs or []:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise MabenchError(f"{flag} expects KEY=VALUE, got {pair!r}")
+        out[key] = parse_literal(value)
+    return out
+
+
 def parse_literal(value: str) -> Any:
     """A command-line value: an int, a float, true/false, or the string itself."""
     for cast in (int, float):

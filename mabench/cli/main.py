@@ -13,20 +13,9 @@ import argparse
 import os
 import sys
 import time
-from typing import Any
 
 from mabench.errors import MabenchError
-from mabench.options import parse_literal
-
-
-def _parse_options(pairs: list[str] | None, flag: str) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for pair in pairs or []:
-        key, sep, value = pair.partition("=")
-        if not sep or not key:
-            raise MabenchError(f"{flag} expects KEY=VALUE, got {pair!r}")
-        out[key] = parse_literal(value)
-    return out
+from mabench.options import parse_key_values as _parse_options
 
 
 def _int_at_least(low: int, expected: str):

@@ -83,10 +83,10 @@ def _mpc_options(pairs: list[str], base: dict) -> dict:
     """``--mpc-option KEY=VALUE`` pairs (VALUE ``none``: None) over ``base``, checked by building
     an MPC with them."""
     from mabench.agents.mpc import make_mpc
-    from mabench.cli.main import _parse_options
     from mabench.errors import MabenchError
+    from mabench.options import parse_key_values
 
-    given = _parse_options(pairs, "--mpc-option")
+    given = parse_key_values(pairs, "--mpc-option")
     options = {**base, **{k: None if str(v).lower() == "none" else v for k, v in given.items()}}
     if given:
         rule = {k for k in options if k in ("avoidance", "v_ref")}
