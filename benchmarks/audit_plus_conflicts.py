@@ -28,7 +28,8 @@ from mabench.agents.mpc.plus import _plan_kernel, profile_times
 from mabench.conflicts import _arc_length
 
 
-def _judge(col, path, headings, times, row, real) -> str:
+def _really_conflicts(col, path, headings, times, row, real) -> bool:
+    """The rule's close-pair test on the car's recorded motion ``real`` (m, 3) instead of its prediction."""
     conflict, _, _, _ = _plan_kernel(
         path,
         headings,
@@ -43,7 +44,7 @@ def _judge(col, path, headings, times, row, real) -> str:
         times,
         True,
     )
-    return "real" if conflict[0, 0] else ""
+    return bool(conflict[0, 0])
 
 
 def episode(env, agent, seed: int) -> dict:
@@ -85,7 +86,7 @@ def episode(env, agent, seed: int) -> dict:
         real = np.array([(p[0], p[1], p[2]) if p else (1e6, 1e6, 0.0) for p in pts])
         speeds = [p[3] for p in pts if p]
         turn = abs(np.angle(np.exp(1j * (pts[len(speeds) - 1][2] - pts[0][2]))))
-        if _judge(col, path, headings, times, row, real):
+        if _really_conflicts(col, path, headings, times, row, real):
             kind = "real"
         elif speeds[0] > 1.0 and min(speeds) < 0.5 * speeds[0]:
             kind = "braked"

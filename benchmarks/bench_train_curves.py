@@ -86,12 +86,11 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="also append the results (text) here")
     args = ap.parse_args()
     paths = COMPARISONS[args.compare]
-    PATHS = tuple(paths)  # noqa: N806  (previous, new)
-    old, new = PATHS
+    old, new = names = tuple(paths)  # (previous, new)
     curves: dict[tuple[str, int], dict[str, np.ndarray]] = {}
     with tempfile.TemporaryDirectory(prefix="curves_") as tmp:
         for seed in args.seeds:
-            for path in PATHS:
+            for path in names:
                 curves[(path, seed)] = run(
                     args.agent,
                     args.scenario,
@@ -106,21 +105,21 @@ def main() -> None:
         f"{args.steps} steps, seeds {args.seeds}; per update: mean return / success rate / rollout steps/s"
     ]
     n = min(len(c["rollout/mean_return"]) for c in curves.values())
-    header = "update  " + "  ".join(f"{p[:9]:>9} s{s}" + " " * 12 for s in args.seeds for p in PATHS)
+    header = "update  " + "  ".join(f"{p[:9]:>9} s{s}" + " " * 12 for s in args.seeds for p in names)
     lines.append(header)
     for u in range(n):
         row = [f"{u + 1:6d}  "]
         for seed in args.seeds:
-            for path in PATHS:
+            for path in names:
                 c = curves[(path, seed)]
                 row.append(
                     f"{c['rollout/mean_return'][u]:7.1f} / {c['rollout/success_rate'][u]:.2f} / {c['time/steps_per_s'][u]:4.0f}  "
                 )
         lines.append("".join(row))
-    means = {p: np.mean([curves[(p, s)]["rollout/mean_return"][:n] for s in args.seeds], axis=0) for p in PATHS}
-    succ = {p: np.mean([curves[(p, s)]["rollout/success_rate"][:n] for s in args.seeds], axis=0) for p in PATHS}
+    means = {p: np.mean([curves[(p, s)]["rollout/mean_return"][:n] for s in args.seeds], axis=0) for p in names}
+    succ = {p: np.mean([curves[(p, s)]["rollout/success_rate"][:n] for s in args.seeds], axis=0) for p in names}
     lines.append("mean over seeds, per update (return | success):")
-    for p in PATHS:
+    for p in names:
         lines.append(
             f"  {p:<10} " + " ".join(f"{x:6.1f}" for x in means[p]) + "  |  " + " ".join(f"{x:.2f}" for x in succ[p])
         )
@@ -130,7 +129,7 @@ def main() -> None:
     between_paths = np.mean([np.abs(ret[(new, s)] - ret[(old, s)]).mean() for s in args.seeds])
     pairs = [(a, b) for i, a in enumerate(args.seeds) for b in args.seeds[i + 1 :]]
     between_seeds = (
-        {p: np.mean([np.abs(ret[(p, a)] - ret[(p, b)]).mean() for a, b in pairs]) for p in PATHS} if pairs else {}
+        {p: np.mean([np.abs(ret[(p, a)] - ret[(p, b)]).mean() for a, b in pairs]) for p in names} if pairs else {}
     )
     late = slice(n // 2, n)
     diff = np.mean([ret[(new, s)] - ret[(old, s)] for s in args.seeds])
