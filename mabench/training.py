@@ -74,6 +74,7 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from mabench.agents.checkpoint import concat_space, policy_input, sha256
 from mabench.agents.learned import MPC_RL_ACTION_SPACE, PPO_ACTION_SPACE, route_speed_limit, v_ref_from_alpha
+from mabench import provenance
 from mabench.errors import MabenchError
 from mabench.scenarios.base import ACTION_HIGH
 
@@ -606,7 +607,10 @@ def export(
         "train_steps_per_s": overall if overall is not None else throughput,
         "train_wall_time_s": wall,
         "train_segments": [
-            {k: s.get(k) for k in ("from_steps", "to_steps", "steps_done", "envs", "wall_time_s", "steps_per_s")}
+            {
+                k: s.get(k)
+                for k in ("from_steps", "to_steps", "steps_done", "envs", "wall_time_s", "steps_per_s", "git_commit")
+            }
             for s in (segments or [])
         ],
     }
@@ -708,6 +712,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         "to_steps": cfg.steps,
         "envs": cfg.envs,
         "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "git_commit": provenance.git_commit(),  # the code this segment ran (None outside a git checkout)
     }
     t0, cpu0 = time.perf_counter(), time.process_time()
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import mabench
+from mabench import provenance
 from mabench.agents.mpc.agent import rule_defaults
 from mabench.cli.plot import plot_training
 from mabench.training import (
@@ -184,6 +185,10 @@ def test_tiny_training_run_exports_a_loadable_policy(agent, k, tmp_path):
     assert 192 <= resumed < 192 + 64  # stops at the total (rounded up to one 64-step rollout), not 128 + 192
     state = read_state(str(out))
     assert state["num_timesteps"] == resumed and [s["from_steps"] for s in state["segments"]] == [0, summary["steps"]]
+    # each segment records the code it ran (the project is a git checkout under test)
+    commit = provenance.git_commit()
+    assert [s["git_commit"] for s in state["segments"]] == [commit, commit]
+    assert [s["git_commit"] for s in json.loads((out / "policy.json").read_text())["train_segments"]] == [commit] * 2
     assert json.loads((out / "policy.json").read_text())["steps"] == resumed
     assert len(glob.glob(str(out / "progress*.csv"))) == 2
     png = plot_training([str(out)], str(tmp_path / "curves.png"))
