@@ -72,9 +72,9 @@ from typing import Any
 import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
+from mabench import provenance
 from mabench.agents.checkpoint import concat_space, policy_input, sha256
 from mabench.agents.learned import MPC_RL_ACTION_SPACE, PPO_ACTION_SPACE, route_speed_limit, v_ref_from_alpha
-from mabench import provenance
 from mabench.errors import MabenchError
 from mabench.scenarios.base import ACTION_HIGH
 
