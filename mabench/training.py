@@ -73,7 +73,7 @@ import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from mabench import provenance
-from mabench.agents.checkpoint import concat_space, policy_input, sha256
+from mabench.agents.checkpoint import concat_space, input_prefix, policy_input, sha256
 from mabench.agents.learned import MPC_RL_ACTION_SPACE, PPO_ACTION_SPACE, route_speed_limit, v_ref_from_alpha
 from mabench.errors import MabenchError
 from mabench.scenarios.base import ACTION_HIGH
@@ -132,6 +132,7 @@ class PolicyActionEnv(BaseParallelWrapper):
     :param agent: ``"ppo"``, ``"mpc_rl"`` or ``"mpc_rl_plus"``
     :param observation_fields: fields concatenated into the policy input (default: the agent's)
     :param avoidance: the MPC's collision rule (MPC-RL; default: the agent's)
+    :param prefix: fields read in an older, shorter layout (:func:`mabench.agents.checkpoint.input_prefix`)
 
     For MPC-RL each agent has its own MPC (warm start and conflict memory are per car).
     """
@@ -143,15 +144,19 @@ class PolicyActionEnv(BaseParallelWrapper):
         observation_fields: list[str] | None = None,
         avoidance: str | None = None,
         mpc_options: dict[str, Any] | None = None,
+        prefix: dict[str, int] | None = None,
     ):
         super().__init__(env)
+        self.prefix = dict(prefix or {})
         spec = _check_agent(agent)
         self.kind = agent
         self.fields = list(observation_fields or spec["observation_fields"])
         self.avoidance = avoidance or spec["avoidance"]
         self.v_ref_scaling = spec["v_ref_scaling"]
         try:
-            self._obs_spaces = {a: concat_space(env.observation_space(a), self.fields) for a in env.possible_agents}
+            self._obs_spaces = {
+                a: concat_space(env.observation_space(a), self.fields, self.prefix) for a in env.possible_agents
+            }
         except KeyError as exc:
             raise MabenchError(f"the scenario's observation has no field(s) {exc.args[0]}") from None
         self._act_spaces = {a: action_space_of(agent) for a in env.possible_agents}
@@ -169,7 +174,7 @@ class PolicyActionEnv(BaseParallelWrapper):
         return self._act_spaces[agent]
 
     def _policy_obs(self, obs: dict) -> dict:
-        return {a: policy_input(o, self.fields) for a, o in obs.items()}
+        return {a: policy_input(o, self.fields, self.prefix) for a, o in obs.items()}
 
     def reset(self, seed=None, options=None):
         obs, infos = self.env.reset(seed=seed, options=options)
@@ -207,6 +212,9 @@ class TrainConfig:
     checkpoint_every: int = 50_000  #: [steps] between resumable saves (at update boundaries)
     hyperparameters: dict[str, Any] = field(default_factory=lambda: dict(PAPER_HYPERPARAMETERS))
     observation_fields: list[str] | None = None  #: policy input (None: the agent's, see AGENTS)
+    #: shapes of fields read in an older layout (``PREFIX_SHAPES``), e.g. ``{"navigation": [9]}``
+    #: for a run started on observation contract v2 (None: every field as the observation has it)
+    observation_shapes: dict[str, list[int]] | None = None
     scenario_options: dict[str, Any] = field(default_factory=dict)  #: overrides passed to mabench.make
     tensorboard: bool = False  #: also write TensorBoard logs to <out>/tb (the CSV holds the same curves)
     rollout: str = "workers"  #: "workers" (mabench.rollout) or "supersuit" (the previous, lockstep path)
@@ -215,6 +223,10 @@ class TrainConfig:
 
     def fields(self) -> list[str]:
         return list(self.observation_fields or _check_agent(self.agent)["observation_fields"])
+
+    def prefix(self) -> dict[str, int]:
+        """Fields the policy reads in an older, shorter layout: ``{field: values read}``."""
+        return input_prefix(self.fields(), self.observation_shapes)
 
 
 def _truth(x) -> np.ndarray:
@@ -230,7 +242,7 @@ def _agent_slots(cfg: TrainConfig):
     from mabench.scenarios.views import AgentSlots
 
     par = mabench.make(cfg.scenario, controlled_vehicles=cfg.controlled_vehicles, **cfg.scenario_options)
-    return AgentSlots(PolicyActionEnv(par, cfg.agent, cfg.fields(), mpc_options=cfg.mpc_options))
+    return AgentSlots(PolicyActionEnv(par, cfg.agent, cfg.fields(), mpc_options=cfg.mpc_options, prefix=cfg.prefix()))
 
 
 def make_vec_env(cfg: TrainConfig):
@@ -291,7 +303,7 @@ def make_vec_env(cfg: TrainConfig):
             return observations, rewards, dones, marked
 
     par = mabench.make(cfg.scenario, controlled_vehicles=cfg.controlled_vehicles, **cfg.scenario_options)
-    env = PolicyActionEnv(par, cfg.agent, cfg.fields(), mpc_options=cfg.mpc_options)
+    env = PolicyActionEnv(par, cfg.agent, cfg.fields(), mpc_options=cfg.mpc_options, prefix=cfg.prefix())
     vec = vector_env(env)
     num_cpus = cfg.envs if cfg.envs > 1 else 0
     return SB3VecEnv(ss.concat_vec_envs_v1(vec, cfg.envs, num_cpus=num_cpus, base_class="gymnasium"))
@@ -587,8 +599,10 @@ def export(
         "controlled_vehicles": cfg.controlled_vehicles,
         "hyperparameters": cfg.hyperparameters,
         "observation_fields": fields,
-        "observation_field_shapes": {f: list(obs_space[f].shape) for f in fields},
-        "observation_space": space_meta(concat_space(obs_space, fields)),
+        "observation_field_shapes": {
+            f: list((cfg.observation_shapes or {}).get(f) or obs_space[f].shape) for f in fields
+        },
+        "observation_space": space_meta(concat_space(obs_space, fields, cfg.prefix())),
         "action_space": space_meta(action_space_of(cfg.agent)),
         "activation": "tanh",
         **(
@@ -624,6 +638,9 @@ def config_from_state(run_dir: str, **changes: Any) -> TrainConfig:
     """The configuration a run was started with (from its resumable state), with ``changes``
     (e.g. ``steps``, ``envs``, ``checkpoint_every``) applied and ``out = run_dir``."""
     saved = dict(read_state(run_dir)["config"])
+    if "observation_shapes" not in saved:  # saved before contract v3: navigation had 9 values
+        fields = saved.get("observation_fields") or _check_agent(saved["agent"])["observation_fields"]
+        saved["observation_shapes"] = {"navigation": [9]} if "navigation" in fields else None
     saved.update({k: v for k, v in changes.items() if v is not None})
     saved["out"] = run_dir
     known = {f for f in TrainConfig.__dataclass_fields__}
@@ -690,6 +707,11 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         if list(saved.get("observation_fields") or AGENTS[cfg.agent]["observation_fields"]) != cfg.fields():
             raise MabenchError(
                 f"--resume {cfg.out!r}: the run reads {saved.get('observation_fields')}, not {cfg.fields()}"
+            )
+        saved_shapes = config_from_state(cfg.out).observation_shapes
+        if input_prefix(cfg.fields(), saved_shapes) != cfg.prefix():
+            raise MabenchError(
+                f"--resume {cfg.out!r}: the run reads the field shapes {saved_shapes}, not {cfg.observation_shapes}"
             )
     os.makedirs(cfg.out, exist_ok=True)
     torch.set_num_threads(1)

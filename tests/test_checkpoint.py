@@ -111,13 +111,48 @@ def test_a_checkpoint_whose_inputs_the_observation_lacks_is_refused(tmp_path):
     for name in ("ppo",):
         with pytest.raises(
             CheckpointError,
-            match=r"reads the observation fields \[features \[86\], navigation \[9\]\].*navigation \(missing\)",
+            match=r"reads the observation fields \[features \[86\], navigation \[10\]\].*navigation \(missing\)",
         ):
             mabench.make_agent(name, without, None, checkpoint=path)
     # a recorded shape the observation does not have
     path, _ = _export_fields(tmp_path, ["features", "navigation"], shapes={"features": [86], "navigation": [8]})
-    with pytest.raises(CheckpointError, match=r"navigation \[8\].*has navigation \[9\]"):
+    with pytest.raises(CheckpointError, match=r"navigation \[8\].*has navigation \[10\]"):
         load_actor(path, _obs_space(), PPO_ACTION_SPACE)
+
+
+def test_a_checkpoint_of_contract_v2_reads_the_first_nine_navigation_values(tmp_path):
+    """v3 appended the own speed to ``navigation``; a policy trained on v2's nine values reads those."""
+    from mabench.agents.checkpoint import concat_space
+
+    space = _obs_space()
+    rng = np.random.default_rng(1)
+    layers = [
+        (rng.normal(size=(16, 95)).astype(np.float32), rng.normal(size=16).astype(np.float32)),
+        (rng.normal(size=(2, 16)).astype(np.float32), rng.normal(size=2).astype(np.float32)),
+    ]
+    v2 = concat_space(space, ["features", "navigation"], {"navigation": 9})
+    assert v2.shape == (95,)
+    meta = {
+        "agent": "ppo",
+        "observation_fields": ["features", "navigation"],
+        "observation_field_shapes": {"features": [86], "navigation": [9]},
+        "observation_space": space_meta(v2),
+        "action_space": space_meta(PPO_ACTION_SPACE),
+    }
+    path = export_actor(layers, str(tmp_path / "policy"), meta)
+    agent = mabench.make_agent("ppo", space, None, checkpoint=path)
+    obs, _ = mabench.make("intersection-easy").reset(seed=0)
+    assert obs["ego"]["navigation"].shape == (10,)
+    x = np.concatenate([obs["ego"]["features"], obs["ego"]["navigation"][:9]]).astype(np.float64)
+    np.testing.assert_array_equal(agent.actor.input(obs["ego"]), x.astype(np.float32))
+    w = [(a.astype(np.float64), b.astype(np.float64)) for a, b in layers]
+    expected = np.clip(np.tanh(x @ w[0][0].T + w[0][1]) @ w[1][0].T + w[1][1], -1, 1)
+    np.testing.assert_allclose(agent.act(obs["ego"]), expected * [5.0, np.pi / 3], rtol=0, atol=1e-11)
+    # a shape that is no older layout is still refused
+    meta["observation_field_shapes"]["navigation"] = [7]
+    path = export_actor(layers, str(tmp_path / "policy7"), meta)
+    with pytest.raises(CheckpointError, match=r"navigation \[7\]"):
+        load_actor(path, space, PPO_ACTION_SPACE)
 
 
 def test_mpc_rl_refuses_inputs_it_cannot_supply(tmp_path):

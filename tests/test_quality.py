@@ -56,6 +56,7 @@ def test_observation_noise_is_seeded_leaves_traffic_and_route_alone():
     from mabench.testing import check_observation
 
     check_observation(noisy, "ego", b["ego"])
+    assert b["ego"]["navigation"][9] == pytest.approx(b["ego"]["state"][3] / 40.0)  # one noisy speed
     for _ in range(15):
         clean.step({"ego": np.zeros(2)})
         noisy.step({"ego": np.zeros(2)})

@@ -210,7 +210,9 @@ def test_observation_fields_and_ranges():
         for agent, o in obs.items():
             assert o["features"].shape == (86,) and o["features"].dtype == np.float32
             assert o["state"].shape == (4,) and o["neighbours"].shape == (9, 6) and o["route"].shape == (50, 4)
-            assert o["navigation"].shape == (9,) and o["navigation"].dtype == np.float32
+            assert o["navigation"].shape == (10,) and o["navigation"].dtype == np.float32
+            assert o["navigation"][9] == pytest.approx(o["state"][3] / 40.0, abs=1e-6)  # own speed / 40 m/s
+            assert o["navigation"][8] == pytest.approx(10.0 / 30.0)  # the intersection's limit 20 m ahead
             assert env.observation_space(agent).contains(o)
             assert -np.pi <= o["state"][2] <= np.pi
             assert set(np.unique(o["neighbours"][:, 0])) <= {0.0, 1.0}
@@ -221,6 +223,18 @@ def test_observation_fields_and_ranges():
         if not env.agents:
             break
     assert env.observation_space("ego") is env.observation_space("ego")
+
+
+def test_navigation_layout_on_a_hand_built_state():
+    """Facing +y at (10, 5), 1 m left of a route heading 0.1 rad to the right of the car."""
+    ahead = np.array([[10.0, 10.0], [10.0, 15.0], [12.0, 25.0]])  # 5, 10, 20 m ahead (global)
+    nav = O.navigation(np.array([10.0, 5.0]), np.pi / 2, 1.0, np.pi / 2 - 0.1, ahead, limit_ahead=20.0, speed=12.0)
+    assert O.NAVIGATION_NAMES[-1] == "speed" and nav.shape == (O.NAVIGATION_DIM,) == (10,)
+    # lateral / 4 m, heading error / pi, points in the own frame (x forward, y left) / distance, limit / 30, speed / 40
+    expected = [0.25, 0.1 / np.pi, 1.0, 0.0, 1.0, 0.0, 1.0, -0.1, 20 / 30, 0.3]
+    assert nav == pytest.approx(expected, abs=1e-6)
+    far = O.navigation(np.zeros(2), 0.0, -9.0, 0.0, np.zeros((3, 2)), limit_ahead=45.0, speed=50.0)
+    assert far[0] == -1.0 and far[8] == 1.0 and far[9] == 1.0  # each value clipped to [-1, 1]
 
 
 def test_features_layout_on_a_hand_built_state():

@@ -149,8 +149,8 @@ def test_tiny_training_run_exports_a_loadable_policy(agent, k, tmp_path):
     assert meta["agent"] == agent and meta["steps"] == summary["steps"] and len(meta["sha256"]) == 64
     assert meta["hyperparameters"]["net_arch"] == [32, 32]
     assert meta["observation_fields"] == ["features", "navigation"] == AGENTS[agent]["observation_fields"]
-    assert meta["observation_field_shapes"] == {"features": [86], "navigation": [9]}
-    assert meta["observation_space"]["shape"] == [95]
+    assert meta["observation_field_shapes"] == {"features": [86], "navigation": [10]}
+    assert meta["observation_space"]["shape"] == [96]
     assert meta["train_steps_per_s"] > 0 and meta["train_wall_time_s"] > 0
     if agent != "ppo":
         assert meta["avoidance"] == {"mpc_rl": "published", "mpc_rl_plus": "plus"}[agent]
@@ -300,3 +300,38 @@ def test_an_interrupted_run_saves_the_last_updates_state_and_resumes(tmp_path, m
     assert state["num_timesteps"] == 64 and state["n_updates"] == 1
     monkeypatch.setattr(PPO, "train", real_train)
     assert train(config_from_state(str(out)), resume=True)["steps"] == 256
+
+
+def test_a_run_started_on_contract_v2_resumes_on_its_nine_navigation_values(tmp_path):
+    """A run saved before ``navigation`` gained the own speed (no ``observation_shapes`` in its
+    state) goes on reading the nine values it was trained on, and its export records them."""
+    out = tmp_path / "v2"
+    cfg = TrainConfig(
+        agent="ppo",
+        scenario="intersection-easy",
+        steps=64,
+        envs=1,
+        out=str(out),
+        hyperparameters=TINY,
+        observation_shapes={"navigation": [9]},
+    )
+    train(cfg)
+    state_path = out / "resume" / "state.json"
+    state = json.loads(state_path.read_text())
+    del state["config"]["observation_shapes"]  # as a state saved before the key existed
+    state_path.write_text(json.dumps(state))
+    resumed = config_from_state(str(out), steps=128)
+    assert resumed.observation_shapes == {"navigation": [9]} and resumed.prefix() == {"navigation": 9}
+    train(resumed, resume=True)
+    meta = json.loads((out / "policy.json").read_text())
+    assert meta["observation_field_shapes"] == {"features": [86], "navigation": [9]}
+    assert meta["observation_space"]["shape"] == [95]
+    env = mabench.make("intersection-easy")
+    obs, _ = env.reset(seed=0)
+    agent = mabench.make_agent(
+        "ppo", env.observation_space("ego"), env.action_space("ego"), checkpoint=str(out / "policy.json")
+    )
+    assert agent.actor.input(obs["ego"]).shape == (95,) and np.all(np.isfinite(agent.act(obs["ego"])))
+    # told to read all ten values, the saved networks do not fit: refused before training
+    with pytest.raises(mabench.MabenchError, match="field shapes"):
+        train(config_from_state(str(out), steps=192, observation_shapes={}), resume=True)

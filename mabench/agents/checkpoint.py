@@ -12,7 +12,9 @@ What a policy reads and drives is recorded, and an agent acts as its checkpoint 
 - ``observation_fields``: the observation fields concatenated, in order, into the policy's
   input (e.g. ``["features", "navigation"]``), with ``observation_field_shapes``;
   ``observation_space`` is the concatenated Box. Legacy checkpoints without it read
-  ``["features"]``.
+  ``["features"]``. A field whose layout grew by appending values (``PREFIX_SHAPES``:
+  ``navigation`` had nine values in observation contract v2, v3 appended the own speed) is
+  read as recorded: a checkpoint that recorded the older shape reads the leading values.
 - ``avoidance`` (MPC-RL): the collision rule the policy was trained with (``"published"``,
   ``"plus"``, ``"cautious"`` or ``"none"``). Legacy: ``"cautious"`` (the rule the first
   MPC-RL was trained with, mabench's first rule).
@@ -66,6 +68,16 @@ V_REF_SCALINGS = ("speed_limit", "v_max")
 #: the rule parameters a checkpoint without ``avoidance_options`` was trained with, where they
 #: differ from today's defaults (``mpc_plus``'s time gap became 0.15 s after MPC-RL+ was trained)
 LEGACY_AVOIDANCE_OPTIONS: dict[str, dict[str, Any]] = {"plus": {"time_gap": 0.3}}
+#: fields whose layout grew by appending values, and their older shapes: a policy trained on an
+#: older shape reads that many leading values (``navigation``: v2 had 9, v3 appended ``speed``)
+PREFIX_SHAPES: dict[str, tuple[tuple[int, ...], ...]] = {"navigation": ((9,),)}
+
+
+def input_prefix(fields, shapes: dict[str, Any] | None) -> dict[str, int]:
+    """``{field: n}`` for each of ``fields`` whose recorded shape (``shapes``) is an older layout
+    of a grown field (``PREFIX_SHAPES``): the policy reads its first ``n`` values."""
+    shapes = shapes or {}
+    return {f: math.prod(shapes[f]) for f in fields if f in shapes and tuple(shapes[f]) in PREFIX_SHAPES.get(f, ())}
 
 
 def observation_fields(meta: dict[str, Any]) -> list[str]:
@@ -97,21 +109,26 @@ def v_ref_scaling(meta: dict[str, Any]) -> str:
     return str(meta.get("v_ref_scaling") or LEGACY_V_REF_SCALING)
 
 
-def concat_space(observation_space, fields) -> Any:
-    """The Box of the given fields of a ``Dict`` observation space, concatenated (flattened) in order."""
+def concat_space(observation_space, fields, prefix: dict[str, int] | None = None) -> Any:
+    """The Box of the given fields of a ``Dict`` observation space, concatenated (flattened) in
+    order; of a field in ``prefix`` (:func:`input_prefix`) only its first ``prefix[field]`` values."""
     from gymnasium import spaces
 
     missing = [f for f in fields if f not in observation_space.spaces]
     if missing:
         raise KeyError(missing)
-    parts = [observation_space[f] for f in fields]
-    low = np.concatenate([np.broadcast_to(p.low, p.shape).ravel() for p in parts]).astype(np.float32)
-    high = np.concatenate([np.broadcast_to(p.high, p.shape).ravel() for p in parts]).astype(np.float32)
+    prefix = prefix or {}
+    parts = [(observation_space[f], prefix.get(f)) for f in fields]
+    low = np.concatenate([np.broadcast_to(p.low, p.shape).ravel()[:n] for p, n in parts]).astype(np.float32)
+    high = np.concatenate([np.broadcast_to(p.high, p.shape).ravel()[:n] for p, n in parts]).astype(np.float32)
     return spaces.Box(low, high, dtype=np.float32)
 
 
-def policy_input(observation: dict[str, np.ndarray], fields) -> np.ndarray:
-    """The policy's input vector: ``fields`` of one observation, flattened and concatenated (float32)."""
+def policy_input(observation: dict[str, np.ndarray], fields, prefix: dict[str, int] | None = None) -> np.ndarray:
+    """The policy's input vector: ``fields`` of one observation, flattened and concatenated
+    (float32); of a field in ``prefix`` only its first ``prefix[field]`` values."""
+    if prefix:
+        return np.concatenate([np.asarray(observation[f], dtype=np.float32).ravel()[: prefix.get(f)] for f in fields])
     if len(fields) == 1:
         return np.asarray(observation[fields[0]], dtype=np.float32).ravel()
     return np.concatenate([np.asarray(observation[f], dtype=np.float32).ravel() for f in fields])
@@ -143,8 +160,10 @@ class MLPActor:
     weights: list[tuple[np.ndarray, np.ndarray]]
     meta: dict[str, Any]
     _f64: list = field(init=False, repr=False, compare=False)  #: the weights in float64, for ``__call__``
+    _prefix: dict = field(init=False, repr=False, compare=False)  #: fields read in an older, shorter layout
 
     def __post_init__(self) -> None:
+        self._prefix = input_prefix(self.fields, self.meta.get("observation_field_shapes"))
         self._f64 = [
             (np.ascontiguousarray(w, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64))
             for w, b in self.weights
@@ -157,7 +176,7 @@ class MLPActor:
 
     def input(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         """The actor's input built from an observation dict (the recorded fields, concatenated)."""
-        return policy_input(observation, self.fields)
+        return policy_input(observation, self.fields, self._prefix)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Actions in [-1, 1] of one input (d,) or a batch (n, d), in float64 with a fixed order
@@ -281,7 +300,12 @@ def _input_space(meta_path: str, meta: dict[str, Any], observation_space) -> Any
     fields = observation_fields(meta)
     recorded = meta.get("observation_field_shapes") or {}
     available = {k: list(v.shape) for k, v in observation_space.spaces.items()}
-    wrong = [f for f in fields if f not in available or (f in recorded and list(recorded[f]) != available[f])]
+    prefix = input_prefix(fields, recorded)
+    wrong = [
+        f
+        for f in fields
+        if f not in available or (f in recorded and list(recorded[f]) != available[f] and f not in prefix)
+    ]
     if wrong:
         wanted = ", ".join(f"{f} {recorded.get(f, '(shape not recorded)')}" for f in fields)
         has = ", ".join(f"{f} {available[f]}" if f in available else f"{f} (missing)" for f in wrong)
@@ -290,7 +314,7 @@ def _input_space(meta_path: str, meta: dict[str, Any], observation_space) -> Any
             f"(it offers {', '.join(f'{k} {v}' for k, v in available.items())}): retrain the policy on "
             f"this observation or use a checkpoint made for it"
         )
-    return concat_space(observation_space, fields)
+    return concat_space(observation_space, fields, prefix)
 
 
 def default_checkpoint(agent: str) -> str:

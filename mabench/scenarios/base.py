@@ -437,7 +437,7 @@ class Scenario(ParallelEnv):
         else:  # a custom, shorter route field: ask the route itself
             ext = route.waypoints(s, ahead[-1] + 1)
             pts, limit = ext[ahead, :2], ext[-1, 3]
-        nav = obs_lib.navigation(pos, heading, lateral, route.heading_at(s), pts, limit)
+        nav = obs_lib.navigation(pos, heading, lateral, route.heading_at(s), pts, limit, speed)
         progress = min(s / route.goal_s, 1.0) if route.goal_s > 0 else 1.0
         self._progress[agent] = (progress, lateral, nearest)
         own = np.array([pos[0], pos[1], *vehicle.velocity, heading])

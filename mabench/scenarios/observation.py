@@ -8,14 +8,18 @@ Fields (SI units, global frame unless normalised):
 ``neighbours`` (9, 6) f64   9 nearest others' [presence, x, y, vx, vy, heading]
 ``route``      (50, 4) f64  waypoints [x, y, heading, speed_limit], 1 m apart, from the
                             own projection          [m, m, rad, m/s]
-``navigation`` (9,) f32     the route seen from the agent itself, normalised (below)
+``navigation`` (10,) f32    the route seen from the agent itself, normalised (below)
 ============== ============ ==========================================================
 
 ``navigation`` layout (``NAVIGATION_NAMES``), each clipped to [-1, 1]: lateral offset from
 the route / 4 m (left > 0), heading error (own heading - route heading) / pi, then the route
 points 5, 10 and 20 m ahead (arc length) in the agent's own frame (x forward, y left), each
 divided by its look-ahead distance (so a straight route dead ahead reads (1, 0)), then the
-speed limit 20 m ahead / 30 m/s. Computed from the same route the ``route`` field holds.
+speed limit 20 m ahead / 30 m/s, then the agent's own speed / 40 m/s (highway-env's top vehicle
+speed; in ``features`` the speed saturates at 22.5 m/s, v / v_max at 1.5, vx and vy at 20 m/s,
+where the reward stops paying for speed). Computed from the same route the ``route`` field holds.
+Layout v2 had the first nine values only (``NAVIGATION_V2_DIM``; a checkpoint trained on it reads
+them, :mod:`mabench.agents.checkpoint`).
 
 ``features`` layout: 10 vehicle rows (this agent first, then the 9 nearest) x
 ``[presence, x/100, y/100, vx/20, vy/20, heading/pi, sin h, cos h]`` (80 values), then six
@@ -29,7 +33,8 @@ Perception noise (scenario option ``observation_noise=sigma``, :func:`add_noise`
 noise of standard deviation sigma in the normalised units of ``features``, added to what every
 agent sees, drawn from a generator seeded with the episode's seed (the traffic is unchanged):
 ``features`` every value but the ten presence flags, + N(0, sigma), clipped to the field's
-bounds; ``navigation`` + N(0, sigma), clipped to [-1, 1]; ``state`` and the present rows of
+bounds; ``navigation`` + N(0, sigma), clipped to [-1, 1] (its own speed is the noisy ``state``
+speed / 40 m/s, one measurement); ``state`` and the present rows of
 ``neighbours`` in physical units at the features' scales: positions + N(0, 100 sigma) m,
 velocities and speed + N(0, 20 sigma) m/s (speed floored at 0), headings + N(0, pi sigma) rad.
 ``route`` is map knowledge and stays exact. The published code's experiment added the noise
@@ -56,6 +61,7 @@ CONFLICT_RANGE = 45.0  #: [m] conflict distance normalisation: 3 s at v_max = 15
 LATERAL_RANGE = 4.0  #: [m] lateral offset normalisation (one lane width)
 LOOKAHEAD = (5.0, 10.0, 20.0)  #: [m] route points in ``navigation``
 SPEED_LIMIT_RANGE = 30.0  #: [m/s] speed-limit normalisation (the MPC's speed bound)
+SPEED_RANGE = 40.0  #: [m/s] own-speed normalisation in ``navigation`` (highway-env's ``Vehicle.MAX_SPEED``)
 NAVIGATION_NAMES = (
     "lateral",
     "heading_error",
@@ -66,8 +72,10 @@ NAVIGATION_NAMES = (
     "ahead20_x",
     "ahead20_y",
     "speed_limit_ahead",
+    "speed",
 )
-NAVIGATION_DIM = len(NAVIGATION_NAMES)  #: 9
+NAVIGATION_DIM = len(NAVIGATION_NAMES)  #: 10
+NAVIGATION_V2_DIM = 9  #: observation contract v2's ``navigation``: the first nine values, without ``speed``
 
 
 _PRESENCE = np.arange(N_NEIGHBOURS + 1) * PER_VEHICLE  # presence flags in ``features``
@@ -82,13 +90,18 @@ def add_noise(
     f += rng.normal(0.0, sigma, f.shape)
     f[_PRESENCE] = keep
     fs = space["features"]
-    nav = np.clip(obs["navigation"] + rng.normal(0.0, sigma, obs["navigation"].shape), -1.0, 1.0)
+    nav = obs["navigation"].astype(np.float64)
+    nav[:NAVIGATION_V2_DIM] += rng.normal(0.0, sigma, NAVIGATION_V2_DIM)
     state = obs["state"] + rng.normal(0.0, sigma, 4) * (POSITION_RANGE, POSITION_RANGE, np.pi, VELOCITY_RANGE)
     state[3] = max(state[3], 0.0)
     nb = obs["neighbours"].copy()
     present = nb[:, 0] > 0
     scale = np.array([POSITION_RANGE, POSITION_RANGE, VELOCITY_RANGE, VELOCITY_RANGE, np.pi])
     nb[present, 1:] += rng.normal(0.0, sigma, (int(present.sum()), 5)) * scale
+    # the own speed in ``navigation`` is the noisy ``state`` speed: one measurement, and no extra
+    # draw (every value of contract v2 gets the noise it got before ``speed`` was added)
+    nav[NAVIGATION_V2_DIM] = state[3] / SPEED_RANGE
+    nav = np.clip(nav, -1.0, 1.0)
     return {
         **obs,
         "features": np.clip(f, fs.low, fs.high).astype(np.float32),
@@ -116,15 +129,22 @@ def observation_space() -> spaces.Dict:
 
 
 def navigation(
-    position: np.ndarray, heading: float, lateral: float, route_heading: float, ahead: np.ndarray, limit_ahead: float
+    position: np.ndarray,
+    heading: float,
+    lateral: float,
+    route_heading: float,
+    ahead: np.ndarray,
+    limit_ahead: float,
+    speed: float,
 ) -> np.ndarray:
-    """The (9,) ``navigation`` vector (layout in the module doc).
+    """The (10,) ``navigation`` vector (layout in the module doc).
 
     :param position: own (2,) [m]; :param heading: own heading [rad]
     :param lateral: signed offset from the route [m], left > 0
     :param route_heading: route heading at the own projection [rad]
     :param ahead: (3, 2) route points ``LOOKAHEAD`` metres ahead, global frame [m]
     :param limit_ahead: speed limit at the last look-ahead point [m/s]
+    :param speed: own speed [m/s]
     """
     c, s = np.cos(heading), np.sin(heading)
     d = np.asarray(ahead, dtype=float) - np.asarray(position, dtype=float)[:2]
@@ -133,7 +153,7 @@ def navigation(
         [
             [lateral / LATERAL_RANGE, float(wrap(heading - route_heading)) / np.pi],
             local.ravel(),
-            [limit_ahead / SPEED_LIMIT_RANGE],
+            [limit_ahead / SPEED_LIMIT_RANGE, speed / SPEED_RANGE],
         ]
     )
     return np.clip(out, -1.0, 1.0).astype(np.float32)
