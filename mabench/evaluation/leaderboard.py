@@ -620,7 +620,8 @@ def protocol_differences(suite: Suite, checkpoints: dict[str, Any] | None = None
     lines = [
         "Pure PPO's car and inputs: the published PPO drove highway-env's dynamic `BicycleVehicle` and read 80 "
         "kinematic values; ours drives the kinematic `Vehicle` that every agent drives and reads what its "
-        "checkpoint records (v2 checkpoints: the 86 `features` plus `navigation`; the v1 checkpoint: `features`).",
+        "checkpoint records (the 86 `features` plus `navigation`, which holds its own speed from observation "
+        "contract v3 on; the v1 checkpoint: `features`).",
         f"Merge time limit: the published merge had none; `merge-paper` stops at {limit} steps ({limit * control_period('merge-paper'):.0f} s), "
         "which never binds.",
         "Merge density: the published merge reads no density, so the paper's three merge rows are one scenario, "
