@@ -77,6 +77,7 @@ from mabench.agents.checkpoint import concat_space, input_prefix, policy_input, 
 from mabench.agents.learned import MPC_RL_ACTION_SPACE, PPO_ACTION_SPACE, route_speed_limit, v_ref_from_alpha
 from mabench.errors import MabenchError
 from mabench.scenarios.base import ACTION_HIGH
+from mabench.scenarios.observation import NAVIGATION_V2_DIM
 
 #: SB3 PPO hyper-parameters of the paper (Table III)
 PAPER_HYPERPARAMETERS = {
@@ -640,7 +641,7 @@ def config_from_state(run_dir: str, **changes: Any) -> TrainConfig:
     saved = dict(read_state(run_dir)["config"])
     if "observation_shapes" not in saved:  # saved before contract v3: navigation had 9 values
         fields = saved.get("observation_fields") or _check_agent(saved["agent"])["observation_fields"]
-        saved["observation_shapes"] = {"navigation": [9]} if "navigation" in fields else None
+        saved["observation_shapes"] = {"navigation": [NAVIGATION_V2_DIM]} if "navigation" in fields else None
     saved.update({k: v for k, v in changes.items() if v is not None})
     saved["out"] = run_dir
     known = {f for f in TrainConfig.__dataclass_fields__}
