@@ -226,8 +226,8 @@ def test_ablation_rows_are_tested_against_their_own_full_method_only():
     # every variant against the full method of its own agent, never across agents
     assert all(agent_of[r["a"]] == agent_of[r["b"]] for r in rows)
     assert {r["b"] for r in rows if r["a"] == "MPC+ (mabench) + random v_ref"} == {"MPC-RL+ (mabench)"}
-    # 12 variants x (3 cells + the pooled intersection) x (success, collision), Holm over exactly these
-    assert len(variants) == 12 and len(rows) == len(variants) * 4 * 2
+    # 14 variants x (3 cells + the pooled intersection) x (success, collision), Holm over exactly these
+    assert len(variants) == 14 and len(rows) == len(variants) * 4 * 2
     assert all(r["p"] <= r["p_holm"] for r in rows)
 
 

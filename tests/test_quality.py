@@ -1,5 +1,7 @@
 """Driving-quality metrics and reward terms in episode records (evaluation tracks)."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -176,15 +178,16 @@ def test_each_ablation_row_changes_what_it_names_and_nothing_else():
         full = _mpc_rl_signature(mabench.make_agent(base.name, space, act, **base.options))
         assert base.options == {} and full["avoidance"] == rule and full["mpc_horizon"] == 16
         variants = [a for a in suite.agents if suite.reference_of(a.label) == ref]
-        assert len(variants) == 6 and all(a.name == base.name for a in variants)
+        assert len(variants) == 7 and all(a.name == base.name for a in variants)
         for row in variants:
             sig = _mpc_rl_signature(mabench.make_agent(row.name, space, act, **row.options))
-            (option,) = row.options
-            assert {k for k in full if sig[k] != full[k]} == changed[option], row.label
-    # the constant-reference rows are the MPC tracking 7.5 m/s: the same actions as the MPC told v_ref=7.5
-    for rl_name, mpc_name in (("mpc_rl", "mpc"), ("mpc_rl_plus", "mpc_plus")):
-        const = mabench.make_agent(rl_name, space, act, v_ref_policy="constant")
-        mpc = mabench.make_agent(mpc_name, space, act, v_ref=7.5, **const.avoidance_options)  # the rule as trained
+            option = next(iter(row.options))
+            expect = changed[option] | ({"constant_v_ref"} if "constant_v_ref" in row.options else set())
+            assert {k for k in full if sig[k] != full[k]} == expect, row.label
+    # the constant-reference rows are the MPC tracking 7.5 (15) m/s: the same actions as the MPC told v_ref
+    for (rl_name, mpc_name), v in itertools.product((("mpc_rl", "mpc"), ("mpc_rl_plus", "mpc_plus")), (7.5, 15.0)):
+        const = mabench.make_agent(rl_name, space, act, v_ref_policy="constant", constant_v_ref=v)
+        mpc = mabench.make_agent(mpc_name, space, act, v_ref=v, **const.avoidance_options)  # the rule as trained
         obs, _ = env.reset(seed=3)
         const.reset("ego", 3)
         mpc.reset("ego", 3)

@@ -198,6 +198,13 @@ def _ablations(agent: str, label: str, mpc: str) -> tuple[SuiteAgent, ...]:
         SuiteAgent(agent, f"{label} without collision avoidance", {"avoidance": "none"}, **learned),
         SuiteAgent(agent, f"{mpc} + constant v_ref 7.5 m/s", {"v_ref_policy": "constant"}),
         SuiteAgent(agent, f"{mpc} + random v_ref", {"v_ref_policy": "random"}),
+        # alpha = 1 every step: 1.5 x the intersection's 10 m/s limit, where the trained policies
+        # put v_ref in ~90 % of their steps (docs/decisions.md, "What the learned v_ref does")
+        SuiteAgent(
+            agent,
+            f"{mpc} + constant v_ref 15 m/s (alpha = 1)",
+            {"v_ref_policy": "constant", "constant_v_ref": 15.0},
+        ),
         *(SuiteAgent(agent, f"{label} (MPC horizon {h})", {"mpc_horizon": h}, **learned) for h in (4, 8, 24)),
     )
 
@@ -209,7 +216,9 @@ ABLATION_AGENTS = (
 )
 
 #: one ablation of each MPC-RL, rows of the ``ci`` suite (it checks a few cells of every track)
-CI_ABLATION_AGENTS = (ABLATION_AGENTS[1], ABLATION_AGENTS[7 + 3])
+CI_ABLATION_AGENTS = tuple(
+    a for a in ABLATION_AGENTS if a.label in ("MPC-RL without collision avoidance", "MPC+ (mabench) + random v_ref")
+)
 #: the multi-agent track's rows: every controlled car runs its own instance of the agent
 MARL_AGENTS = (
     SuiteAgent("mpc", "Pure MPC"),
