@@ -107,7 +107,12 @@ def parse_key_values(pairs: list[str] | None, flag: str) -> dict[str, Any]:
 
 
 def parse_literal(value: str) -> Any:
-    """A command-line value: an int, a float, true/false, or the string itself."""
+    """A command-line value: an int, a float, true/false, a tuple of numbers written with commas
+    (``levels=1.0,0.7,0.4``), or the string itself."""
+    if "," in value:
+        parts = [parse_literal(p.strip()) for p in value.strip("()[] ").split(",") if p.strip()]
+        if parts and all(isinstance(p, (int, float)) and not isinstance(p, bool) for p in parts):
+            return tuple(parts)
     for cast in (int, float):
         try:
             return cast(value)

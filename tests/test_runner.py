@@ -137,6 +137,17 @@ def test_user_mistakes_exit_2_with_one_line(argv, message, capsys, tmp_path):
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
+def test_tuple_options_from_the_command_line():
+    from mabench.options import parse_key_values
+
+    opts = parse_key_values(["levels=1.0,0.7,0.4", "b=[1, 2]", "name=a,b", "v=3"], "--agent-option")
+    assert opts == {"levels": (1.0, 0.7, 0.4), "b": (1, 2), "name": "a,b", "v": 3}
+    agent = mabench.make_agent("mpc_plus", None, None, levels=opts["levels"])
+    assert agent.collision.levels.tolist() == [1.0, 0.7, 0.4]
+    with pytest.raises(Exception, match="levels=1.0,0.7,0.4"):
+        mabench.make_agent("mpc_plus", None, None, levels="fast")
+
+
 def test_negative_seed_rejected(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["run", "--agent", "mpc", "--scenario", "merge-easy", "--seed", "-1"])

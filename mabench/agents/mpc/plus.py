@@ -308,9 +308,15 @@ class PlusAvoidance:
         release_steps: int = 1,
         w_v_active: float = 100.0,
     ) -> None:
-        self.levels = np.asarray(levels, dtype=float)
-        if self.levels.ndim != 1 or len(self.levels) < 1 or np.any(self.levels <= 0):
-            raise ValueError(f"levels must be positive fractions, got {levels!r}")
+        try:
+            self.levels = np.asarray(levels, dtype=float)
+        except (TypeError, ValueError):
+            self.levels = np.zeros(0)
+        if self.levels.ndim != 1 or len(self.levels) < 1 or not np.all(self.levels > 0):
+            raise ValueError(
+                f"levels must be positive fractions of the reference speed, fastest first "
+                f"(on the command line: levels=1.0,0.7,0.4), got {levels!r}"
+            )
         self.accel, self.decel = float(accel), float(decel)
         self.horizon, self.dt, self.time_gap = float(horizon), float(dt), float(time_gap)
         self.radius, self.d_along, self.d_across = float(radius), float(d_along), float(d_across)
