@@ -43,23 +43,28 @@ def profiles(v_max: float) -> list[tuple[str, float, float]]:
     )
 
 
-def replay(env, seed: int, kind: str, t0: float, speed: float, stop: float) -> str:
-    """The outcome of one open-loop profile on one seed."""
-    obs, _ = env.reset(seed=seed)
-    follower, t, released = LaneFollow(speed=speed), 0, kind != "wait"
-    while True:
-        o = obs["ego"]
-        d = float(np.hypot(o["state"][0], o["state"][1]))  # distance to the junction centre
-        if not released and (t * DT >= t0 or d < stop - 2.0):
-            released = True
-        follower.speed = speed if released else min(speed, np.sqrt(2 * DECEL * max(d - stop, 0.0)))
-        obs, _, term, trunc, info = env.step({"ego": follower.act(o)})
-        t += 1
-        if term["ego"] or trunc["ego"]:
-            return info["ego"]["outcome"]
+class ProfileFollower(LaneFollow):
+    """The route follower under one open-loop profile (module doc): ``wait`` stands at ``stop`` m
+    from the junction centre until ``t0``; the others drive ``speed`` throughout."""
+
+    def __init__(self, kind: str, t0: float, speed: float, stop: float):
+        super().__init__(speed=speed)
+        self.kind, self.t0, self.v, self.stop = kind, t0, speed, stop
+
+    def reset(self, agent_id: str, seed: int | None = None) -> None:
+        self.t, self.released = 0, self.kind != "wait"
+
+    def act(self, observation):
+        d = float(np.hypot(observation["state"][0], observation["state"][1]))  # to the junction centre
+        if not self.released and (self.t * DT >= self.t0 or d < self.stop - 2.0):
+            self.released = True
+        self.speed = self.v if self.released else min(self.v, np.sqrt(2 * DECEL * max(d - self.stop, 0.0)))
+        self.t += 1
+        return super().act(observation)
 
 
-def run_agent(env, agent, seed: int) -> str:
+def outcome(env, agent, seed: int) -> str:
+    """The ego's outcome of one episode of ``agent`` on ``seed``."""
     obs, _ = env.reset(seed=seed)
     agent.reset("ego", seed)
     while True:
@@ -83,12 +88,12 @@ def main(argv=None) -> None:
     for seed in range(args.seed, args.seed + args.episodes):
         found = None
         for kind, t0, speed in profiles(args.v_max):
-            if replay(env, seed, kind, t0, speed, args.stop) == "success":
+            if outcome(env, ProfileFollower(kind, t0, speed, args.stop), seed) == "success":
                 found = {"kind": kind, "t0": t0, "speed": speed}
                 break
-        outcome = run_agent(env, agent, seed)
-        table[(found is not None, outcome)] += 1
-        print(json.dumps({"seed": seed, "passable_profile": found, args.agent: outcome}), flush=True)
+        ended = outcome(env, agent, seed)
+        table[(found is not None, ended)] += 1
+        print(json.dumps({"seed": seed, "passable_profile": found, args.agent: ended}), flush=True)
     n = args.episodes
     passable = sum(v for (ok, _), v in table.items() if ok)
     agent_only = sum(v for (ok, o), v in table.items() if not ok and o == "success")

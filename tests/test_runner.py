@@ -144,7 +144,7 @@ def test_tuple_options_from_the_command_line():
     assert opts == {"levels": (1.0, 0.7, 0.4), "b": (1, 2), "name": "a,b", "v": 3}
     agent = mabench.make_agent("mpc_plus", None, None, levels=opts["levels"])
     assert agent.collision.levels.tolist() == [1.0, 0.7, 0.4]
-    with pytest.raises(Exception, match="levels=1.0,0.7,0.4"):
+    with pytest.raises(ValueError, match="levels=1.0,0.7,0.4"):
         mabench.make_agent("mpc_plus", None, None, levels="fast")
 
 
