@@ -179,9 +179,9 @@ def test_plus_slows_to_pass_behind_a_crossing_car_instead_of_stopping():
 def test_plus_stops_for_a_car_standing_on_the_route():
     rule = PlusAvoidance()
     nb = np.zeros((9, 6))
-    nb[0] = [1.0, 25.0, 0.0, 0.0, 0.0, 0.0]
+    nb[0] = [1.0, 20.0, 0.0, 0.0, 0.0, 0.0]  # every profile reaches it within the 3 s horizon
     assert rule.update(np.array([0.0, 0.0, 0.0, 10.0]), straight_route(), nb, v_cruise=10.0)
-    assert rule.level == len(rule.levels) and rule.s_cross < 25.0
+    assert rule.level == len(rule.levels) and rule.s_cross < 20.0
     v, _ = rule.reference_speed(10.0, 10.0, N + 1, 0.1)
     assert v[0] == 10.0 and np.all(np.diff(v) < 0)  # the ramp towards the stop point
 

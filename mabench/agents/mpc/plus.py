@@ -11,7 +11,9 @@ This rule asks, every control step, *which speed can I drive at without conflict
    (``decel``) to a target ``c * v_cruise`` and hold it, for ``c`` in ``levels`` (fastest
    first; ``v_cruise`` is the caller's reference speed, e.g. the road's limit).
 2. For each profile, the ego's arrival time at every route waypoint; each neighbour is
-   predicted with constant velocity over ``horizon`` seconds; a neighbour conflicts with a
+   predicted over ``horizon`` seconds at constant speed and turn rate (``prediction="ctrv"``:
+   the rate from its heading change since the last step, so a car already in a turn is
+   predicted along its arc, not along its tangent into the ego's path); a neighbour conflicts with a
    profile when some predicted position within ``d_min`` of a waypoint is reached within
    ``time_gap`` of the ego (the close-pair test of ``mabench.conflicts``, with the ego's
    timing of that profile). Neighbours behind the ego in its own direction are ignored
@@ -292,16 +294,16 @@ class PlusAvoidance:
     def __init__(
         self,
         levels: tuple[float, ...] = (1.0, 0.7, 0.4),
-        accel: float = 4.0,
+        accel: float = A_MAX,
         decel: float = 3.0,
-        horizon: float = 3.5,
+        horizon: float = 3.0,
         dt: float = 0.1,
-        time_gap: float = 0.15,
+        time_gap: float = 0.1,
         radius: float = 100.0,
         d_along: float = 3.0,
         d_across: float = 1.5,
         max_turn: float = 1.6,
-        prediction: str = "cv",
+        prediction: str = "ctrv",
         start_speed: float = 0.0,
         turn_accel: float = 3.0,
         stop_margin: float = 5.0,
