@@ -176,6 +176,27 @@ def test_plus_slows_to_pass_behind_a_crossing_car_instead_of_stopping():
     assert not rule.update(state, straight_route(), np.zeros((9, 6)), v_cruise=10.0) and rule.level == 0
 
 
+def test_plus_predicts_a_car_already_turning_along_its_arc():
+    """The default prediction (constant turn rate): a car turning away from the route 9 m to the
+    side is clear; along its tangent (constant velocity) it would cross the route in front of the ego."""
+    assert PlusAvoidance().prediction == "ctrv"
+    state = np.array([0.0, 0.0, 0.0, 10.0])
+
+    def turning_car(heading, position, speed=6.0):
+        nb = np.zeros((9, 6))
+        nb[0] = [1.0, *position, speed * np.cos(heading), speed * np.sin(heading), heading]
+        return nb
+
+    now, before = np.pi / 2, np.pi / 2 - 0.1  # 1 rad/s, turning from heading up the y axis towards -x
+    p_now = np.array([20.0, -9.0])
+    p_before = p_now - 0.1 * 6.0 * np.array([np.cos(before), np.sin(before)])
+    for prediction, conflicts in (("cv", True), ("ctrv", False)):
+        rule = PlusAvoidance(prediction=prediction)
+        rule.update(state, straight_route(), turning_car(before, p_before), v_cruise=10.0)  # the step before
+        rule.update(state, straight_route(), turning_car(now, p_now), v_cruise=10.0)
+        assert bool(rule.last_conflicts[0][0].any()) == conflicts, prediction
+
+
 def test_plus_stops_for_a_car_standing_on_the_route():
     rule = PlusAvoidance()
     nb = np.zeros((9, 6))
