@@ -66,7 +66,7 @@ LEGACY_V_REF_SCALING = "v_max"
 AVOIDANCE_RULES = ("published", "plus", "cautious", "none")
 V_REF_SCALINGS = ("speed_limit", "v_max")
 #: the rule parameters a checkpoint without ``avoidance_options`` was trained with, where they
-#: differ from today's defaults (``mpc_plus``'s time gap became 0.15 s after MPC-RL+ was trained)
+#: differ from today's defaults (``mpc_plus``'s time gap left 0.3 s after MPC-RL+ was trained)
 LEGACY_AVOIDANCE_OPTIONS: dict[str, dict[str, Any]] = {"plus": {"time_gap": 0.3}}
 #: fields whose layout grew by appending values, and their older shapes: a policy trained on an
 #: older shape reads that many leading values (``navigation``: v2 had 9, v3 appended ``speed``)
