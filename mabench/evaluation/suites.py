@@ -219,14 +219,10 @@ ABLATION_AGENTS = (
 CI_ABLATION_AGENTS = tuple(
     a for a in ABLATION_AGENTS if a.label in ("MPC-RL without collision avoidance", "MPC+ (mabench) + random v_ref")
 )
-#: the plus rule's parameters until 2026-12-18 (constant velocity, 4 m/s^2 profiles, 3.5 s, 0.15 s
-#: gap; docs/mpc_plus.md): the multi-agent board's MPC+ rows were run with them, and its MPC+ row
-#: keeps them until it is re-run with today's defaults
-PLUS_RULE_2026_12_17 = {"prediction": "cv", "accel": 4.0, "horizon": 3.5, "time_gap": 0.15}
 #: the multi-agent track's rows: every controlled car runs its own instance of the agent
 MARL_AGENTS = (
     SuiteAgent("mpc", "Pure MPC"),
-    SuiteAgent("mpc_plus", "MPC+ (mabench)", PLUS_RULE_2026_12_17),
+    SuiteAgent("mpc_plus", "MPC+ (mabench)"),
     SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"),
     SuiteAgent("ppo", "Pure PPO", trained_on="intersection-hard"),
     SuiteAgent("mpc_rl_plus", "MPC-RL+ (mabench)", trained_on="intersection-hard"),
