@@ -7,11 +7,15 @@ for good: no gap acceptance can pass it, only driving around it could.
 
 For each seed, the agent drives one episode; every traffic car that crashes is recorded with the
 time of its crash (a crash in the ego's last step is not: that is the ego's own collision).
+Each row also says how far short of the goal the episode ended (``short_m``) and how long the
+ego stood (``stood_s``, slower than 0.5 m/s); the summary bins the timeouts that were not
+blocked by that distance (under 10 m is under a second at the intersection's 10 m/s).
 An episode counts as *blocked* when, at its end, a wreck stands within
 ``--near`` metres (centre to the nearest remaining route point) of the route the ego still had
 to drive.
 
     python benchmarks/timeout_causes.py --scenario intersection-hard --seed 5000 --episodes 100
+    python benchmarks/timeout_causes.py --agent-option patience=3   # an option of the agent
 
 prints one JSON line per episode and a summary (use seeds below 10,000, outside the leaderboards').
 """
@@ -25,18 +29,22 @@ import json
 import numpy as np
 
 import mabench
+from mabench.options import parse_key_values
 
 DT = 0.1  #: [s] control step
+STANDING = 0.5  #: [m/s] slower counts as standing (``stood_s``)
 
 
 def episode(env, agent, seed: int, near: float) -> dict:
-    """Outcome, end time, traffic crashes and route-blocking wrecks of one episode."""
+    """Outcome, end time, distance short of the goal [m], time standing [s], traffic crashes
+    and route-blocking wrecks of one episode."""
     obs, _ = env.reset(seed=seed)
     agent.reset("ego", seed)
     crashed_at: dict[int, tuple[float, object]] = {}
-    t = 0
+    t = stood = 0
     while True:
         route = np.asarray(obs["ego"]["route"], dtype=float)[:, :2]
+        stood += float(obs["ego"]["state"][3]) < STANDING
         obs, _, term, trunc, info = env.step({"ego": agent.act(obs["ego"])})
         t += 1
         if term["ego"] or trunc["ego"]:
@@ -48,13 +56,20 @@ def episode(env, agent, seed: int, near: float) -> dict:
     blocking = [
         tc for tc, v in crashed_at.values() if float(np.min(np.hypot(*(route - v.position[None, :2]).T))) < near
     ]
+    goal = env.routes["ego"].goal_s
     return {
         "seed": seed,
         "outcome": info["ego"]["outcome"],
         "t": round(t * DT, 1),
+        "short_m": round(goal * (1.0 - info["ego"]["progress"]), 1),
+        "stood_s": round(stood * DT, 1),
         "traffic_wrecks": len(crashed_at),
         "blocked_since": round(min(blocking), 1) if blocking else None,
     }
+
+
+SHORT_EDGES = (10.0, 25.0, 50.0)  #: [m] at 10 m/s: 1 s, 2.5 s, 5 s of driving
+SHORT_BINS = ("< 10 m", "10-25 m", "25-50 m", ">= 50 m")
 
 
 def main(argv=None) -> None:
@@ -63,22 +78,34 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=5000)
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--agent", default="mpc_plus")
+    p.add_argument("--agent-option", action="append", metavar="KEY=VALUE", help="agent option (repeatable)")
     p.add_argument("--near", type=float, default=3.0, help="[m] a wreck this close to the remaining route blocks it")
     args = p.parse_args(argv)
     env = mabench.make(args.scenario)
-    agent = mabench.make_agent(args.agent, env.observation_space("ego"), env.action_space("ego"))
+    options = parse_key_values(args.agent_option, "--agent-option")
+    agent = mabench.make_agent(args.agent, env.observation_space("ego"), env.action_space("ego"), **options)
     table, wrecked = collections.Counter(), collections.Counter()
+    short = collections.Counter()
     for seed in range(args.seed, args.seed + args.episodes):
         row = episode(env, agent, seed, args.near)
         table[(row["outcome"], row["blocked_since"] is not None)] += 1
         wrecked[row["outcome"]] += row["traffic_wrecks"] > 0
+        if row["outcome"] == "timeout" and row["blocked_since"] is None:
+            short[SHORT_BINS[np.searchsorted(SHORT_EDGES, row["short_m"])]] += 1
         print(json.dumps(row), flush=True)
-    print(f"# {args.agent} on {args.scenario}, seeds {args.seed}-{args.seed + args.episodes - 1}")
+    print(
+        f"# {args.agent}{' ' + str(options) if options else ''} on {args.scenario}, seeds {args.seed}-{args.seed + args.episodes - 1}"
+    )
     for outcome in sorted({o for o, _ in table}):
         n = table[(outcome, False)] + table[(outcome, True)]
         print(
             f"#   {outcome}: {n}; with a traffic crash: {wrecked[outcome]}; "
             f"route blocked by a wreck at the end: {table[(outcome, True)]}"
+        )
+    if short:
+        print(
+            "#   timeouts not blocked, by distance short of the goal: "
+            + ", ".join(f"{b}: {short[b]}" for b in SHORT_BINS)
         )
 
 

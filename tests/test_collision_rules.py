@@ -207,6 +207,29 @@ def test_plus_stops_for_a_car_standing_on_the_route():
     assert v[0] == 10.0 and np.all(np.diff(v) < 0)  # the ramp towards the stop point
 
 
+def test_plus_impatience_accepts_a_closer_pass_after_waiting_patience_seconds():
+    """A car standing 2.3 m beside the route: inside the default 0.5 m margin, outside the
+    impatient 0.1 m. Off by default; with ``patience`` the rule waits that long, then passes."""
+    nb = np.zeros((9, 6))
+    nb[0] = [1.0, 20.0, 2.3, 0.0, 0.0, 0.0]
+    state = np.array([0.0, 0.0, 0.0, 10.0])
+    patient = PlusAvoidance()
+    for _ in range(30):
+        assert patient.update(state, straight_route(), nb, v_cruise=10.0) and patient.level == len(patient.levels)
+    assert patient.waited == pytest.approx(3.0) and not patient.impatient_now
+    rule = PlusAvoidance(patience=0.5)
+    levels = [(rule.update(state, straight_route(), nb, v_cruise=10.0), rule.level) for _ in range(7)]
+    assert levels[:5] == [(True, len(rule.levels))] * 5  # waiting 0.5 s
+    assert levels[5:] == [(False, 0)] * 2 and rule.impatient_now
+    rule.reset()
+    assert rule.waited == 0.0 and not rule.impatient_now
+    # a slow-enough limit: time spent faster than wait_speed does not count
+    rolling = PlusAvoidance(patience=0.5, wait_speed=1.0)
+    for _ in range(10):
+        rolling.update(state, straight_route(), nb, v_cruise=10.0)
+    assert rolling.waited == 0.0 and rolling.level == len(rolling.levels)
+
+
 def test_stop_times_stand_at_the_stop_point():
     s = np.arange(50.0)
     t_in, t_out = stop_times(s, 10.0, 20.0, 5.0)

@@ -44,7 +44,7 @@ import numpy as np
 from mabench._jit import njit
 from mabench.conflicts import _arc_length, lowered_reference, speed_ramp
 
-from .model import A_MAX
+from .model import A_MAX, TS
 
 __all__ = ["PlusAvoidance", "profile_times"]
 
@@ -283,12 +283,19 @@ class PlusAvoidance:
         stop_margin: stop this far before the zone entry [m].
         release_steps: steps a faster profile must stay clear before it is taken.
         w_v_active: speed weight while the tracked profile is below the nominal speed.
+        patience: impatience (off at 0, the default): once the ego has spent this long [s] in
+            total below its fastest profile (and, unless ``wait_speed`` is None, slower than
+            ``wait_speed`` [m/s]), it accepts smaller gaps for the rest of the episode:
+            ``impatient_gap`` instead of ``time_gap`` and the footprint margins
+            ``impatient_along`` / ``impatient_across`` instead of ``d_along`` / ``d_across``.
+            It trades timeouts for collisions (``docs/mpc_plus.md``).
 
     Attributes:
         active: the tracked profile is below the nominal one (or the ego stops).
         level: index of the chosen profile in ``levels``, ``len(levels)`` for a stop.
         crossing: (2,) zone entry [m] the ego stops before, or None.
         last_conflicts: ``(conflict (P, n), s_entry (n,), on_path (n,))`` of the last update.
+        waited: [s] time spent below the fastest profile (and below ``wait_speed``) since reset.
     """
 
     def __init__(
@@ -309,6 +316,11 @@ class PlusAvoidance:
         stop_margin: float = 5.0,
         release_steps: int = 1,
         w_v_active: float = 100.0,
+        patience: float = 0.0,
+        impatient_gap: float = 0.05,
+        impatient_along: float = 2.5,
+        impatient_across: float = 1.1,
+        wait_speed: float | None = None,
     ) -> None:
         try:
             self.levels = np.asarray(levels, dtype=float)
@@ -331,6 +343,9 @@ class PlusAvoidance:
         self.stop_margin = float(stop_margin)
         self.release_steps = int(release_steps)
         self.w_v_active = float(w_v_active)
+        self.patience = float(patience)
+        self.impatient = (float(impatient_gap), float(impatient_along), float(impatient_across))
+        self.wait_speed = np.inf if wait_speed is None else float(wait_speed)
         self.reset()
 
     def reset(self) -> None:
@@ -342,6 +357,7 @@ class PlusAvoidance:
         self._clear = np.zeros(len(self.levels), dtype=int)  # consecutive clear steps per profile
         self._target = np.inf
         self._prev_nb = np.zeros((0, 6))
+        self._waited_steps = 0
 
     def _motion(self, nb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Yaw rate [rad/s] and acceleration [m/s^2] of each neighbour, from the previous
@@ -425,7 +441,10 @@ class PlusAvoidance:
             if np.shape(route)[1] > 2
             else np.zeros(len(path))
         )
-        args = (path, headings, nb, traj, self.dt, self.time_gap, self.radius, self.d_along, self.d_across)
+        time_gap, d_along, d_across = self.time_gap, self.d_along, self.d_across
+        if self.impatient_now:
+            time_gap, d_along, d_across = self.impatient
+        args = (path, headings, nb, traj, self.dt, time_gap, self.radius, d_along, d_across)
         conflict, s_entry, on_path, t_first = _plan_kernel(*args, t_ego, t_ego, True)
         if len(nb) > n_real:  # a hypothesis counts for the neighbour it was made for
             conflict_real = conflict[:, :n_real].copy()
@@ -471,11 +490,25 @@ class PlusAvoidance:
                 level = best
         self.last_conflicts = (conflict, s_entry, on_path, stop_clear)
         self.level = level
+        if level > 0 and v < self.wait_speed:
+            self._waited_steps += 1
         self._target = targets[level] if level < n_levels else 0.0
         # Engaged when some profile meets a conflict: the chosen profile's timing is what made
         # it clear, so it is tracked as predicted (w_v_active), even the fastest one.
         self.active = bool(conflict.any())
         return self.active
+
+    @property
+    def waited(self) -> float:
+        """[s] control steps spent below the fastest profile (and below ``wait_speed``) since
+        the last reset."""
+        return self._waited_steps * TS
+
+    @property
+    def impatient_now(self) -> bool:
+        """The ego has waited ``patience`` seconds or more (``patience`` > 0; counted in
+        whole control steps): the impatient margins apply."""
+        return self.patience > 0 and self._waited_steps >= round(self.patience / TS)
 
     @property
     def s_cross(self) -> float:
