@@ -228,6 +228,8 @@ def test_plus_impatience_accepts_a_closer_pass_after_waiting_patience_seconds():
     for _ in range(10):
         rolling.update(state, straight_route(), nb, v_cruise=10.0)
     assert rolling.waited == 0.0 and rolling.level == len(rolling.levels)
+    with pytest.raises(ValueError, match="wait_speed must be a speed >= 0 m/s"):
+        PlusAvoidance(wait_speed="abc")
 
 
 def test_stop_times_stand_at_the_stop_point():

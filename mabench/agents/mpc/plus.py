@@ -345,7 +345,14 @@ class PlusAvoidance:
         self.w_v_active = float(w_v_active)
         self.patience = float(patience)
         self.impatient = (float(impatient_gap), float(impatient_along), float(impatient_across))
-        self.wait_speed = np.inf if wait_speed is None else float(wait_speed)
+        try:
+            self.wait_speed = np.inf if wait_speed is None else float(wait_speed)
+        except (TypeError, ValueError):
+            self.wait_speed = -1.0
+        if not self.wait_speed >= 0:
+            raise ValueError(
+                f"wait_speed must be a speed >= 0 m/s, or None to count every slowed step, got {wait_speed!r}"
+            )
         self.reset()
 
     def reset(self) -> None:
