@@ -39,6 +39,8 @@ leaderboards').
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 
 from mabench._jit import njit
@@ -345,14 +347,11 @@ class PlusAvoidance:
         self.w_v_active = float(w_v_active)
         self.patience = float(patience)
         self.impatient = (float(impatient_gap), float(impatient_along), float(impatient_across))
-        try:
-            self.wait_speed = np.inf if wait_speed is None else float(wait_speed)
-        except (TypeError, ValueError):
-            self.wait_speed = -1.0
-        if not self.wait_speed >= 0:
+        if wait_speed is not None and not (isinstance(wait_speed, numbers.Real) and wait_speed >= 0):
             raise ValueError(
                 f"wait_speed must be a speed >= 0 m/s, or None to count every slowed step, got {wait_speed!r}"
             )
+        self.wait_speed = np.inf if wait_speed is None else float(wait_speed)
         self.reset()
 
     def reset(self) -> None:
