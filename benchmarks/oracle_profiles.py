@@ -9,12 +9,20 @@ of a pure-pursuit route follower (``lane_follow``) that never exceeds ``--v-max`
 - ``cruise v``: a constant 4, 5, ..., 9 m/s.
 
 The traffic reacts to each replay as it would to any ego, and the first profile that succeeds
-(own exit, no collision) is kept: an episode is "passable" when one does. The profiles know the
+(own exit, no collision) is kept: an episode is "passable" when one does.
+
+``--method search`` searches closed sequences instead: every 0.5 s the follower picks a target
+speed of 10, 7, 4 or 0 m/s (braking and accelerating at the action bound, 5 m/s^2), depth first,
+fastest first, from a copy of the world at each decision (``copy.deepcopy``), backtracking from
+every collision, wrong exit or timeout, until a sequence succeeds or ``--budget`` decision
+intervals have been simulated (an episode the budget runs out on counts as not passable: the
+search gives a lower bound on the passable share). The profiles know the
 future (each is tried against the real traffic), so no causal agent restricted to them does
 better; a closed-loop agent may pass an episode no open-loop profile passes. ``mpc_plus`` runs the
 same seeds for comparison.
 
     python benchmarks/oracle_profiles.py --scenario intersection-hard --seed 5000 --episodes 100
+    python benchmarks/oracle_profiles.py --method search --seed 5000 --episodes 100
 
 prints one JSON line per episode and a summary (use seeds below 10,000, outside the leaderboards').
 """
@@ -23,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import copy
 import json
 
 import numpy as np
@@ -63,6 +72,43 @@ class ProfileFollower(LaneFollow):
         return super().act(observation)
 
 
+SEARCH_SPEEDS = (10.0, 7.0, 4.0, 0.0)  #: [m/s] target speeds of ``--method search``, tried in this order
+SEARCH_STEPS = 5  #: control steps per decision (0.5 s)
+
+
+def search(env, seed: int, budget: int, speeds=SEARCH_SPEEDS) -> tuple[list[float] | None, int]:
+    """Depth-first search for a succeeding sequence of target speeds (module doc): the sequence
+    (one speed per 0.5 s) or None, and the number of decision intervals simulated."""
+    obs, _ = env.reset(seed=seed)
+    used = 0
+
+    def interval(world, observation, speed):
+        follower = LaneFollow(speed=speed, gain=2.0)
+        for _ in range(SEARCH_STEPS):
+            observation, _, term, trunc, info = world.step({"ego": follower.act(observation["ego"])})
+            if term["ego"] or trunc["ego"]:
+                return observation, info["ego"]["outcome"]
+        return observation, None
+
+    def dfs(world, observation, path):
+        nonlocal used
+        for speed in speeds:
+            if used >= budget:
+                return None
+            used += 1
+            branch = copy.deepcopy(world)
+            after, ended = interval(branch, observation, speed)
+            if ended == "success":
+                return path + [speed]
+            if ended is None:
+                found = dfs(branch, after, path + [speed])
+                if found is not None:
+                    return found
+        return None
+
+    return dfs(env, obs, []), used
+
+
 def outcome(env, agent, seed: int) -> str:
     """The ego's outcome of one episode of ``agent`` on ``seed``."""
     obs, _ = env.reset(seed=seed)
@@ -81,25 +127,35 @@ def main(argv=None) -> None:
     p.add_argument("--v-max", type=float, default=10.0, help="[m/s] the profiles' top speed (the limit)")
     p.add_argument("--stop", type=float, default=17.0, help="[m] stop point, from the junction centre")
     p.add_argument("--agent", default="mpc_plus", help="agent run on the same seeds for comparison")
+    p.add_argument("--method", choices=("profiles", "search"), default="profiles")
+    p.add_argument("--budget", type=int, default=2000, help="decision intervals per episode (--method search)")
     args = p.parse_args(argv)
     env = mabench.make(args.scenario)
     agent = mabench.make_agent(args.agent, env.observation_space("ego"), env.action_space("ego"))
     table = collections.Counter()
     for seed in range(args.seed, args.seed + args.episodes):
-        found = None
-        for kind, t0, speed in profiles(args.v_max):
-            if outcome(env, ProfileFollower(kind, t0, speed, args.stop), seed) == "success":
-                found = {"kind": kind, "t0": t0, "speed": speed}
-                break
-        ended = outcome(env, agent, seed)
+        found, row = None, {"seed": seed}
+        if args.method == "search":
+            speeds = tuple(min(v, args.v_max) for v in SEARCH_SPEEDS)
+            found, row["intervals"] = search(env, seed, args.budget, speeds)
+            row["speeds"] = found
+        else:
+            for kind, t0, speed in profiles(args.v_max):
+                if outcome(env, ProfileFollower(kind, t0, speed, args.stop), seed) == "success":
+                    found = {"kind": kind, "t0": t0, "speed": speed}
+                    break
+            row["passable_profile"] = found
+        row[args.agent] = ended = outcome(env, agent, seed)
         table[(found is not None, ended)] += 1
-        print(json.dumps({"seed": seed, "passable_profile": found, args.agent: ended}), flush=True)
+        print(json.dumps(row), flush=True)
     n = args.episodes
     passable = sum(v for (ok, _), v in table.items() if ok)
     agent_only = sum(v for (ok, o), v in table.items() if not ok and o == "success")
-    print(f"# {args.scenario}, seeds {args.seed}-{args.seed + n - 1}, profiles at most {args.v_max} m/s")
+    what = f"search (budget {args.budget})" if args.method == "search" else "profiles"
+    print(f"# {args.scenario}, seeds {args.seed}-{args.seed + n - 1}, {what} at most {args.v_max} m/s")
     print(
-        f"# a profile passes {passable} of {n}; {args.agent} passes {agent_only} of the others: {passable + agent_only} known passable"
+        f"# {'the search' if args.method == 'search' else 'a profile'} passes {passable} of {n}; "
+        f"{args.agent} passes {agent_only} of the others: {passable + agent_only} known passable"
     )
     for (ok, o), v in sorted(table.items()):
         print(f"#   {'passable' if ok else 'no profile'} & {args.agent} {o}: {v}")

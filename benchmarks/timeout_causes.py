@@ -8,7 +8,9 @@ for good: no gap acceptance can pass it, only driving around it could.
 For each seed, the agent drives one episode; every traffic car that crashes is recorded with the
 time of its crash (a crash in the ego's last step is not: that is the ego's own collision).
 Each row also says how far short of the goal the episode ended (``short_m``) and how long the
-ego stood (``stood_s``, slower than 0.5 m/s); the summary bins the timeouts that were not
+ego stood (``stood_s``, slower than 0.5 m/s) and for how much of that a traffic car was yielding
+to the ego (``stood_yielded_s``: by highway-env's own test, ``RegulatedRoad.is_conflict_possible``
+and ``respect_priorities``, on an intersection); the summary bins the timeouts that were not
 blocked by that distance (under 10 m is under a second at the intersection's 10 m/s).
 An episode counts as *blocked* when, at its end, a wreck stands within
 ``--near`` metres (centre to the nearest remaining route point) of the route the ego still had
@@ -27,6 +29,7 @@ import collections
 import json
 
 import numpy as np
+from highway_env.road.regulation import RegulatedRoad
 
 import mabench
 from mabench.options import parse_key_values
@@ -41,10 +44,13 @@ def episode(env, agent, seed: int, near: float) -> dict:
     obs, _ = env.reset(seed=seed)
     agent.reset("ego", seed)
     crashed_at: dict[int, tuple[float, object]] = {}
-    t = stood = 0
+    t = stood = yielded = 0
     while True:
         route = np.asarray(obs["ego"]["route"], dtype=float)[:, :2]
-        stood += float(obs["ego"]["state"][3]) < STANDING
+        standing = float(obs["ego"]["state"][3]) < STANDING
+        stood += standing
+        if standing and isinstance(env.world.road, RegulatedRoad):
+            yielded += yields_to(env.world.road, env.vehicles["ego"])
         obs, _, term, trunc, info = env.step({"ego": agent.act(obs["ego"])})
         t += 1
         if term["ego"] or trunc["ego"]:
@@ -63,9 +69,21 @@ def episode(env, agent, seed: int, near: float) -> dict:
         "t": round(t * DT, 1),
         "short_m": round(goal * (1.0 - info["ego"]["progress"]), 1),
         "stood_s": round(stood * DT, 1),
+        "stood_yielded_s": round(yielded * DT, 1),
         "traffic_wrecks": len(crashed_at),
         "blocked_since": round(min(blocking), 1) if blocking else None,
     }
+
+
+def yields_to(road, ego) -> bool:
+    """Some traffic car is yielding now and would yield to ``ego`` (highway-env's own rule)."""
+    return any(
+        getattr(v, "is_yielding", False)
+        and RegulatedRoad.is_conflict_possible(v, ego)
+        and RegulatedRoad.respect_priorities(v, ego) is v
+        for v in road.vehicles
+        if v is not ego
+    )
 
 
 SHORT_EDGES = (10.0, 25.0, 50.0)  #: [m] at 10 m/s: 1 s, 2.5 s, 5 s of driving
@@ -86,10 +104,13 @@ def main(argv=None) -> None:
     agent = mabench.make_agent(args.agent, env.observation_space("ego"), env.action_space("ego"), **options)
     table, wrecked = collections.Counter(), collections.Counter()
     short = collections.Counter()
+    stood = collections.Counter()
     for seed in range(args.seed, args.seed + args.episodes):
         row = episode(env, agent, seed, args.near)
         table[(row["outcome"], row["blocked_since"] is not None)] += 1
         wrecked[row["outcome"]] += row["traffic_wrecks"] > 0
+        stood[row["outcome"]] += row["stood_s"]
+        stood[row["outcome"] + " yielded"] += row["stood_yielded_s"]
         if row["outcome"] == "timeout" and row["blocked_since"] is None:
             short[SHORT_BINS[np.searchsorted(SHORT_EDGES, row["short_m"])]] += 1
         print(json.dumps(row), flush=True)
@@ -100,7 +121,8 @@ def main(argv=None) -> None:
         n = table[(outcome, False)] + table[(outcome, True)]
         print(
             f"#   {outcome}: {n}; with a traffic crash: {wrecked[outcome]}; "
-            f"route blocked by a wreck at the end: {table[(outcome, True)]}"
+            f"route blocked by a wreck at the end: {table[(outcome, True)]}; "
+            f"stood {stood[outcome]:.1f} s, a car yielding to the ego in {stood[outcome + ' yielded']:.1f} s of it"
         )
     if short:
         print(

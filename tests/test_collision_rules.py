@@ -169,6 +169,10 @@ def test_plus_slows_to_pass_behind_a_crossing_car_instead_of_stopping():
     # a car crossing 20 m ahead, 0.8 s before the ego would be there at 10 m/s (a conflict at a 0.3 s gap)
     assert rule.update(state, straight_route(), crossing_car(20.0, 1.2), v_cruise=10.0)
     assert 0 < rule.level < len(rule.levels)  # a slower profile, not a stop
+    # the full-speed profile's first conflict: the ego's front reaches the car's path at ~1.7 s
+    first = rule.last_first
+    assert first.shape == (len(rule.levels), 9) and 1.5 < first[0, 0] < 2.0
+    assert np.isinf(first[rule.level, 0]) and np.isinf(first[:, 1:]).all()
     v, w_v = rule.reference_speed(10.0, 10.0, N + 1, 0.1)
     assert w_v == rule.w_v_active and v[-1] < 10.0 and v[-1] > 0.0
     # nothing around: nominal, not engaged

@@ -296,7 +296,10 @@ class PlusAvoidance:
         active: the tracked profile is below the nominal one (or the ego stops).
         level: index of the chosen profile in ``levels``, ``len(levels)`` for a stop.
         crossing: (2,) zone entry [m] the ego stops before, or None.
-        last_conflicts: ``(conflict (P, n), s_entry (n,), on_path (n,))`` of the last update.
+        last_conflicts: ``(conflict (P, n), s_entry (n,), on_path (n,), stop_clear)`` of the last
+            update (``stop_clear`` None when a profile was clear).
+        last_first: (P, n) time [s] of each profile's first conflict with each neighbour (inf if
+            none) in the last update.
         waited: [s] time spent below the fastest profile (and below ``wait_speed``) since reset.
     """
 
@@ -359,6 +362,7 @@ class PlusAvoidance:
         self.level = 0
         self.crossing: np.ndarray | None = None
         self.last_conflicts = None
+        self.last_first = None
         self._s_cross = np.inf
         self._clear = np.zeros(len(self.levels), dtype=int)  # consecutive clear steps per profile
         self._target = np.inf
@@ -495,6 +499,7 @@ class PlusAvoidance:
             else:
                 level = best
         self.last_conflicts = (conflict, s_entry, on_path, stop_clear)
+        self.last_first = t_first
         self.level = level
         if level > 0 and v < self.wait_speed:
             self._waited_steps += 1
