@@ -17,11 +17,11 @@ the leaderboards').
 
 from __future__ import annotations
 
-import argparse
 import collections
 import json
 
 import numpy as np
+from _dev import dev_parser
 
 import mabench
 from mabench.agents.mpc.plus import _plan_kernel, profile_times
@@ -100,10 +100,7 @@ def episode(env, agent, seed: int) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="intersection-hard")
-    ap.add_argument("--seed", type=int, default=5000)
-    ap.add_argument("--episodes", type=int, default=60)
+    ap = dev_parser(__doc__.splitlines()[0], episodes=60)
     args = ap.parse_args()
     env = mabench.make(args.scenario)
     agent = mabench.make_agent("mpc_plus", env.observation_space("ego"), env.action_space("ego"))

@@ -22,12 +22,12 @@ prints one JSON line per sample and the summary (use seeds below 10,000, outside
 
 from __future__ import annotations
 
-import argparse
 import collections
 import copy
 import json
 
 import numpy as np
+from _dev import dev_parser
 
 import mabench
 from mabench.agents.baselines import LaneFollow
@@ -84,10 +84,7 @@ def branch(env, obs, commit: float, then: str, seed: int) -> str:
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="intersection-hard")
-    p.add_argument("--seed", type=int, default=5000)
-    p.add_argument("--episodes", type=int, default=100)
+    p = dev_parser(__doc__)
     p.add_argument("--every", type=int, default=3, help="control steps between samples")
     p.add_argument("--commit", type=float, default=13.0, help="[s] driving on blind before --then")
     p.add_argument("--then", default="lane_follow", help="agent after the commit (lane_follow or mpc_plus)")

@@ -29,12 +29,12 @@ prints one JSON line per episode and a summary (use seeds below 10,000, outside 
 
 from __future__ import annotations
 
-import argparse
 import collections
 import copy
 import json
 
 import numpy as np
+from _dev import dev_parser
 
 import mabench
 from mabench.agents.baselines import LaneFollow
@@ -120,10 +120,7 @@ def outcome(env, agent, seed: int) -> str:
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="intersection-hard")
-    p.add_argument("--seed", type=int, default=5000)
-    p.add_argument("--episodes", type=int, default=100)
+    p = dev_parser(__doc__)
     p.add_argument("--v-max", type=float, default=10.0, help="[m/s] the profiles' top speed (the limit)")
     p.add_argument("--stop", type=float, default=17.0, help="[m] stop point, from the junction centre")
     p.add_argument("--agent", default="mpc_plus", help="agent run on the same seeds for comparison")

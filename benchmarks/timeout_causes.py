@@ -24,11 +24,11 @@ prints one JSON line per episode and a summary (use seeds below 10,000, outside 
 
 from __future__ import annotations
 
-import argparse
 import collections
 import json
 
 import numpy as np
+from _dev import dev_parser
 from highway_env.road.regulation import RegulatedRoad
 
 import mabench
@@ -91,10 +91,7 @@ SHORT_BINS = ("< 10 m", "10-25 m", "25-50 m", ">= 50 m")
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="intersection-hard")
-    p.add_argument("--seed", type=int, default=5000)
-    p.add_argument("--episodes", type=int, default=100)
+    p = dev_parser(__doc__)
     p.add_argument("--agent", default="mpc_plus")
     p.add_argument("--agent-option", action="append", metavar="KEY=VALUE", help="agent option (repeatable)")
     p.add_argument("--near", type=float, default=3.0, help="[m] a wreck this close to the remaining route blocks it")

@@ -1,0 +1,14 @@
+"""Shared pieces of the development studies in this folder (dev seeds are below 10,000)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def dev_parser(doc: str, episodes: int = 100) -> argparse.ArgumentParser:
+    """A command line with ``--scenario``, ``--seed`` (first dev seed) and ``--episodes``."""
+    p = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", default="intersection-hard")
+    p.add_argument("--seed", type=int, default=5000, help="first seed (use seeds below 10,000, outside the boards')")
+    p.add_argument("--episodes", type=int, default=episodes)
+    return p
