@@ -66,6 +66,15 @@ def imminent(obs: dict, rule) -> dict | None:
     }
 
 
+def scene(obs: dict, rule) -> list[float]:
+    """The whole observed scene: the ego's state, each neighbour slot (presence, x, y, vx, vy, heading;
+    world frame, junction centre at the origin) and the first-conflict time of each neighbour under each
+    candidate profile (the horizon plus one where it has none)."""
+    conflict = rule.last_conflicts[0]
+    first = np.where(conflict, rule.last_first, rule.horizon + 1.0)
+    return [float(x) for x in np.concatenate([obs["state"], obs["neighbours"].ravel(), first.ravel()])]
+
+
 def branch(env, obs, commit: float, then: str, seed: int) -> str:
     """Outcome of a copy of the world where the ego drives on blind for ``commit`` s, then ``then``."""
     world = copy.deepcopy(env)
@@ -89,6 +98,7 @@ def main(argv=None) -> None:
     p.add_argument("--commit", type=float, default=13.0, help="[s] driving on blind before --then")
     p.add_argument("--then", default="lane_follow", help="agent after the commit (lane_follow or mpc_plus)")
     p.add_argument("--summarise", nargs="+", metavar="FILE", help="only summarise the samples of earlier runs")
+    p.add_argument("--scene", action="store_true", help="also record the whole scene (for go_now_classifier.py)")
     args = p.parse_args(argv)
     if args.summarise:
         samples = [json.loads(line) for name in args.summarise for line in open(name) if line.startswith("{")]
@@ -110,6 +120,8 @@ def main(argv=None) -> None:
             near = np.hypot(state[0], state[1]) < NEAR_JUNCTION and state[1] > THROUGH_Y
             if feats is not None and near and k - last >= args.every:
                 last = k
+                if args.scene:
+                    feats["scene"] = scene(obs["ego"], agent.collision)
                 feats["go"] = branch(env, obs, args.commit, args.then, seed)
                 feats["seed"], feats["t"] = seed, round(k * DT, 1)
                 rows.append(feats)
