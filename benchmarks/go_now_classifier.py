@@ -40,6 +40,7 @@ def main(argv=None) -> None:
     p.add_argument("--drive", action="store_true", help="drive mpc_plus with the fitted gate (scene features)")
     p.add_argument("--tau", type=float, default=0.02, help="--drive: drive on below this collision probability")
     p.add_argument("--once", action="store_true", help="--drive: at most one drive-on per episode (as offline)")
+    p.add_argument("--blind", action="store_true", help="--drive: drive on with the branches' blind follower")
     p.add_argument("--scenario", default="intersection-hard")
     p.add_argument("--seed", type=int, default=5600, help="--drive: first seed (below 10,000, not a sample's)")
     p.add_argument("--episodes", type=int, default=300)
@@ -99,13 +100,16 @@ def drive(model, args) -> None:
     from go_now import NEAR_JUNCTION, THROUGH_Y, scene
 
     import mabench
+    from mabench.agents.baselines import LaneFollow
 
     env = mabench.make(args.scenario)
     agent = mabench.make_agent("mpc_plus", env.observation_space("ego"), env.action_space("ego"))
     rule, plan = agent.collision, agent.collision.update
-    gate = {"k": 0, "last": -99, "go": 0, "gated": 0}
+    gate = {"k": 0, "last": -99, "go": 0, "gated": 0, "on": False}
+    blind = LaneFollow(speed=10.0, gain=2.0)  # the branches' driver (go_now.branch)
 
     def drive_on(v_cruise: float) -> bool:  # the full-speed profile, not engaged: the limit is tracked
+        gate["on"] = True
         rule.level, rule.active, rule.crossing, rule._s_cross = 0, False, None, np.inf
         rule._target = rule.levels[0] * max(v_cruise, 1.0)
         return False
@@ -114,6 +118,7 @@ def drive(model, args) -> None:
         active = plan(state, route, neighbours, v_cruise)
         k = gate["k"]
         gate["k"] += 1
+        gate["on"] = False
         if gate["go"] > 0:
             gate["go"] -= 1
             return drive_on(v_cruise)
@@ -132,9 +137,12 @@ def drive(model, args) -> None:
     for seed in range(args.seed, args.seed + args.episodes):
         obs, _ = env.reset(seed=seed)
         agent.reset("ego", seed)
-        gate.update(k=0, last=-99, go=0, gated=0)
+        gate.update(k=0, last=-99, go=0, gated=0, on=False)
         while True:
-            obs, _, term, trunc, info = env.step({"ego": agent.act(obs["ego"])})
+            action = agent.act(obs["ego"])
+            if args.blind and gate["on"]:
+                action = blind.act(obs["ego"])
+            obs, _, term, trunc, info = env.step({"ego": action})
             if term["ego"] or trunc["ego"]:
                 break
         totals[info["ego"]["outcome"]] += 1
