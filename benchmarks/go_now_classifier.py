@@ -12,9 +12,17 @@ The policy evaluated offline: in each episode, drive on at the first sampled mom
 collision probability is below ``tau`` (the branch's outcome is then the episode's), else keep the
 rule's own outcome. The printout compares it with the rule's outcomes for a range of ``tau``.
 
+With ``--test``, the classifier is fitted on all the samples and evaluated the same way on the
+samples of other seeds. With ``--drive``, it is fitted on all the samples and drives: ``mpc_plus`` on
+the seeds given (use seeds the samples do not come from), and where its full-speed profile meets a
+conflict (sampled as ``go_now.py`` does, at most every 0.5 s) and the predicted probability is below
+``--tau``, the ego drives on at the limit for 1 s, as in the branches (the MPC tracking the limit, or
+with ``--blind`` the branches' pure-pursuit follower).
+
     pip install scikit-learn   # a development tool, not a mabench dependency
     python benchmarks/go_now_classifier.py benchmarks/results/go_now_hard_commit1_*.txt
     python benchmarks/go_now_classifier.py --features scene scene_*.txt          # go_now.py --scene output
+    python benchmarks/go_now_classifier.py --features scene scene_5[0-4]*.txt --test scene_5[67]*.txt
     python benchmarks/go_now_classifier.py --features scene scene_*.txt --drive --seed 5600 --episodes 300
 """
 
@@ -37,6 +45,7 @@ def main(argv=None) -> None:
     p.add_argument("files", nargs="+", help="JSON lines of go_now.py --then mpc_plus")
     p.add_argument("--features", choices=("imminent", "scene"), default="imminent")
     p.add_argument("--folds", type=int, default=5)
+    p.add_argument("--test", nargs="+", metavar="FILE", help="fit on FILES, evaluate offline on these (other seeds)")
     p.add_argument("--drive", action="store_true", help="drive mpc_plus with the fitted gate (scene features)")
     p.add_argument("--tau", type=float, default=0.02, help="--drive: drive on below this collision probability")
     p.add_argument("--once", action="store_true", help="--drive: at most one drive-on per episode (as offline)")
@@ -50,33 +59,50 @@ def main(argv=None) -> None:
         from sklearn.model_selection import GroupKFold
     except ImportError:
         sys.exit("go_now_classifier.py needs scikit-learn (a development tool): pip install scikit-learn")
-    rows = [json.loads(line) for name in args.files for line in open(name) if line.startswith("{")]
-    if args.features == "scene":
-        rows = [r for r in rows if "scene" in r]
-        if not rows:
-            sys.exit("--features scene needs samples recorded with go_now.py --scene")
-        x = np.array([r["scene"] + [r["t"]] for r in rows])
-    else:
-        x = np.array([[r[k] for k in IMMINENT] for r in rows], float)
+    rows, x = load(args.files, args.features)
     y = np.array([r["go"] == "collision" for r in rows])
     groups = np.array([r["seed"] for r in rows])
+
+    def fresh():
+        return HistGradientBoostingClassifier(max_iter=200, learning_rate=0.05, min_samples_leaf=20, random_state=0)
+
     if args.drive:
         if args.features != "scene":
             sys.exit("--drive needs --features scene")
-        model = HistGradientBoostingClassifier(max_iter=200, learning_rate=0.05, min_samples_leaf=20, random_state=0)
-        drive(model.fit(x, y), args)
+        drive(fresh().fit(x, y), args)
+        return
+    if args.test:
+        model = fresh().fit(x, y)
+        rows, x = load(args.test, args.features)
+        print(f"# fitted on {len(y)} samples of {' '.join(args.files)}; evaluated on {' '.join(args.test)}")
+        table(rows, model.predict_proba(x)[:, 1], args.features)
         return
     p_coll = np.zeros(len(rows))
     for train, test in GroupKFold(args.folds).split(x, y, groups):
-        model = HistGradientBoostingClassifier(max_iter=200, learning_rate=0.05, min_samples_leaf=20, random_state=0)
-        model.fit(x[train], y[train])
-        p_coll[test] = model.predict_proba(x[test])[:, 1]
+        p_coll[test] = fresh().fit(x[train], y[train]).predict_proba(x[test])[:, 1]
+    table(rows, p_coll, args.features)
+
+
+def load(files: list[str], features: str) -> tuple[list[dict], np.ndarray]:
+    """The samples of ``files`` and their feature matrix."""
+    rows = [json.loads(line) for name in files for line in open(name) if line.startswith("{")]
+    if features == "scene":
+        rows = [r for r in rows if "scene" in r]
+        if not rows:
+            sys.exit("--features scene needs samples recorded with go_now.py --scene")
+        return rows, np.array([r["scene"] + [r["t"]] for r in rows])
+    return rows, np.array([[r[k] for k in IMMINENT] for r in rows], float)
+
+
+def table(rows: list[dict], p_coll: np.ndarray, features: str) -> None:
+    """The offline policy's outcomes for each ``tau`` (drive on at the first moment below it)."""
+    y = np.array([r["go"] == "collision" for r in rows])
     episodes = collections.defaultdict(list)
     for i, r in enumerate(rows):
         episodes[r["seed"]].append(i)
     own = {seed: rows[ix[0]]["episode"] for seed, ix in episodes.items()}
     print(
-        f"# {len(rows)} samples of {len(episodes)} episodes ({args.features} features); "
+        f"# {len(rows)} samples of {len(episodes)} episodes ({features} features); "
         f"driving on collides in {y.mean():.1%} of them"
     )
     print(f"# the rule's own outcomes in these episodes: {count(own.values())}")
