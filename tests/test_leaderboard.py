@@ -496,3 +496,34 @@ def test_an_ablation_board_has_no_reproduction_table():
         (a.label, c): {"episodes": 10, "counts": {"success": 5, "collision": 5}} for a in abl.agents for c in abl.cells
     }
     assert lb.reproduction(abl, by_cell) is None
+
+
+def test_each_row_says_which_commit_ran_it(tmp_path, monkeypatch):
+    suite = Suite(
+        "rc", (SuiteAgent("lane_follow", "Follow"), SuiteAgent("idle", "Idle")), ("merge-easy",), 3, base_seed=0
+    )
+    new = records_for("Follow", "merge-easy", ["success"] * 3)
+    for r in new:
+        r["commit"] = "aaaaaaaaaa"
+    old = records_for("Idle", "merge-easy", ["timeout"] * 3)  # episodes of before records carried a commit
+    board = lb.build(suite, new + old)
+    lb.validate(board)
+    assert board["row_commits"] == {"Follow": ["aaaaaaaaaa"], "Idle": ["unrecorded"]}
+    # a resumed board keeps what the previous board knew of rows whose episodes do not say
+    kept = lb.build(suite, new + old, known_commits={"Idle": ["bbbbbbbbbb"], "Follow": ["cccccccccc"]})
+    assert kept["row_commits"] == {"Follow": ["aaaaaaaaaa"], "Idle": ["bbbbbbbbbb"]}
+    kept["git_commit"], kept["run"]["wall_time_s"] = "aaaaaaaaaa" + "0" * 30, 60.0
+    header = lb.markdown(kept).splitlines()[4]
+    assert "rows ran at: Follow aaaaaaaaaa; Idle bbbbbbbbbb" in header
+    kept["row_commits"]["Idle"] = ["aaaaaaaaaa"]
+    assert "rows ran at" not in lb.markdown(kept)  # one commit ran everything: the board's own
+    # a real run records its commit in every episode, and --resume reads the previous board's rows
+    monkeypatch.setattr(lb, "_COMMIT", ["dddddddddd"])
+    out = tmp_path / "b"
+    lb.run_suite(suite, str(out), workers=1, progress=False, agents=["Follow"])
+    assert {json.loads(x)["commit"] for x in (out / "rc.episodes.jsonl").read_text().splitlines()} == {"dddddddddd"}
+    board = json.loads((out / "rc.json").read_text())
+    board["row_commits"]["Follow"] = ["eeeeeeeeee"]  # as if annotated: the records' own commit wins
+    (out / "rc.json").write_text(json.dumps(board))
+    resumed = lb.run_suite(suite, str(out), workers=1, progress=False, resume=True)
+    assert resumed["row_commits"] == {"Follow": ["dddddddddd"], "Idle": ["dddddddddd"]}

@@ -42,7 +42,7 @@ from mabench.evaluation.runner import RESULT_OUTCOMES, process_context
 from mabench.evaluation.suites import REPRODUCTION_CELLS, Suite, SuiteAgent, is_plain, parse_cell
 from mabench.provenance import git_commit, platform_info, versions
 
-SCHEMA_VERSION = "2.1"
+SCHEMA_VERSION = "2.2"
 SCHEMA_PATH = os.path.join(os.path.dirname(os.path.dirname(__file__)), "schemas", "leaderboard.schema.json")
 
 #: the paper's Tables IV and V: success / collision [%]
@@ -140,7 +140,54 @@ def run_task(agent: SuiteAgent, cell: str, seed: int, checkpoint: str | None = N
         float(np.median(t)) if t.size else None,
         float(np.percentile(t, 95)) if t.size else None,
     ]
-    return {"agent": agent.label, "scenario": cell, **record, **({"checkpoint": checkpoint} if checkpoint else {})}
+    commit = _episode_commit()
+    return {
+        "agent": agent.label,
+        "scenario": cell,
+        **record,
+        **({"checkpoint": checkpoint} if checkpoint else {}),
+        **({"commit": commit} if commit else {}),
+    }
+
+
+_COMMIT: list[str | None] = []
+
+
+def _episode_commit() -> str | None:
+    """The mabench commit that runs this episode (10 hex digits; once per process), so that a board
+    whose rows were run at different commits (``--resume``) says which commit ran each row."""
+    if not _COMMIT:
+        commit = git_commit()
+        _COMMIT.append(commit[:10] if commit else None)
+    return _COMMIT[0]
+
+
+def row_commits(
+    records: list[dict], labels: list[str], known: dict[str, list[str]] | None = None
+) -> dict[str, list[str]]:
+    """Per row, the commits its episodes were run at. Episodes of before 2026-12-18 do not carry
+    theirs: for them the previous board's ``known`` entry of the row is kept (``--resume``), else
+    ``"unrecorded"``."""
+    seen: dict[str, set] = {label: set() for label in labels}
+    for r in records:
+        label = r.get("agent")
+        if label not in seen:
+            continue
+        if r.get("commit"):
+            seen[label].add(r["commit"])
+        else:
+            seen[label].update([c for c in (known or {}).get(label, []) if c != "unrecorded"] or ["unrecorded"])
+    return {label: sorted(c) for label, c in seen.items()}
+
+
+def previous_row_commits(out_dir: str, suite: Suite) -> dict[str, list[str]]:
+    """``row_commits`` of the board a ``--resume`` adds to (empty if there is none, or it has none)."""
+    try:
+        with open(os.path.join(out_dir, f"{suite.name}.json")) as fh:
+            rows = json.load(fh).get("row_commits")
+    except (OSError, ValueError, AttributeError):
+        return {}
+    return rows if isinstance(rows, dict) else {}
 
 
 #: reset states each worker keeps: the agents of a (cell, seed) run together (see ``execute``)
@@ -351,7 +398,8 @@ def run_suite(
             interrupted = True
     wall = previous_wall + time.perf_counter() - t0
     _save_wall(out_dir, suite, wall)
-    board = build(suite, done, wall_time=wall, workers=workers, backend=backend)
+    known = previous_row_commits(out_dir, suite) if resume else {}
+    board = build(suite, done, wall_time=wall, workers=workers, backend=backend, known_commits=known)
     write_board(board, out_dir)  # an interrupted run writes its partial board too ("complete": false)
     if interrupted:
         raise KeyboardInterrupt(f"{len(done)} of {len(suite.tasks())} episodes are in {path}; rerun with --resume")
@@ -533,9 +581,15 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
 
 
 def build(
-    suite: Suite, records: list[dict], wall_time: float | None = None, workers: int = 1, backend: str = "local"
+    suite: Suite,
+    records: list[dict],
+    wall_time: float | None = None,
+    workers: int = 1,
+    backend: str = "local",
+    known_commits: dict[str, list[str]] | None = None,
 ) -> dict[str, Any]:
-    """The leaderboard dict from the suite's episode records (order-independent)."""
+    """The leaderboard dict from the suite's episode records (order-independent); ``known_commits``:
+    the previous board's ``row_commits``, for episodes that do not record their commit."""
     expected = {(a.label, c, s) for a, c, s in suite.tasks()}
     grouped: dict[tuple, list] = defaultdict(list)
     for r in records:
@@ -578,6 +632,9 @@ def build(
         "episodes_run": n_done,
         "versions": versions(),
         "git_commit": git_commit(),
+        "row_commits": row_commits(
+            [r for v in grouped.values() for r in v], [a.label for a in suite.agents], known_commits
+        ),
         "platform": platform_info(),
         "run": {
             "wall_time_s": wall_time,
@@ -896,6 +953,18 @@ def _pct(x):
     return "n/a" if x is None else f"{100 * x:.1f}"
 
 
+def _rows_ran_at(board: dict[str, Any]) -> str:
+    """Which commit ran each row, when that is not simply the board's commit (rows added with ``--resume``)."""
+    rows = board.get("row_commits")
+    here = str(board.get("git_commit"))[:10]
+    if not rows or all(c == [here] for c in rows.values() if c):
+        return ""
+    if all(c in ([], ["unrecorded"]) for c in rows.values()):
+        return f" (the last run's; rows kept with `--resume` ran earlier: `git log` of `{board['suite']['name']}.episodes.jsonl`)"
+    parts = [f"{label} {', '.join(c)}" for label, c in rows.items() if c]
+    return " (the last run's); rows ran at: " + "; ".join(parts)
+
+
 def markdown(board: dict[str, Any]) -> str:
     s = board["suite"]
     run = board["run"]
@@ -906,7 +975,7 @@ def markdown(board: dict[str, Any]) -> str:
         f"paired across agents){'' if board['complete'] else ' -- INCOMPLETE'}. "
         f"Wall time {wall / 60:.1f} min with {run['workers']} {run['backend']} worker(s) on {board['platform']['cpus']} CPUs "
         f"({board['platform']['machine']}, Python {board['platform']['python']}); mabench {board['versions'].get('mabench')}, "
-        f"commit {str(board.get('git_commit'))[:10]}."
+        f"commit {str(board.get('git_commit'))[:10]}{_rows_ran_at(board)}."
         if wall
         else ""
     )

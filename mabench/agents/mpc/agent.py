@@ -272,7 +272,7 @@ def _check_numbers(options: dict[str, Any]) -> None:
 def make_mpc_plus(observation_space: Any = None, action_space: Any = None, **options: Any) -> MPCAgent:
     """mabench's own MPC: the same MPC with mabench's stronger collision rule (avoidance=plus).
 
-    See ``mabench.agents.mpc.collision`` for what the rule does and why."""
+    See ``mabench.agents.mpc.plus`` and ``docs/mpc_plus.md`` for what the rule does and why."""
     if "avoidance" in options:
         raise TypeError(
             "mpc_plus is the MPC with avoidance='plus'; for another rule use the agent "

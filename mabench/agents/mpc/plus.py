@@ -14,19 +14,18 @@ This rule asks, every control step, *which speed can I drive at without conflict
    predicted over ``horizon`` seconds at constant speed and turn rate (``prediction="ctrv"``:
    the rate from its heading change since the last step, so a car already in a turn is
    predicted along its arc, not along its tangent into the ego's path); a neighbour conflicts with a
-   profile when some predicted position within ``d_min`` of a waypoint is reached within
-   ``time_gap`` of the ego (the close-pair test of ``mabench.conflicts``, with the ego's
-   timing of that profile). Neighbours behind the ego in its own direction are ignored
-   (they follow it), as in ``mabench.conflicts``.
+   profile when a predicted footprint comes within the margins ``d_along`` / ``d_across`` of the
+   ego's footprint at a waypoint within ``time_gap`` of the ego's time there under that profile.
+   Neighbours behind the ego in its own lane and direction are ignored (they follow it).
 3. The fastest conflict-free profile is tracked (speed weight ``w_v_active`` when it is below
-   the nominal speed). If none is, the ego stops ``stop_margin`` metres before the nearest
-   zone entry of a conflicting neighbour (``conflicts.speed_ramp``), unless it can no longer
-   stop ``commit_distance`` before it (then it drives through at the fastest profile, as
-   braking would leave it standing in the other's path) and the other car is not on the
-   route already.
+   the nominal speed). If none is, the ego plans to stop ``stop_margin`` metres before the
+   nearest conflicting footprint and checks standing there the same way; it stops if standing
+   is clear or a car stands on the route ahead, and otherwise takes the option whose first
+   conflict comes latest.
 4. Hysteresis: after a step without a clear profile, a faster profile is taken only once it
-   has been clear for ``release_steps`` steps in a row, so that one step of a flickering
-   prediction does not send the car into a crossing it has just braked for.
+   has been clear for ``release_steps`` steps in a row (default 1).
+   Impatience (``patience``, off by default): after waiting that long, ``impatient_gap`` and
+   the ``impatient_*`` margins are used for the rest of the episode.
 5. Sight speed (:meth:`PlusAvoidance.sight_speed`): the rule checks only the route the
    observation holds (50 m), so the caller's reference speed is capped at the speed from which
    the car can stop within it, ``sqrt(2 A_MAX (L - stop_margin))`` (21 m/s for L = 49 m). Below
