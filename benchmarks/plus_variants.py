@@ -1,0 +1,152 @@
+"""The variant tables of docs/mpc_plus.md (2026-12-18), re-run from their agent options.
+
+Each row is ``mpc_plus`` with some ``--agent-option`` values on some dev seeds (below 10,000,
+outside the boards'); the tables are the ones of the sections "Revisited on 2026-12-18" and
+"Tried on 2026-12-18 (later): impatience". One JSON line per row is appended to ``--out`` as it
+finishes (a killed run goes on from there), with the row's options, seeds, counts and commit; the
+summary prints success / collision / timeout (and off-road where any).
+
+    python benchmarks/plus_variants.py --table revisited --workers 2
+    python benchmarks/plus_variants.py --table impatience --workers 2
+    python benchmarks/plus_variants.py --table all --out benchmarks/results/plus_variants.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from mabench.evaluation.episode import RunSpec
+from mabench.evaluation.runner import run_episodes
+from mabench.provenance import git_commit
+
+#: the rule of 2026-12-17 (today's ``avoidance=plus`` with the defaults of that day)
+RULE_1217 = {"prediction": "cv", "accel": 4.0, "horizon": 3.5, "time_gap": 0.15}
+HARD = ("intersection-hard", 5000, 300)
+NOISE = {"observation_noise": 0.05}
+#: the other traffic the defaults and impatience were checked on (scenario, first seed, episodes)
+OTHERS = (
+    ("intersection-easy", 5000, 200),
+    ("intersection-moderate", 5000, 100),
+    ("intersection-extreme", 5000, 60),
+    ("merge-easy", 5000, 60),
+    ("merge-moderate", 5000, 60),
+    ("merge-hard", 5000, 60),
+    ("merge-paper", 5000, 40),
+)
+
+TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
+    "revisited": [
+        ("rule of 2026-12-17", RULE_1217, HARD),
+        ("prediction=ctrv", {**RULE_1217, "prediction": "ctrv"}, HARD),
+        ("... accel 5, horizon 3.0", {**RULE_1217, "prediction": "ctrv", "accel": 5.0, "horizon": 3.0}, HARD),
+        ("... horizon 2.5", {"horizon": 2.5, "time_gap": 0.15}, HARD),
+        ("... horizon 3.0, stop margin 4", {"time_gap": 0.15, "stop_margin": 4.0}, HARD),
+        ("... horizon 3.0, braking 4", {"time_gap": 0.15, "decel": 4.0}, HARD),
+        ("... horizon 3.5, gap 0.1", {"horizon": 3.5}, HARD),
+        ("... four profiles, gap 0.1", {"levels": (1.0, 0.8, 0.6, 0.4)}, HARD),
+        ("default", {}, HARD),
+        ("gap 0.05", {"time_gap": 0.05}, HARD),
+        ("gap 0.05, d_across 1.3", {"time_gap": 0.05, "d_across": 1.3}, HARD),
+        ("gap 0.05, d_across 1.2", {"time_gap": 0.05, "d_across": 1.2}, HARD),
+        ("gap 0.05, d_across 1.3, d_along 2.75", {"time_gap": 0.05, "d_across": 1.3, "d_along": 2.75}, HARD),
+        ("gap 0", {"time_gap": 0.0}, HARD),
+        ("gap 0.05 (easy)", {"time_gap": 0.05}, ("intersection-easy", 5000, 200)),
+        *[("default", {}, cell) for cell in OTHERS],
+        ("rule of 2026-12-17", RULE_1217, ("intersection-easy", 5000, 100)),
+        *[("rule of 2026-12-17", RULE_1217, cell) for cell in OTHERS[1:3]],
+        *[
+            ("noise 0.05: " + n, o, ("intersection-hard", 5000, 60, NOISE))
+            for n, o in (("default", {}), ("rule of 2026-12-17", RULE_1217))
+        ],
+    ],
+    "impatience": [
+        ("patience 3, margins 0.25 / 0.3", {"patience": 3.0, "impatient_along": 2.75, "impatient_across": 1.3}, HARD),
+        ("patience 3", {"patience": 3.0}, HARD),
+        ("patience 3, across 0", {"patience": 3.0, "impatient_across": 1.0}, HARD),
+        *[(f"patience {p}", {"patience": float(p)}, HARD) for p in (1, 2, 4, 5)],
+        ("patience 3, gap 0.02", {"patience": 3.0, "impatient_gap": 0.02}, HARD),
+        *[
+            (f"wait_speed {w}, patience {p}", {"patience": p, "wait_speed": w}, HARD)
+            for w, p in ((1.0, 0.5), (1.0, 1.0), (1.0, 2.0), (2.0, 1.0))
+        ],
+        *[("patience 3", {"patience": 3.0}, cell) for cell in OTHERS[:3] + OTHERS[5:6]],
+        *[("wait_speed 1, patience 0.5", {"patience": 0.5, "wait_speed": 1.0}, cell) for cell in OTHERS[:3]],
+    ],
+}
+
+
+def key(name: str, options: dict, cell: tuple) -> str:
+    return json.dumps([name, options, list(cell)], sort_keys=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--table", choices=[*TABLES, "all"], default="all")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/plus_variants.jsonl"))
+    args = parser.parse_args(argv)
+    tables = list(TABLES) if args.table == "all" else [args.table]
+    done = {}
+    if args.out.is_file():
+        for line in args.out.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except ValueError:
+                continue  # a line a kill cut short
+            done[row["key"]] = row
+    commit = (git_commit() or "")[:10]
+    for table in tables:
+        for name, options, cell in TABLES[table]:
+            scenario, seed, episodes = cell[:3]
+            scenario_options = cell[3] if len(cell) > 3 else {}
+            k = key(name, options, cell)
+            if k not in done:
+                spec = RunSpec(
+                    "mpc_plus",
+                    scenario,
+                    episodes=episodes,
+                    seed=seed,
+                    agent_options=dict(options),
+                    scenario_options=dict(scenario_options),
+                )
+                t0 = time.perf_counter()
+                records, interrupted = run_episodes(spec, workers=args.workers, progress=False)
+                if interrupted:
+                    print("interrupted: rerun to go on", file=sys.stderr)
+                    return 130
+                counts: dict[str, int] = {}
+                for r in records:
+                    counts[r["outcome"]] = counts.get(r["outcome"], 0) + 1
+                row = {
+                    "key": k,
+                    "table": table,
+                    "name": name,
+                    "options": options,
+                    "scenario": scenario,
+                    "scenario_options": scenario_options,
+                    "seeds": [seed, seed + episodes - 1],
+                    "counts": counts,
+                    "commit": commit,
+                    "wall_s": round(time.perf_counter() - t0, 1),
+                }
+                with args.out.open("a") as fh:
+                    fh.write(json.dumps(row) + "\n")
+                done[k] = row
+            row = done[k]
+            c = row["counts"]
+            extra = f" / off-road {c['offroad']}" if c.get("offroad") else ""
+            noise = " (noise)" if scenario_options else ""
+            print(
+                f"{table:11s} {scenario + noise:30s} {row['seeds'][0]}-{row['seeds'][1]} {name:40s} "
+                f"{c.get('success', 0)} / {c.get('collision', 0)} / {c.get('timeout', 0)}{extra}   {options}",
+                flush=True,
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
