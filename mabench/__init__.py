@@ -25,6 +25,13 @@ def make(scenario_id: str, **options: Any):
     from mabench import registry
 
     spec = registry.scenario_spec(scenario_id)
+    if "density" in options:
+        from mabench.errors import MabenchError
+
+        raise MabenchError(
+            f"the density is part of the scenario id ({scenario_id!r} is {spec.density!r}): "
+            f"make e.g. {scenario_id.rsplit('-', 1)[0] + '-' + str(options['density'])!r} instead of passing density"
+        )
     return spec.load()(density=spec.density, **options)
 
 

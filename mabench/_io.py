@@ -56,14 +56,21 @@ def write_lines_atomic(path: str, records: Iterable[dict]) -> None:
 
 
 def save_figure_atomic(fig, path: str, dpi: int = 100) -> None:
-    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=dpi), suffix=os.path.splitext(path)[1])
+    """The figure in the format its name says (PNG for a name without a suffix), atomically."""
+    suffix = os.path.splitext(path)[1]
+    fmt = suffix[1:].lower() or "png"
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt), suffix=suffix)
 
 
 def check_writable(path: str, flag: str = "--out") -> None:
     """Fail early (before any episode) if ``path`` cannot be written."""
+    if not path:
+        raise MabenchError(f"{flag}: expected a file path, got an empty one")
     directory = os.path.dirname(os.path.abspath(path)) or "."
-    if os.path.isdir(path):
+    if os.path.isdir(path) or path.endswith(("/", os.sep)):
         raise MabenchError(f"{flag} {path!r} is a directory; expected a file path")
+    if os.path.exists(directory) and not os.path.isdir(directory):
+        raise MabenchError(f"{flag} {path!r}: {directory!r} is a file, not a directory")
     if not os.path.isdir(directory):
         raise MabenchError(f"{flag} {path!r}: directory {directory!r} does not exist")
     try:

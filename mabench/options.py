@@ -21,6 +21,11 @@ def check_names(what: str, given: Iterable[str], valid: Iterable[str]) -> None:
             raise UnknownNameError(what, name, valid)
 
 
+TRUE_WORDS, FALSE_WORDS = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
+#: the largest integer option (solvers take C ints)
+INT_MAX = 2**31 - 1
+
+
 def check_value(
     where: str,
     name: str,
@@ -41,9 +46,12 @@ def check_value(
             raise UnknownNameError(f"value of option {name!r} for {where}", value, tuple(choices))
         return value
     if kind is bool:
-        if not isinstance(value, bool) and not (hasattr(value, "dtype") and value.dtype == bool):
-            raise MabenchError(f"{where}: option {name!r} expects a bool (true/false), got {value!r}")
-        return bool(value)
+        if isinstance(value, bool) or (hasattr(value, "dtype") and value.dtype == bool):
+            return bool(value)
+        word = str(value).lower() if isinstance(value, (str, int)) else None
+        if word in TRUE_WORDS or word in FALSE_WORDS:
+            return word in TRUE_WORDS
+        raise MabenchError(f"{where}: option {name!r} expects a bool (true/false, yes/no, on/off, 1/0), got {value!r}")
     if kind is int:
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             raise MabenchError(f"{where}: option {name!r} expects an integer, got {value!r} ({type(value).__name__})")
@@ -86,7 +94,7 @@ def check_signature_options(
         if isinstance(default, bool):
             check_value(where, name, value, bool)
         elif isinstance(default, int):
-            check_value(where, name, value, int, low=0, positive=name in positive)
+            check_value(where, name, value, int, low=0, high=INT_MAX, positive=name in positive)
         elif isinstance(default, float):
             if isinstance(value, numbers.Integral) and not isinstance(value, bool):
                 value = float(value)
@@ -102,6 +110,10 @@ def parse_key_values(pairs: list[str] | None, flag: str) -> dict[str, Any]:
         key, sep, value = pair.partition("=")
         if not sep or not key:
             raise MabenchError(f"{flag} expects KEY=VALUE, got {pair!r}")
+        if key in out:
+            raise MabenchError(
+                f"{flag} {key}= is given twice ({out[key]!r} and {parse_literal(value)!r}): give it once"
+            )
         out[key] = parse_literal(value)
     return out
 

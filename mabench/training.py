@@ -65,6 +65,7 @@ import glob
 import json
 import os
 import random
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -375,10 +376,34 @@ class _Progress:
                 self.steps0 = self.num_timesteps
                 self.update_t0, self.update_cpu0 = time.perf_counter(), time.process_time()
 
+            def _snapshot(self) -> dict[str, Any]:
+                """The state at ``boundary`` (after an update): what Ctrl-C saves, so that a state
+                interrupted during an update never holds half-updated weights."""
+                import copy
+
+                policy = self.model.policy
+                return {
+                    "policy": copy.deepcopy(policy.state_dict()),
+                    "optimizer": copy.deepcopy(policy.optimizer.state_dict()),
+                    "n_updates": int(self.model._n_updates),
+                    "rng": rng_states(),
+                }
+
+            def restore_snapshot(self) -> None:
+                snap = getattr(self, "snapshot", None)
+                if snap is None:
+                    return
+                policy = self.model.policy
+                policy.load_state_dict(snap["policy"])
+                policy.optimizer.load_state_dict(snap["optimizer"])
+                self.model._n_updates = snap["n_updates"]
+                set_rng_states(snap["rng"])
+
             def _on_rollout_start(self) -> None:
                 # After an update (or at the start): weights, optimizer and RNGs are consistent
                 # with num_timesteps, so this is where a resumable state is saved.
                 self.boundary = self.num_timesteps
+                self.snapshot = self._snapshot()
                 if self.update_t0 is not None:  # the update that just ended (logged with its train/* values)
                     wall, cpu = self._end_update()
                     self.logger.record("time/update_s", wall)
@@ -397,6 +422,7 @@ class _Progress:
 
             def _on_training_end(self) -> None:
                 self.boundary = self.num_timesteps
+                self.snapshot = self._snapshot()
                 if self.update_t0 is not None:
                     self._end_update()
                 self.bar.close()
@@ -726,6 +752,14 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         venv.seed(cfg.seed + int(model.num_timesteps))
     start = int(model.num_timesteps)
     learning = cfg.steps > start  # False: export the saved state only (e.g. --resume DIR --steps 1)
+    rollout = int(model.n_steps) * int(model.n_envs)
+    if learning and (cfg.steps - start) % rollout:
+        ends = start + -(-(cfg.steps - start) // rollout) * rollout
+        print(
+            f"note: PPO learns in whole rollouts of {rollout} steps ({model.n_steps} x {model.n_envs} environments "
+            f"and agents): this run ends at {ends:,} steps, not {cfg.steps:,}",
+            file=sys.stderr,
+        )
     progress = os.path.join(cfg.out, "progress.csv")
     if learning and resume and os.path.exists(progress):
         # SB3's CSV logger truncates its file: keep each segment (read_progress joins them).
@@ -767,8 +801,12 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
             model.learn(total_timesteps=cfg.steps - start, callback=callback, reset_num_timesteps=False, log_interval=1)
     except KeyboardInterrupt:
         interrupted = True  # Ctrl-C: save the last update's state, export it; --resume continues
+        callback.restore_snapshot()  # an update cut short leaves half-updated weights: back to the last one
     finally:
-        venv.close()
+        try:
+            venv.close()
+        except (Exception, KeyboardInterrupt):  # env workers a Ctrl-C of the process group already ended
+            pass
     done = int(callback.boundary if interrupted else model.num_timesteps)
     elapsed = time.perf_counter() - t0
     if learning:

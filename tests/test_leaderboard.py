@@ -527,3 +527,30 @@ def test_each_row_says_which_commit_ran_it(tmp_path, monkeypatch):
     (out / "rc.json").write_text(json.dumps(board))
     resumed = lb.run_suite(suite, str(out), workers=1, progress=False, resume=True)
     assert resumed["row_commits"] == {"Follow": ["dddddddddd"], "Idle": ["dddddddddd"]}
+
+
+def test_a_board_with_episodes_is_never_overwritten_unasked(tmp_path, capsys):
+    from mabench.cli import main
+
+    suite = Suite("keep", (SuiteAgent("idle", "Idle"),), ("merge-easy",), 3, base_seed=0)
+    lb.run_suite(suite, str(tmp_path), workers=1, progress=False)
+    path = tmp_path / "keep.episodes.jsonl"
+    before = path.read_text()
+    with pytest.raises(MabenchError, match="--resume to keep them.*--overwrite"):
+        lb.run_suite(suite, str(tmp_path), workers=1, progress=False)
+    assert path.read_text() == before
+    lb.run_suite(suite, str(tmp_path), workers=1, progress=False, overwrite=True)
+    assert len(path.read_text().splitlines()) == 3
+    # a damaged line in the middle: the intact records after it are kept, the file as it was beside it
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join([lines[0], lines[1][:15], lines[2]]) + "\n")
+    board = lb.run_suite(suite, str(tmp_path), workers=1, progress=False, resume=True)
+    assert board["complete"] and board["episodes_run"] == 3
+    assert "1 line(s) are not episode records (line 2)" in capsys.readouterr().err
+    assert (tmp_path / "keep.episodes.jsonl.damaged").read_text().splitlines()[1] == lines[1][:15]
+    # a record of the wrong shape is skipped the same way, not a traceback
+    path.write_text("\n".join([lines[0], "[1, 2, 3]", '{"scenario": "merge-easy"}', lines[2]]) + "\n")
+    assert len(lb.load_jsonl(str(path))) == 2
+    # the command line: an empty --agents list is refused, before the output directory is made
+    assert main(["leaderboard", "--suite", "ci", "--agents", ",", "--out", str(tmp_path / "new")]) == 2
+    assert "expected comma-separated row names" in capsys.readouterr().err and not (tmp_path / "new").exists()

@@ -123,18 +123,43 @@ def test_traffic_agents_are_recorded(tmp_path):
             "finite",
         ),
         (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "max_iter=0"], "> 0"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "max_iter=3000000000"], "2147483647"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "mpc_horizon=5000"], "at most 200"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "v_ref=fast"], "finite speed"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "horizon=8"], "mpc_horizon"),
+        (
+            ["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "tol=1", "--agent-option", "tol=2"],
+            "given twice",
+        ),
+        (["--agent", "MPC", "--scenario", "merge-easy"], "Did you mean 'mpc'"),
+        (["--agent", "idle", "--scenario", "merge-easy", "--agent-option", "foo=1"], "none to choose from"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--traffic-agent", "idle"], "--controlled-vehicles K"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--traffic-agent", "idel"], "Did you mean 'idle'"),
+        (["--agent", "lane_follow", "--scenario", "merge-easy", "--agent-option", "lookahead=-20"], "> 0 m"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--out", "/nonexistent-mabench-dir/"], "is a directory"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--out", ""], "empty"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--episodes", "100000000"], "at most 10,000,000"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--epsiodes", "3"], "did you mean --episodes?"),
     ],
 )
 def test_user_mistakes_exit_2_with_one_line(argv, message, capsys, tmp_path):
-    assert (
-        main(
-            ["run", *argv, "--episodes", "1", "--no-progress"]
-            + ([] if "--out" in argv else ["--out", str(tmp_path / "x.json")])
-        )
-        == 2
-    )
+    argv = [*argv] + ([] if "--episodes" in argv else ["--episodes", "1"])
+    try:
+        code = main(["run", *argv, "--no-progress"] + ([] if "--out" in argv else ["--out", str(tmp_path / "x.json")]))
+    except SystemExit as exc:  # argparse's own errors (unrecognized arguments) exit 2 with the usage line
+        code = exc.code
+    assert code == 2
     err = capsys.readouterr().err
-    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    lines = [line for line in err.strip().splitlines() if not line.startswith(("usage:", " "))]
+    assert message in err and "Traceback" not in err and len(lines) == 1, err
+
+
+def test_a_run_in_this_process_leaves_ctrl_c_to_the_caller():
+    import signal
+
+    before = signal.getsignal(signal.SIGINT)
+    run_episodes(RunSpec("idle", "merge-easy", episodes=1), workers=1, progress=False)
+    assert signal.getsignal(signal.SIGINT) is before
 
 
 def test_tuple_options_from_the_command_line():

@@ -335,3 +335,35 @@ def test_a_run_started_on_contract_v2_resumes_on_its_nine_navigation_values(tmp_
     # told to read all ten values, the saved networks do not fit: refused before training
     with pytest.raises(mabench.MabenchError, match="field shapes"):
         train(config_from_state(str(out), steps=192, observation_shapes={}), resume=True)
+
+
+def test_train_and_plot_refuse_mistakes_before_any_process_starts(tmp_path, capsys):
+    from mabench.cli import main
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "policy.json").write_text("{}")
+    argv = ["train", "--agent", "ppo", "--scenario", "merge-easy", "--steps", "10", "--out"]
+    assert main([*argv, str(run)]) == 2
+    assert "already holds a run" in capsys.readouterr().err  # --overwrite or --resume, never silently
+    assert main([*argv, str(tmp_path / "r2"), "--observation-fields", "featurs"]) == 2
+    assert "Did you mean 'features'" in capsys.readouterr().err and not (tmp_path / "r2").exists()
+    assert main([*argv, str(tmp_path / "r3"), "--seed", "-1"]) == 2
+    assert "--seed" in capsys.readouterr().err
+    for out in ("curves", str(tmp_path / "nodir" / "c.png")):
+        assert main(["plot", "training", str(run), "--out", out]) == 2
+        assert "--out" in capsys.readouterr().err
+
+
+def test_option_values_read_alike_everywhere():
+    from mabench.errors import MabenchError
+    from mabench.options import check_value, parse_key_values
+
+    for word, value in (("yes", True), ("off", False), (1, True), ("0", False), (True, True)):
+        assert check_value("x", "flag", word, bool) is value
+    with pytest.raises(MabenchError, match="yes/no"):
+        check_value("x", "flag", "maybe", bool)
+    with pytest.raises(MabenchError, match="given twice"):
+        parse_key_values(["a=1", "a=2"], "--agent-option")
+    with pytest.raises(MabenchError, match="part of the scenario id"):
+        mabench.make("intersection-easy", density="hard")

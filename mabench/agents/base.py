@@ -18,8 +18,6 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from mabench.errors import MabenchError
-
 
 @runtime_checkable
 class Agent(Protocol):
@@ -49,8 +47,6 @@ def check_options(name: str, options: dict[str, Any], valid: dict[str, type]) ->
 
 
 def _bool(name: str, key: str, value: Any) -> bool:
-    if str(value).lower() in ("1", "true", "yes", "on"):
-        return True
-    if str(value).lower() in ("0", "false", "no", "off"):
-        return False
-    raise MabenchError(f"agent {name!r}: option {key!r} expects a bool (true/false), got {value!r}")
+    from mabench.options import check_value
+
+    return check_value(f"agent {name!r}", key, value, bool)

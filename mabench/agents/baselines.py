@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from mabench.agents.base import check_options
+from mabench.errors import MabenchError
 from mabench.scenarios.base import ACTION_HIGH, ACTION_LOW
 
 L_WHEELBASE = 2.5  # [m] highway-env's kinematic Vehicle: LENGTH / 2
@@ -47,7 +48,15 @@ class Idle:
 
 def make_lane_follow(observation_space, action_space, **options) -> LaneFollow:
     """Pure-pursuit route follower at constant speed, blind to traffic (baseline)."""
-    return LaneFollow(**check_options("lane_follow", options, {"speed": float, "lookahead": float, "gain": float}))
+    options = check_options("lane_follow", options, {"speed": float, "lookahead": float, "gain": float})
+    for key in ("speed", "gain"):
+        if key in options and options[key] < 0:
+            raise MabenchError(f"agent 'lane_follow': option {key!r} expects a value >= 0, got {options[key]!r}")
+    if "lookahead" in options and not options["lookahead"] > 0:
+        raise MabenchError(
+            f"agent 'lane_follow': option 'lookahead' expects a distance > 0 m, got {options['lookahead']!r}"
+        )
+    return LaneFollow(**options)
 
 
 def make_idle(observation_space, action_space, **options) -> Idle:

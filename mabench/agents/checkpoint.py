@@ -246,6 +246,12 @@ def load_actor(path: str, observation_space=None, action_space=None) -> MLPActor
     from safetensors import SafetensorError
     from safetensors.numpy import load_file
 
+    if not str(path).strip():
+        raise CheckpointError("checkpoint: expected a checkpoint's .json path or base name, got an empty one")
+    if os.path.isdir(path):
+        raise CheckpointError(
+            f"checkpoint {path!r} is a directory; expected a checkpoint's .json path or base name in it"
+        )
     base = _base(path)
     meta_path, weights_path = base + ".json", base + ".safetensors"
     for p in (meta_path, weights_path):

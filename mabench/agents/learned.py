@@ -67,7 +67,7 @@ def route_speed_limit(observation) -> float:
 
 
 def _load(agent: str, checkpoint: str | None, observation_space, action_space):
-    path = checkpoint or default_checkpoint(agent)
+    path = checkpoint if checkpoint is not None else default_checkpoint(agent)
     if checkpoint is None and not os.path.exists(path + ".json"):
         raise CheckpointError(
             f"agent {agent!r} needs a trained policy and none is shipped in {os.path.dirname(path)!r}. "
@@ -126,7 +126,13 @@ class MPCRLAgent:
         self.avoidance = avoidance or ckpt.avoidance(actor.meta)
         self.v_ref_scaling = v_ref_scaling or ckpt.v_ref_scaling(actor.meta)
         if self.avoidance not in AVOIDANCE_RULES:
-            raise MabenchError(f"avoidance must be one of {AVOIDANCE_RULES}, got {self.avoidance!r}")
+            from mabench.options import close_match
+
+            close = close_match(self.avoidance, AVOIDANCE_RULES)
+            raise MabenchError(
+                f"avoidance must be one of {list(AVOIDANCE_RULES)}, got {self.avoidance!r}"
+                + (f" (did you mean {close!r}?)" if close else "")
+            )
         if self.v_ref_scaling not in V_REF_SCALINGS:
             raise MabenchError(f"v_ref_scaling must be one of {V_REF_SCALINGS}, got {self.v_ref_scaling!r}")
         if v_ref_policy not in V_REF_POLICIES:

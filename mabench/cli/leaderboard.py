@@ -11,9 +11,20 @@ def add_parser(sub, help_text: str) -> None:
     p = sub.add_parser("leaderboard", help=help_text)
     p.add_argument("--suite", required=True, help="suite name: paper, marl, robustness, sweep, ablation, ci")
     p.add_argument("--workers", type=int, default=1, help="processes (local) or CPUs (ray)")
-    p.add_argument("--backend", default="local", choices=["local", "ray"])
+    p.add_argument(
+        "--backend", default="local", choices=["local", "ray"], help="local processes, or a Ray cluster (ray)"
+    )
     p.add_argument("--address", default=None, help="address of an existing Ray cluster (ray backend)")
-    p.add_argument("--resume", action="store_true", help="continue from <out>/<suite>.episodes.jsonl")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from <out>/<suite>.episodes.jsonl (with nothing left to run: rebuild the board from it)",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start over: discard the episodes already in <out>/<suite>.episodes.jsonl",
+    )
     p.add_argument("--out", default="leaderboards", help="output directory")
     p.add_argument(
         "--check",
@@ -26,7 +37,7 @@ def add_parser(sub, help_text: str) -> None:
         help="comma-separated rows to run (agent names, e.g. mpc,mpc_plus; default all); "
         "the board covers the whole suite and is complete once every row has run (--resume adds rows)",
     )
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(handler=cmd_leaderboard)
 
 
@@ -53,10 +64,18 @@ def cmd_leaderboard(args) -> int:
             return 1
         print(f"leaderboard {suite.name!r}: all {len(fresh['cells'])} cells reproduce the committed outcome counts")
         return 0
+    if args.resume and args.overwrite:
+        raise MabenchError("--resume keeps the episodes already run and --overwrite discards them: give one")
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise MabenchError(f"--out {args.out!r} is a file; expected a directory for the board's files")
+    agents = None
+    if args.agents is not None:
+        agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+        if not agents:
+            raise MabenchError(f"--agents: expected comma-separated row names, e.g. mpc,mpc_plus, got {args.agents!r}")
+    lb.select_agents(suite, agents)  # unknown names fail before any episode
     os.makedirs(args.out, exist_ok=True)
     try:
-        agents = [a.strip() for a in args.agents.split(",") if a.strip()] if args.agents else None
-        lb.select_agents(suite, agents)  # unknown names fail before any episode
         board = lb.run_suite(
             suite,
             args.out,
@@ -66,6 +85,7 @@ def cmd_leaderboard(args) -> int:
             resume=args.resume,
             progress=not args.no_progress,
             agents=agents,
+            overwrite=args.overwrite,
         )
     except KeyboardInterrupt as exc:
         print(f"interrupted: {exc}", file=sys.stderr)

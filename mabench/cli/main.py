@@ -33,14 +33,68 @@ def _int_at_least(low: int, expected: str):
     return parse
 
 
+def _int_range(low: int, high: int):
+    """An argparse type: an integer in [low, high]."""
+    at_least = _int_at_least(low, f"an integer in [{low}, {high}]")
+
+    def parse(text: str) -> int:
+        value = at_least(text)
+        if value > high:
+            raise argparse.ArgumentTypeError(f"expected an integer in [{low}, {high}], got {value}")
+        return value
+
+    return parse
+
+
 _positive_int = _int_at_least(1, "a positive integer")
 _seed = _int_at_least(0, "an integer >= 0")
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="mabench", description="Multi-agent driving benchmark: scenarios, agents, leaderboards."
+class _Parser(argparse.ArgumentParser):
+    """argparse with a close match for a misspelt choice (``--agent mcp_rl``: did you mean 'mpc_rl'?)."""
+
+    def error(self, message: str):
+        import difflib
+        import re
+
+        found = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if found:
+            choices = re.findall(r"'([^']*)'", found.group(2))
+            close = difflib.get_close_matches(found.group(1), choices, n=1, cutoff=0.4)
+            if close:
+                message += f"; did you mean {close[0]!r}?"
+        super().error(message)
+
+
+def _unrecognized(parser: argparse.ArgumentParser, args, extras: list[str]) -> None:
+    """Refuse ``extras`` through the subcommand's parser, with the close match of each option."""
+    import difflib
+
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices.get(
+        getattr(args, "command", None), parser
     )
+    options = [s for a in sub._actions for s in a.option_strings]
+    hints = []
+    for extra in extras:
+        close = (
+            difflib.get_close_matches(extra.split("=")[0], options, n=1, cutoff=0.6) if extra.startswith("-") else []
+        )
+        hints.append(f"{extra} (did you mean {close[0]}?)" if close else extra)
+    sub.error("unrecognized arguments: " + " ".join(hints))
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mabench")
+    except PackageNotFoundError:  # pragma: no cover
+        return "unknown"
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="mabench", description="Multi-agent driving benchmark: scenarios, agents, leaderboards.")
+    p.add_argument("--version", action="version", version=f"mabench {_version()}")
     sub = p.add_subparsers(dest="command", required=True)
 
     sub.add_parser("list", help="show every registered scenario and agent, and where it comes from")
@@ -76,8 +130,10 @@ def _parser() -> argparse.ArgumentParser:
     v = sub.add_parser("render", help="write an animated GIF of one episode")
     common(v)
     v.add_argument("--seed", type=_seed, default=0, help="the episode's seed (>= 0)")
-    v.add_argument("--out", default="episode.gif")
-    v.add_argument("--fps", type=_positive_int, default=10)
+    v.add_argument("--out", default="episode.gif", help="the animated GIF's path (.gif)")
+    v.add_argument(
+        "--fps", type=_int_range(1, 50), default=10, help="frames per second of the GIF (1-50; 10 is real time)"
+    )
 
     from mabench.cli import leaderboard, plot, train
 
@@ -126,7 +182,7 @@ def cmd_run(args) -> int:
     from mabench.evaluation import runner
 
     spec = _spec(args, args.episodes, args.seed)
-    out = args.out or os.path.join("runs", f"{spec.agent}_{spec.scenario}.json")
+    out = args.out if args.out is not None else os.path.join("runs", f"{spec.agent}_{spec.scenario}.json")
     if args.out is None:
         os.makedirs("runs", exist_ok=True)
     check_writable(out)
@@ -160,8 +216,14 @@ def cmd_render(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _parser()
-    args = parser.parse_args(argv)
+    try:
+        parser = _parser()  # imports the training stack: Ctrl-C can come here too
+        args, extras = parser.parse_known_args(argv)
+        if extras:
+            _unrecognized(parser, args, extras)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
     handlers = {"list": cmd_list, "run": cmd_run, "render": cmd_render}
     handler = handlers.get(args.command) or getattr(args, "handler", None)
     try:

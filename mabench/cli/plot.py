@@ -18,7 +18,7 @@ def add_parser(sub, help_text: str) -> None:
     p = sub.add_parser("plot", help=help_text)
     p.add_argument("what", choices=["training"], help="what to plot")
     p.add_argument("runs", nargs="+", help="run directories written by `mabench train`")
-    p.add_argument("--out", default="training.png", help="PNG path")
+    p.add_argument("--out", default="training.png", help="figure path: .png, .pdf or .svg")
     p.set_defaults(handler=cmd_plot)
 
 
@@ -56,6 +56,15 @@ def plot_training(runs: list[str], out: str) -> str:
     return out
 
 
+FIGURE_TYPES = (".png", ".pdf", ".svg")
+
+
 def cmd_plot(args) -> int:
+    from mabench._io import check_writable
+    from mabench.errors import MabenchError
+
+    if os.path.splitext(args.out)[1].lower() not in FIGURE_TYPES:
+        raise MabenchError(f"--out: expected a {', '.join(FIGURE_TYPES)} path, got {args.out!r}")
+    check_writable(args.out)
     print(f"wrote {plot_training(args.runs, args.out)}")
     return 0

@@ -51,6 +51,9 @@ def add_parser(sub, help_text: str) -> None:
     t.add_argument("--out", default=None, help="run directory (default runs/<agent>_<scenario>)")
     t.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR from its resumable state")
     t.add_argument(
+        "--overwrite", action="store_true", help="start the run in --out again, discarding the run that is there"
+    )
+    t.add_argument(
         "--checkpoint-every",
         type=int,
         default=None,
@@ -99,6 +102,32 @@ def _mpc_options(pairs: list[str], base: dict) -> dict:
     return options
 
 
+def _check_new_run(cfg, overwrite: bool) -> None:
+    """Before any process starts: the run directory, the observation fields and the agents per
+    environment (an error inside an environment worker would come with its traceback)."""
+    import mabench
+    from mabench.errors import MabenchError, UnknownNameError
+
+    if os.path.exists(cfg.out) and not os.path.isdir(cfg.out):
+        raise MabenchError(f"--out {cfg.out!r} is a file; expected a run directory")
+    held = [
+        n for n in ("resume", "policy.json", "progress.csv", "run.json") if os.path.exists(os.path.join(cfg.out, n))
+    ]
+    if held and not overwrite:
+        raise MabenchError(
+            f"--out {cfg.out!r} already holds a run ({', '.join(held)}): --resume {cfg.out} continues it, "
+            "--overwrite starts it again, or choose another --out"
+        )
+    env = mabench.make(cfg.scenario, controlled_vehicles=cfg.controlled_vehicles)
+    try:
+        valid = list(env.observation_space("ego").spaces)
+        for name in cfg.fields():
+            if name not in valid:
+                raise UnknownNameError("observation field", name, valid)
+    finally:
+        env.close()
+
+
 def cmd_train(args) -> int:
     from mabench import registry
     from mabench.errors import MabenchError
@@ -109,6 +138,10 @@ def cmd_train(args) -> int:
         if value is not None and value < 1:
             raise MabenchError(f"--{name.replace('_', '-')} must be positive, got {value}")
     fields = [f.strip() for f in args.observation_fields.split(",") if f.strip()] if args.observation_fields else None
+    if args.seed is not None and not 0 <= args.seed < 2**32:
+        raise MabenchError(f"--seed must be an integer in [0, 2**32), got {args.seed}")
+    if args.resume and args.overwrite:
+        raise MabenchError("--resume continues a run and --overwrite starts it again: give one")
     if args.resume:
         if args.out and os.path.abspath(args.out) != os.path.abspath(args.resume):
             raise MabenchError("--resume DIR continues the run in DIR; --out cannot name another directory")
@@ -149,10 +182,13 @@ def cmd_train(args) -> int:
             mpc_options=_mpc_options(args.mpc_option, d.mpc_options),
         )
     registry.scenario_spec(cfg.scenario)
+    if not args.resume:
+        _check_new_run(cfg, overwrite=args.overwrite)
     summary = train(cfg, resume=bool(args.resume))
     rate = f"{summary['steps_per_s']:.0f} steps/s" if summary["steps_per_s"] else "n/a"
     print(
-        f"trained {summary['steps']} steps in {summary['wall_time_s']:.0f} s ({rate}); policy: {summary['policy']}; "
+        ("interrupted: " if summary.get("interrupted") else "")
+        + f"trained {summary['steps']} steps in {summary['wall_time_s']:.0f} s ({rate}); policy: {summary['policy']}; "
         f"resume with: mabench train --resume {cfg.out} --steps N"
     )
-    return 0
+    return 130 if summary.get("interrupted") else 0

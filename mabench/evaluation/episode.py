@@ -57,6 +57,10 @@ def driving_quality(track: np.ndarray, dt: float, success_steps: int | None) -> 
     }
 
 
+#: the most episodes one run takes (10 million would take months on one machine)
+MAX_EPISODES = 10_000_000
+
+
 @dataclass(frozen=True)
 class RunSpec:
     """What to run. ``traffic_agent`` drives agents other than the ego (default: ``agent``)."""
@@ -73,8 +77,13 @@ class RunSpec:
 
     def validate(self) -> None:
         """Check names and options by making the scenario and agents once (before any episode)."""
-        if not isinstance(self.episodes, int) or self.episodes < 1:
+        if isinstance(self.episodes, bool) or not isinstance(self.episodes, int) or self.episodes < 1:
             raise MabenchError(f"episodes must be a positive integer, got {self.episodes!r}")
+        if self.episodes > MAX_EPISODES:
+            raise MabenchError(
+                f"episodes must be at most {MAX_EPISODES:,} in one run (split larger ones by --seed), "
+                f"got {self.episodes:,}"
+            )
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise MabenchError(f"seed must be an integer >= 0 (episode i uses seed + i), got {self.seed!r}")
         if (
@@ -88,6 +97,15 @@ class RunSpec:
                 "controlled_vehicles is set by --controlled-vehicles K (RunSpec.controlled_vehicles), "
                 f"not as a scenario option (got controlled_vehicles={self.scenario_options['controlled_vehicles']!r})"
             )
+        if self.traffic_agent is not None:
+            from mabench import registry
+
+            registry.agent_spec(self.traffic_agent)  # an unknown name fails whatever K is
+            if self.controlled_vehicles == 1:
+                raise MabenchError(
+                    f"--traffic-agent {self.traffic_agent!r} drives the K-1 other controlled cars, and with "
+                    "--controlled-vehicles 1 there are none: add --controlled-vehicles K (K > 1)"
+                )
         EpisodeRunner(self)
 
 

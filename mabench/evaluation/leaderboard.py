@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import sys
 import textwrap
@@ -302,19 +303,40 @@ def jsonl_path(out_dir: str, suite: Suite) -> str:
     return os.path.join(out_dir, f"{suite.name}.episodes.jsonl")
 
 
-def load_jsonl(path: str) -> list[dict]:
-    records = []
+RECORD_KEYS = ("agent", "scenario", "seed", "outcome")
+
+
+def load_jsonl(path: str, damaged: list[int] | None = None) -> list[dict]:
+    """The episode records of ``path``. A line that is not a record (the last one a kill cut short,
+    or a damaged one) is skipped with a warning, and every intact record is kept; a resumed run
+    then runs the skipped episodes again."""
+    records, bad = [], []
     if not os.path.exists(path):
         return records
     with open(path) as fh:
-        for line in fh:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError:
-                break  # a line cut by a kill: everything before it is good
+        lines = fh.read().split("\n")
+    for number, line in enumerate(lines, 1):
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            record = None
+        if isinstance(record, dict) and all(k in record for k in RECORD_KEYS):
+            records.append(record)
+        else:
+            bad.append(number)
+    cut = bad == [len(lines) if lines[-1].strip() else len(lines) - 1]  # only the last line: a kill mid-write
+    if bad and not cut:
+        if damaged is not None:
+            damaged.extend(bad)
+        shown = ", ".join(map(str, bad[:10])) + (" ..." if len(bad) > 10 else "")
+        print(
+            f"warning: {path}: {len(bad)} line(s) are not episode records (line {shown}): skipped; "
+            f"{len(records)} records kept",
+            file=sys.stderr,
+        )
     return records
 
 
@@ -341,21 +363,25 @@ def run_suite(
     resume: bool = False,
     progress: bool = True,
     agents: list[str] | None = None,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Run (or resume) a suite and write its leaderboard files; returns the leaderboard dict.
 
     ``agents``: run only these rows (names or labels); the board covers the whole suite and
-    is marked incomplete until every row has run (``--resume`` adds rows to a board)."""
+    is marked incomplete until every row has run (``--resume`` adds rows to a board).
+    Episodes already in ``<out_dir>/<suite>.episodes.jsonl`` are kept (``resume``) or, only with
+    ``overwrite``, discarded; with neither the run is refused, so that no finished episode is lost."""
     rows = {a.label for a in select_agents(suite, agents)}
     os.makedirs(out_dir, exist_ok=True)
     path = jsonl_path(out_dir, suite)
-    if agents and not resume and os.path.exists(path):
+    if not resume and not overwrite and os.path.exists(path) and os.path.getsize(path) > 0:
         raise MabenchError(
-            f"--agents runs some rows of a board and {path!r} already holds episodes: add --resume to keep "
-            "them (and run only the chosen rows' missing episodes), or remove the file to start over"
+            f"{path!r} already holds episodes of this suite: add --resume to keep them (it runs only the "
+            "missing episodes, and with none missing rebuilds the board), or --overwrite to run every episode again"
         )
     ids = _checkpoint_ids(suite)
-    done = load_jsonl(path) if resume else []
+    damaged: list[int] = []
+    done = load_jsonl(path, damaged) if resume else []
     previous_wall = _previous_wall(out_dir, suite) if resume and done else 0.0
 
     def is_stale(r):  # an episode of a policy that has changed since
@@ -374,6 +400,9 @@ def run_suite(
         done = [r for r in done if not is_stale(r)]
         # previous_wall stays: it over-counts (it includes the discarded episodes), never under-counts
     if resume:
+        if damaged:  # keep the file as it was, damaged lines included, beside the rewritten one
+            shutil.copyfile(path, path + ".damaged")
+            print(f"resume: the file as it was is kept as {path}.damaged", file=sys.stderr)
         # rewrite what was read (without stale episodes, and without a line a kill cut short,
         # which would otherwise hide every record appended after it), atomically
         write_lines_atomic(path, done)

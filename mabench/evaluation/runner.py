@@ -39,8 +39,13 @@ def process_context():
 
 
 def _init_worker(spec: RunSpec) -> None:
+    """A pool worker: Ctrl-C is the main process's (it keeps the finished episodes)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _make_worker(spec)
+
+
+def _make_worker(spec: RunSpec) -> None:
     global _WORKER
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's (it keeps finished episodes)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch
@@ -63,7 +68,7 @@ def run_episodes(spec: RunSpec, workers: int = 1, progress: bool = True, on_reco
     """
     from tqdm import tqdm
 
-    seeds = [spec.seed + i for i in range(spec.episodes)]
+    seeds = range(spec.seed, spec.seed + spec.episodes)
     records: list[dict] = []
     interrupted = False
     bar = tqdm(
@@ -80,7 +85,7 @@ def run_episodes(spec: RunSpec, workers: int = 1, progress: bool = True, on_reco
 
     try:
         if workers <= 1:
-            _init_worker(spec)
+            _make_worker(spec)  # in this process: Ctrl-C stays the caller's
             for seed in seeds:
                 collect(_run_one(seed))
         else:

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import inspect
+import numbers
 from typing import Any
 
 import numpy as np
@@ -19,6 +20,9 @@ from .controller import MPCController
 from .model import A_MAX, TS, N
 from .plus import PREDICTIONS, PlusAvoidance
 from .published import PublishedAvoidance
+
+#: the longest MPC horizon [steps] taken (20 s ahead; each step adds to every solve)
+MAX_HORIZON = 200
 
 __all__ = ["MPCAgent", "make_mpc", "make_mpc_plus", "AVOIDANCE_RULES", "route_speed_limits", "rule_defaults"]
 
@@ -100,8 +104,12 @@ class MPCAgent:
         cold_start_jump: float | None = None,
         **rule_options: float,
     ) -> None:
-        if v_ref is not None and not (np.isfinite(v_ref) and v_ref >= 0):
-            raise ValueError(f"v_ref must be a finite speed >= 0 m/s (or None for the route's limit), got {v_ref}")
+        if isinstance(v_ref, str) and v_ref.lower() in ("none", "limit"):
+            v_ref = None  # from the command line: the route's limit, as when v_ref is not given
+        if v_ref is not None and (
+            isinstance(v_ref, bool) or not isinstance(v_ref, numbers.Real) or not (np.isfinite(v_ref) and v_ref >= 0)
+        ):
+            raise ValueError(f"v_ref must be a finite speed >= 0 m/s (or none for the route's limit), got {v_ref!r}")
         if avoidance not in AVOIDANCE_RULES:
             import difflib
 
@@ -113,12 +121,18 @@ class MPCAgent:
         wrong = sorted(set(rule_options) - set(rule_option_names(avoidance)))
         if wrong:
             takes = rule_option_names(avoidance)
+            hint = "; the MPC's own horizon is mpc_horizon (steps)" if "horizon" in wrong else ""
             raise ValueError(
                 f"option(s) {wrong} are not options of the collision rule avoidance={avoidance!r}, "
-                f"which takes {takes if takes else 'none'}"
+                f"which takes {takes if takes else 'none'}{hint}"
             )
         self.v_ref = None if v_ref is None else float(v_ref)
         self.avoidance = avoidance
+        if int(mpc_horizon) > MAX_HORIZON:
+            raise ValueError(
+                f"mpc_horizon must be at most {MAX_HORIZON} steps ({MAX_HORIZON * TS:.0f} s; the paper's is {N}), "
+                f"got {mpc_horizon}"
+            )
         self.horizon = int(mpc_horizon)
         self.controller = MPCController(
             warm_start=warm_start,
