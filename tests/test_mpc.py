@@ -442,7 +442,7 @@ def test_factory_validates_options():
     assert isinstance(a, MPCAgent) and a.v_ref == 8.0
     with pytest.raises(TypeError, match="v_ref"):
         make_mpc(None, None, vref=8.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="method"):
         make_mpc(None, None, method="newton")
 
 

@@ -65,3 +65,34 @@ def test_offroad_after_wrong_exit_in_the_order():
     vehicle = env.vehicles["ego"]
     vehicle.position = np.array([60.0, 60.0])  # far from every lane
     assert step_ego(env)[4]["ego"]["outcome"] == "offroad"
+
+
+@pytest.mark.parametrize(
+    "case, expected",
+    [
+        ("crashed on the own exit", "collision"),  # collision before success
+        ("crashed off the road", "collision"),  # collision before offroad
+        ("own exit at the last step", "success"),  # success before timeout
+        ("wrong exit at the last step", "wrong_exit"),  # wrong_exit before timeout
+        ("off the road at the last step", "offroad"),  # offroad before timeout
+        ("on the road at the last step", "timeout"),
+    ],
+)
+def test_each_pair_of_outcomes_that_can_hold_together_is_decided_in_the_documented_order(case, expected):
+    env = mabench.make("intersection-easy", initial_vehicle_count=0, spawn_probability=0.0, episode_steps=2)
+    env.reset(seed=0)
+    exit_lane = ("il1", "o1", 0) if "own exit" in case else ("il2", "o2", 0)
+    through = ("ir0", "il1", 0) if "own exit" in case else ("ir0", "il2", 0)
+    place(env, "ego", through, 5.0)  # step 1 of 2: into the junction, no outcome yet
+    _, _, terms, truncs, infos = step_ego(env)
+    assert not terms["ego"] and not truncs["ego"] and "outcome" not in infos["ego"]
+    if "exit" in case:
+        vehicle = place(env, "ego", exit_lane, 30.0)
+    elif "off the road" in case:
+        vehicle = env.vehicles["ego"]
+        vehicle.position = np.array([60.0, 60.0])  # far from every lane
+    else:
+        vehicle = place(env, "ego", ("ir0", "il1", 0), 10.0)
+    if "crashed" in case:
+        vehicle.crashed = True
+    assert step_ego(env)[4]["ego"]["outcome"] == expected  # step 2 of 2: the episode's last

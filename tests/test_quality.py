@@ -119,12 +119,18 @@ def test_mpc_horizon_is_an_option_and_the_default_is_the_papers():
 
 def test_observation_noise_continues_on_unseeded_resets():
     envs = [mabench.make("merge-easy", observation_noise=0.1) for _ in range(2)]
-    states = []
+    clean = mabench.make("merge-easy")
+    states, first = [], []
     for env in envs:
-        env.reset(seed=1)
+        obs, _ = env.reset(seed=1)
+        first.append(obs["ego"]["state"])
         obs, _ = env.reset()
         states.append(obs["ego"]["state"])
-    assert np.array_equal(states[0], states[1])
+    assert np.array_equal(states[0], states[1])  # reproducible from the last seed
+    clean_first = clean.reset(seed=1)[0]["ego"]["state"]
+    clean_next = clean.reset()[0]["ego"]["state"]
+    # ... and continued, not restarted: the second episode's noise is not the first one's again
+    assert not np.allclose(states[0] - clean_next, first[0] - clean_first)
 
 
 def test_random_reference_differs_between_cars():

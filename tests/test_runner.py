@@ -359,3 +359,30 @@ def test_summary_counts_wrong_exit_and_prints_the_papers_any_exit_success():
     assert result["counts"]["wrong_exit"] == 2 and result["rates"]["wrong_exit"]["rate"] == 0.5
     text = format_table(result)
     assert "wrong_exit      2" in text and "any exit        3   75.0%" in text
+
+
+@pytest.mark.parametrize("controlled", [1, 2])
+def test_a_seeded_random_agent_gives_the_same_records_for_1_2_and_3_workers(controlled):
+    # MPC-RL with a random reference speed draws from the agent's seed every step: a runner that
+    # reset an agent unseeded, or seeded it by worker, would give other records here.
+    spec = RunSpec(
+        "mpc_rl",
+        "merge-easy",
+        episodes=5,
+        seed=3,
+        controlled_vehicles=controlled,
+        agent_options={"v_ref_policy": "random"},
+        scenario_options={"episode_steps": 15},
+    )
+
+    def records(workers):
+        got, interrupted = run_episodes(spec, workers=workers, progress=False)
+        assert not interrupted
+        return [
+            (r["seed"], r["outcome"], r["steps"], r["return"], json.dumps(r.get("agents"), sort_keys=True)) for r in got
+        ]
+
+    one = records(1)
+    assert [r[0] for r in one] == [3, 4, 5, 6, 7]
+    assert records(2) == one and records(3) == one
+    assert len({r[3] for r in one}) > 1  # the episodes differ: the comparison has something to compare

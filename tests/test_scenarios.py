@@ -433,3 +433,42 @@ def test_human_render_mode_shows_a_window_and_returns_none():
     assert env.render() is None and env._window is not None
     env.close()
     assert env._window is None
+
+
+def test_reset_cache_keeps_two_configs_of_one_scenario_apart():
+    """The sweep and robustness boards run one scenario id with other options at the same seeds:
+    a cached reset of one configuration must never be restored for the other."""
+    from mabench.scenarios import base
+
+    def traffic(env, seed):
+        env.reset(seed=seed)
+        return [(tuple(v.position), v.speed) for v in env.world.road.vehicles]
+
+    sparse = {"initial_vehicle_count": 2, "spawn_probability": 0.1}
+    previous = base.set_reset_cache(0)
+    try:
+        plain = traffic(mabench.make("intersection-hard", **sparse), 5)
+        base.set_reset_cache(4)
+        traffic(mabench.make("intersection-hard"), 5)  # cached first, at the same seed
+        cached = traffic(mabench.make("intersection-hard", **sparse), 5)
+    finally:
+        base.set_reset_cache(previous)
+    assert cached == plain and len(plain) < len(traffic(mabench.make("intersection-hard"), 5))
+
+
+def test_merge_traffic_reaches_the_merge_area_5_to_15_s_into_the_episode():
+    """docs/reference.md: each highway car is placed so that it reaches x = 250 m 5-15 s in, so that
+    it meets the ego (highway-env's own placement has it gone before the ego arrives)."""
+    from mabench.scenarios.merge import ARRIVAL_WINDOW, MERGE_AREA_X
+
+    assert ARRIVAL_WINDOW == (5.0, 15.0)
+    env = mabench.make("merge-hard")
+    arrivals = []
+    for seed in range(5):
+        env.reset(seed=seed)
+        own = {id(v) for v in env.vehicles.values()}
+        traffic = [v for v in env.world.road.vehicles if id(v) not in own]
+        assert len(traffic) == 4
+        arrivals += [(MERGE_AREA_X - v.position[0]) / v.speed for v in traffic]
+    assert all(5.0 - 1e-9 <= t <= 15.0 + 1e-9 for t in arrivals), arrivals
+    assert max(arrivals) - min(arrivals) > 3.0  # drawn across the window, not at one time
