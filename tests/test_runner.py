@@ -386,3 +386,28 @@ def test_a_seeded_random_agent_gives_the_same_records_for_1_2_and_3_workers(cont
     assert [r[0] for r in one] == [3, 4, 5, 6, 7]
     assert records(2) == one and records(3) == one
     assert len({r[3] for r in one}) > 1  # the episodes differ: the comparison has something to compare
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_a_real_ctrl_c_stops_the_run_and_keeps_what_finished(tmp_path, workers):
+    import signal
+    import time
+
+    out = tmp_path / "r.json"
+    argv = [sys.executable, "-m", "mabench", "run", "--agent", "idle", "--scenario", "merge-easy"]
+    argv += ["--episodes", "100000", "--workers", workers, "--scenario-option", "episode_steps=20"]
+    argv += ["--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(
+        argv,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as in a terminal
+    )
+    time.sleep(10)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    result = json.loads(out.read_text())
+    seeds = [r["seed"] for r in result["records"]]
+    assert result["interrupted"] and len(seeds) < 100000 and len(set(seeds)) == len(seeds)

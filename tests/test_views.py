@@ -34,3 +34,19 @@ def test_supersuit_vector_env_parameter_sharing_resets_after_all_agents_finish()
         assert obs.shape == (3, 86)
         ends += bool((terms | truncs).all())
     assert ends >= 2  # episodes of <= 15 steps end and the vector env resets itself
+
+
+def test_a_finished_agent_is_padded_with_zeros_until_the_episode_ends():
+    from mabench.scenarios.views import PadFinished
+
+    env = PadFinished(mabench.make("intersection-easy", controlled_vehicles=2, initial_vehicle_count=0))
+    env.reset(seed=0)
+    env.env.vehicles["agent_1"].position = np.array([60.0, 60.0])  # far from every lane: off-road, terminal
+    act = {a: np.zeros(2) for a in env.agents}
+    obs, rewards, terms, truncs, infos = env.step(act)
+    assert infos["agent_1"]["outcome"] == "offroad" and terms["agent_1"] and env.agents == ["ego", "agent_1"]
+    for _ in range(3):
+        obs, rewards, terms, truncs, infos = env.step(act)
+        assert all(not np.any(v) for v in obs["agent_1"].values())
+        assert rewards["agent_1"] == 0.0 and terms["agent_1"] and not truncs["agent_1"] and infos["agent_1"] == {}
+        assert np.any(obs["ego"]["features"]) and not terms["ego"]  # the other agent drives on
