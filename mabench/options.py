@@ -79,28 +79,31 @@ def check_signature_options(
     positive: Iterable[str] = (),
     choices: dict[str, Iterable] | None = None,
     skip: Iterable[str] = (),
-) -> None:
+) -> dict[str, Any]:
     """Check ``options`` against the keyword defaults of ``func``: a numeric default asks for a
     finite number >= 0 of that type (> 0 for the names in ``positive``), a bool for a bool, a
     string for a string (one of ``choices[name]`` if given). Options without a typed default
-    (None, tuples) or named in ``skip`` are left to ``func``."""
+    (None, tuples) or named in ``skip`` are left to ``func``. Returns ``options`` with each checked
+    value as its type reads it (``warm_start="no"`` -> False, an int for a float -> float)."""
     choices = choices or {}
     params = inspect.signature(func).parameters
+    out = dict(options)
     for name, value in options.items():
         p = params.get(name)
         if p is None or name in skip or p.default is inspect.Parameter.empty:
             continue
         default = p.default
         if isinstance(default, bool):
-            check_value(where, name, value, bool)
+            out[name] = check_value(where, name, value, bool)
         elif isinstance(default, int):
-            check_value(where, name, value, int, low=0, high=INT_MAX, positive=name in positive)
+            out[name] = check_value(where, name, value, int, low=0, high=INT_MAX, positive=name in positive)
         elif isinstance(default, float):
             if isinstance(value, numbers.Integral) and not isinstance(value, bool):
                 value = float(value)
-            check_value(where, name, value, float, low=0, positive=name in positive)
+            out[name] = check_value(where, name, value, float, low=0, positive=name in positive)
         elif isinstance(default, str):
-            check_value(where, name, value, str, choices=choices.get(name))
+            out[name] = check_value(where, name, value, str, choices=choices.get(name))
+    return out
 
 
 def parse_key_values(pairs: list[str] | None, flag: str) -> dict[str, Any]:

@@ -422,7 +422,6 @@ class _Progress:
 
             def _on_training_end(self) -> None:
                 self.boundary = self.num_timesteps
-                self.snapshot = self._snapshot()
                 if self.update_t0 is not None:
                     self._end_update()
                 self.bar.close()
@@ -805,8 +804,10 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
     finally:
         try:
             venv.close()
-        except (Exception, KeyboardInterrupt):  # env workers a Ctrl-C of the process group already ended
-            pass
+        except (Exception, KeyboardInterrupt):
+            if not interrupted:
+                raise
+            # after Ctrl-C: env workers the process group's SIGINT already ended
     done = int(callback.boundary if interrupted else model.num_timesteps)
     elapsed = time.perf_counter() - t0
     if learning:

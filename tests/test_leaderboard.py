@@ -518,7 +518,7 @@ def test_each_row_says_which_commit_ran_it(tmp_path, monkeypatch):
     kept["row_commits"]["Idle"] = ["aaaaaaaaaa"]
     assert "rows ran at" not in lb.markdown(kept)  # one commit ran everything: the board's own
     # a real run records its commit in every episode, and --resume reads the previous board's rows
-    monkeypatch.setattr(lb, "_COMMIT", ["dddddddddd"])
+    monkeypatch.setattr(lb, "_episode_commit", lambda: "dddddddddd")
     out = tmp_path / "b"
     lb.run_suite(suite, str(out), workers=1, progress=False, agents=["Follow"])
     assert {json.loads(x)["commit"] for x in (out / "rc.episodes.jsonl").read_text().splitlines()} == {"dddddddddd"}

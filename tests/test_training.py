@@ -363,6 +363,9 @@ def test_option_values_read_alike_everywhere():
         assert check_value("x", "flag", word, bool) is value
     with pytest.raises(MabenchError, match="yes/no"):
         check_value("x", "flag", "maybe", bool)
+    from mabench.agents.mpc import make_mpc
+
+    assert make_mpc(None, None, warm_start="no").controller.warm_start is False  # read, not only checked
     with pytest.raises(MabenchError, match="given twice"):
         parse_key_values(["a=1", "a=2"], "--agent-option")
     with pytest.raises(MabenchError, match="part of the scenario id"):

@@ -36,17 +36,9 @@ def check_options(name: str, options: dict[str, Any], valid: dict[str, type]) ->
     out = {}
     for key, value in options.items():
         kind = valid[key]
-        if kind is bool and not isinstance(value, bool):
-            value = _bool(name, key, value)
         if kind is str and isinstance(value, (os.PathLike, int, float)) and not isinstance(value, bool):
             value = (
                 os.fspath(value) if isinstance(value, os.PathLike) else str(value)
             )  # e.g. checkpoint=123 from the CLI
         out[key] = check_value(f"agent {name!r}", key, value, kind) if kind in (bool, int, float, str) else kind(value)
     return out
-
-
-def _bool(name: str, key: str, value: Any) -> bool:
-    from mabench.options import check_value
-
-    return check_value(f"agent {name!r}", key, value, bool)

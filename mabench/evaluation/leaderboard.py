@@ -20,6 +20,7 @@ comparison metrics ``all_success``, ``any_collision`` and ``deadlock``.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -151,16 +152,12 @@ def run_task(agent: SuiteAgent, cell: str, seed: int, checkpoint: str | None = N
     }
 
 
-_COMMIT: list[str | None] = []
-
-
+@functools.lru_cache(maxsize=1)
 def _episode_commit() -> str | None:
     """The mabench commit that runs this episode (10 hex digits; once per process), so that a board
     whose rows were run at different commits (``--resume``) says which commit ran each row."""
-    if not _COMMIT:
-        commit = git_commit()
-        _COMMIT.append(commit[:10] if commit else None)
-    return _COMMIT[0]
+    commit = git_commit()
+    return commit[:10] if commit else None
 
 
 def row_commits(

@@ -252,16 +252,16 @@ def make_mpc(observation_space: Any = None, action_space: Any = None, **options:
         raise TypeError(
             f"Unknown MPC option(s) {unknown}. Valid options: {valid}." + (f" Closest: {hint}." if hint else "")
         )
-    _check_numbers(options)
-    return MPCAgent(**options)
+    return MPCAgent(**_check_numbers(options))
 
 
-def _check_numbers(options: dict[str, Any]) -> None:
+def _check_numbers(options: dict[str, Any]) -> dict[str, Any]:
     """Types and ranges of the options, before any episode: every physical parameter is a
-    finite number >= 0, the horizons and steps > 0 (``mabench.options``)."""
+    finite number >= 0, the horizons and steps > 0 (``mabench.options``); returns them as read
+    (``warm_start="no"`` is False)."""
     from mabench.options import check_signature_options
 
-    check_signature_options(
+    options = check_signature_options(
         "mpc",
         MPCAgent.__init__,
         options,
@@ -274,13 +274,16 @@ def _check_numbers(options: dict[str, Any]) -> None:
         rule_options = {
             k: v for k, v in options.items() if k in rule_option_names(options.get("avoidance", "published"))
         }
-        check_signature_options(
-            f"mpc (avoidance={options.get('avoidance', 'published')!r})",
-            rule.__init__,
-            rule_options,
-            positive=("horizon", "dt", "ttc_threshold", "radius"),
-            choices={"prediction": PREDICTIONS},
+        options.update(
+            check_signature_options(
+                f"mpc (avoidance={options.get('avoidance', 'published')!r})",
+                rule.__init__,
+                rule_options,
+                positive=("horizon", "dt", "ttc_threshold", "radius"),
+                choices={"prediction": PREDICTIONS},
+            )
         )
+    return options
 
 
 def make_mpc_plus(observation_space: Any = None, action_space: Any = None, **options: Any) -> MPCAgent:
