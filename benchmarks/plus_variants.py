@@ -2,12 +2,14 @@
 
 Each row is ``mpc_plus`` with some ``--agent-option`` values on some dev seeds (below 10,000,
 outside the boards'); the tables are the ones of the sections "Revisited on 2026-12-18" and
-"Tried on 2026-12-18 (later): impatience". One JSON line per row is appended to ``--out`` as it
+"Tried on 2026-12-18 (later): impatience" and "Tried on 2026-12-18 (seventh session): deferring".
+One JSON line per row is appended to ``--out`` as it
 finishes (a killed run goes on from there), with the row's options, seeds, counts and commit; the
 summary prints success / collision / timeout (and off-road where any).
 
     python benchmarks/plus_variants.py --table revisited --workers 2
     python benchmarks/plus_variants.py --table impatience --workers 2
+    python benchmarks/plus_variants.py --table defer --workers 2
     python benchmarks/plus_variants.py --table all --out benchmarks/results/plus_variants.jsonl
 """
 
@@ -75,6 +77,22 @@ TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
         ],
         *[("patience 3", {"patience": 3.0}, cell) for cell in OTHERS[:3] + OTHERS[5:6]],
         *[("wait_speed 1, patience 0.5", {"patience": 0.5, "wait_speed": 1.0}, cell) for cell in OTHERS[:3]],
+    ],
+    "defer": [
+        *[(f"defer {d}", {"defer_decel": float(d)}, HARD) for d in (3, 4, 5)],
+        *[
+            (f"defer {d}, patience {p}", {"defer_decel": float(d), "patience": float(p)}, HARD)
+            for d, p in ((3, 3), (4, 3), (4, 2), (5, 3))
+        ],
+        *[("default", {}, cell) for cell in (("intersection-easy", 5000, 200), ("intersection-moderate", 5000, 200))],
+        *[
+            ("defer 4", {"defer_decel": 4.0}, cell)
+            for cell in (("intersection-easy", 5000, 200), ("intersection-moderate", 5000, 200), OTHERS[2], OTHERS[5])
+        ],
+        *[
+            ("defer 4, patience 3", {"defer_decel": 4.0, "patience": 3.0}, cell)
+            for cell in (("intersection-easy", 5000, 200), ("intersection-moderate", 5000, 200), OTHERS[2])
+        ],
     ],
 }
 

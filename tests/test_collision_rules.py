@@ -9,7 +9,7 @@ from mabench.agents.mpc import MPCAgent, make_mpc, make_mpc_plus
 from mabench.agents.mpc import published as P
 from mabench.agents.mpc.agent import route_speed_limits
 from mabench.agents.mpc.model import N
-from mabench.agents.mpc.plus import PlusAvoidance, stop_times
+from mabench.agents.mpc.plus import PlusAvoidance, deferred_stop_times, stop_times
 
 
 def straight_route(v_limit=10.0, k=50, x0=0.0):
@@ -234,6 +234,34 @@ def test_plus_impatience_accepts_a_closer_pass_after_waiting_patience_seconds():
     assert rolling.waited == 0.0 and rolling.level == len(rolling.levels)
     with pytest.raises(ValueError, match="wait_speed must be a speed >= 0 m/s"):
         PlusAvoidance(wait_speed="abc")
+
+
+def test_plus_defers_a_far_conflict_while_a_stop_before_it_stays_possible():
+    """Off by default; with ``defer_decel`` the fastest profile is kept while stopping 5 m short
+    of the conflict needs no more than that rate, and not when the conflict is too near."""
+    state = np.array([0.0, 0.0, 0.0, 10.0])
+    default = PlusAvoidance()
+    default.update(state, straight_route(), crossing_car(29.0, 2.9), v_cruise=10.0)
+    assert default.last_conflicts[0][0, 0] and default.level > 0 and not default.deferred
+    rule = PlusAvoidance(defer_decel=4.0)
+    rule.update(state, straight_route(), crossing_car(29.0, 2.9), v_cruise=10.0)
+    assert rule.last_conflicts[0][0, 0] and rule.level == 0 and rule.deferred and rule.active
+    near = PlusAvoidance(defer_decel=4.0)
+    near.update(state, straight_route(), crossing_car(12.0, 1.2), v_cruise=10.0)
+    assert near.last_conflicts[0][0, 0] and near.level > 0 and not near.deferred
+    for bad in (-1.0, 6.0, "abc"):
+        with pytest.raises(ValueError, match=r"defer_decel must be a braking rate in \[0, 5\] m/s\^2"):
+            PlusAvoidance(defer_decel=bad)
+
+
+def test_deferred_stop_times_drive_one_step_then_brake_uniformly():
+    s = np.arange(30.0)
+    t_in, t_out = deferred_stop_times(s, 10.0, 10.0, 21.0, 5.0, 3.0, 4.0)
+    # 1 m in the first 0.1 s, then 20 m braking uniformly from 10 m/s (2.5 m/s^2, 4 s)
+    assert t_in[1] == pytest.approx(0.1) and t_in[21] == pytest.approx(4.1)
+    assert np.isinf(t_out[21]) and np.isinf(t_in[22:]).all() and np.allclose(t_out[:21], t_in[:21])
+    assert np.all(np.diff(t_in[:22]) > 0)
+    assert deferred_stop_times(s, 10.0, 10.0, 11.0, 5.0, 3.0, 4.0) is None  # 10 m of braking: 5 m/s^2 > 4
 
 
 def test_stop_times_stand_at_the_stop_point():

@@ -26,6 +26,8 @@ This rule asks, every control step, *which speed can I drive at without conflict
    has been clear for ``release_steps`` steps in a row (default 1).
    Impatience (``patience``, off by default): after waiting that long, ``impatient_gap`` and
    the ``impatient_*`` margins are used for the rest of the episode.
+   Deferring (``defer_decel``, off by default): the fastest profile is kept one more step while
+   a stop before its conflict stays possible at that braking rate and clear.
 5. Sight speed (:meth:`PlusAvoidance.sight_speed`): the rule checks only the route the
    observation holds (50 m), so the caller's reference speed is capped at the speed from which
    the car can stop within it, ``sqrt(2 A_MAX (L - stop_margin))`` (21 m/s for L = 49 m). Below
@@ -103,6 +105,32 @@ def stop_times(s_path: np.ndarray, v0: float, s_stop: float, a_max: float) -> tu
     t_out = t_in.copy()
     k_stop = int(np.nonzero(reach)[0].max()) if reach.any() else 0
     t_in[k_stop] = min(t_in[k_stop], np.inf) if np.isfinite(t_in[k_stop]) else 0.0
+    t_out[k_stop] = np.inf
+    return t_in, t_out
+
+
+def deferred_stop_times(s_path, v0, target, s_stop, accel, decel, a_max, delay=TS):
+    """(t_in, t_out) of driving the profile towards ``target`` for ``delay`` seconds, then braking
+    uniformly to a standstill at ``s_stop``; None if that needs more than ``a_max``."""
+    v0 = max(float(v0), 0.0)
+    a0 = accel if target > v0 else (-decel if target < v0 else 0.0)
+    v1 = min(v0 + a0 * delay, target) if a0 > 0 else max(v0 + a0 * delay, target)
+    s1 = 0.5 * (v0 + v1) * delay
+    room = s_stop - s1
+    if room <= 0.1 or v1 * v1 / (2.0 * room) > a_max:
+        return None
+    a = max(v1 * v1 / (2.0 * room), 1e-9)
+    t_in = np.full(len(s_path), np.inf)
+    first = s_path <= s1
+    t_in[first] = _profile_times(np.ascontiguousarray(s_path[first]), v0, np.array([float(target)]), accel, decel)[0]
+    brake = (s_path > s1) & (s_path <= s_stop)
+    disc = np.maximum(v1 * v1 - 2.0 * a * (s_path[brake] - s1), 0.0)
+    t_in[brake] = delay + (v1 - np.sqrt(disc)) / a
+    t_out = t_in.copy()
+    reach = s_path <= s_stop
+    k_stop = int(np.nonzero(reach)[0].max()) if reach.any() else 0
+    if not np.isfinite(t_in[k_stop]):
+        t_in[k_stop] = 0.0
     t_out[k_stop] = np.inf
     return t_in, t_out
 
@@ -290,6 +318,12 @@ class PlusAvoidance:
             ``impatient_gap`` instead of ``time_gap`` and the footprint margins
             ``impatient_along`` / ``impatient_across`` instead of ``d_along`` / ``d_across``.
             It trades timeouts for collisions (``docs/mpc_plus.md``).
+        defer_decel: deferring (off at 0, the default): when the fastest profile meets a
+            conflict but driving it one more control step still leaves a stop ``stop_margin``
+            before that conflict's zone at no more than ``defer_decel`` [m/s^2], with the stop
+            (and standing there) conflict-free, the fastest profile is driven and the choice
+            made again at the next step (``deferred`` is then True). Also a trade of timeouts
+            for collisions (``docs/mpc_plus.md``).
 
     Attributes:
         active: the tracked profile is below the nominal one (or the ego stops).
@@ -300,6 +334,7 @@ class PlusAvoidance:
         last_first: (P, n) time [s] of each profile's first conflict with each neighbour (inf if
             none) in the last update.
         waited: [s] time spent below the fastest profile (and below ``wait_speed``) since reset.
+        deferred: the last update kept the fastest profile by deferring (``defer_decel``).
     """
 
     def __init__(
@@ -325,6 +360,7 @@ class PlusAvoidance:
         impatient_along: float = 2.5,
         impatient_across: float = 1.1,
         wait_speed: float | None = None,
+        defer_decel: float = 0.0,
     ) -> None:
         try:
             self.levels = np.asarray(levels, dtype=float)
@@ -354,6 +390,12 @@ class PlusAvoidance:
                 f"wait_speed must be a speed >= 0 m/s, or None to count every slowed step, got {wait_speed!r}"
             )
         self.wait_speed = np.inf if wait_speed is None else float(wait_speed)
+        if not (isinstance(defer_decel, numbers.Real) and 0 <= defer_decel <= A_MAX):
+            raise ValueError(
+                f"defer_decel must be a braking rate in [0, {A_MAX:g}] m/s^2 (0 turns deferring off), "
+                f"got {defer_decel!r}"
+            )
+        self.defer_decel = float(defer_decel)
         self.reset()
 
     def reset(self) -> None:
@@ -367,6 +409,7 @@ class PlusAvoidance:
         self._target = np.inf
         self._prev_nb = np.zeros((0, 6))
         self._waited_steps = 0
+        self.deferred = False
 
     def _motion(self, nb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Yaw rate [rad/s] and acceleration [m/s^2] of each neighbour, from the previous
@@ -475,6 +518,20 @@ class PlusAvoidance:
             if clear[p] and (p >= previous or self._clear[p] >= self.release_steps):
                 level = p
                 break
+        self.deferred = False
+        if level > 0 and not clear[0] and self.defer_decel > 0:
+            # 1b. the fastest profile meets a conflict, but it can still be driven one more step
+            # with a stop before its nearest conflicting zone kept in reserve (braking at no more
+            # than defer_decel): drive it, and decide again at the next step.
+            s_zone = float(np.min(np.where(conflict[0], s_entry, np.inf)))
+            times = deferred_stop_times(
+                s_path, v, targets[0], s_zone - self.stop_margin, self.accel, self.decel, self.defer_decel
+            )
+            if times is not None:
+                d_conflict, _, _, _ = _plan_kernel(*args, times[0][None], times[1][None], True)
+                if not d_conflict.any():
+                    level = 0
+                    self.deferred = True
         self.crossing, self._s_cross = None, np.inf
         stop_clear = None
         if level == n_levels:
