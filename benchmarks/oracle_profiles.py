@@ -23,6 +23,13 @@ same seeds for comparison.
 
     python benchmarks/oracle_profiles.py --scenario intersection-hard --seed 5000 --episodes 100
     python benchmarks/oracle_profiles.py --method search --seed 5000 --episodes 100
+    python benchmarks/oracle_profiles.py --method go --seed 5000 --episodes 100
+
+``--method go`` drives only the ``go`` profile, twice: as above, and with the ego invisible to the
+traffic (the traffic's IDM and highway-env's priority rule run as if the ego were not on the road;
+collisions still count), to tell episodes the traffic lets the ego through from ones it never meets it in.
+Where ``go`` succeeds and the agent times out, the row also says where the agent first slowed and for
+which conflicts (``first_slowdown``).
 
 prints one JSON line per episode and a summary (use seeds below 10,000, outside the leaderboards').
 """
@@ -30,6 +37,7 @@ prints one JSON line per episode and a summary (use seeds below 10,000, outside 
 from __future__ import annotations
 
 import collections
+import contextlib
 import copy
 import json
 
@@ -38,6 +46,7 @@ from _dev import dev_parser
 
 import mabench
 from mabench.agents.baselines import LaneFollow
+from mabench.scenarios import fast
 
 DT = 0.1  #: [s] control step
 DECEL = 3.0  #: [m/s^2] braking to the stop point
@@ -70,6 +79,89 @@ class ProfileFollower(LaneFollow):
         self.speed = self.v if self.released else min(self.v, np.sqrt(2 * DECEL * max(d - self.stop, 0.0)))
         self.t += 1
         return super().act(observation)
+
+
+@contextlib.contextmanager
+def invisible(ego):
+    """While inside, the traffic decides (``Road.act``, ``enforce_road_rules``) as if ``ego``
+    were not on the road; ``ego`` itself acts as usual and collisions are checked as usual."""
+    act, rules = fast.FastRoad.act, fast.FastRegulatedRoad.enforce_road_rules
+
+    def without(road, method):
+        everyone = road.vehicles
+        road.vehicles = [v for v in everyone if v is not ego]
+        try:
+            method(road)
+        finally:
+            road.vehicles = everyone
+
+    def ghost_act(road):
+        without(road, act)
+        if ego in road.vehicles:
+            ego.act()
+
+    fast.FastRoad.act = ghost_act
+    fast.FastRegulatedRoad.enforce_road_rules = lambda road: without(road, rules)
+    try:
+        yield
+    finally:
+        fast.FastRoad.act, fast.FastRegulatedRoad.enforce_road_rules = act, rules
+
+
+def go_outcome(env, seed: int, v_max: float, ghost: bool) -> str:
+    """The outcome of the ``go`` profile on ``seed``, the ego seen by the traffic or not."""
+    obs, _ = env.reset(seed=seed)
+    follower = ProfileFollower("go", 0.0, v_max, 0.0)
+    follower.reset("ego", seed)
+    with invisible(env.vehicles["ego"]) if ghost else contextlib.nullcontext():
+        while True:
+            obs, _, term, trunc, info = env.step({"ego": follower.act(obs["ego"])})
+            if term["ego"] or trunc["ego"]:
+                return info["ego"]["outcome"]
+
+
+def first_slowdown(env, agent, seed: int, v_max: float) -> dict:
+    """Where ``agent`` (an MPC with a profile rule) first leaves its fastest profile on ``seed``:
+    the time, and for each neighbour it then conflicts with at full speed, the time of that
+    first conflict, its speed, and its speed 3 s later in a copy of the world where the ego goes
+    on at ``v_max`` (matched by position)."""
+    obs, _ = env.reset(seed=seed)
+    agent.reset("ego", seed)
+    rule = agent.collision
+    t = 0
+    while True:
+        action = agent.act(obs["ego"])
+        if rule.level > 0:
+            break
+        obs, _, term, trunc, _ = env.step({"ego": action})
+        t += 1
+        if term["ego"] or trunc["ego"]:
+            return {"t": None}
+    nb, conflict, first = obs["ego"]["neighbours"], rule.last_conflicts[0], rule.last_first
+    world = copy.deepcopy(env)
+    ego = world.vehicles["ego"]
+    cars = {
+        i: min((v for v in ego.road.vehicles if v is not ego), key=lambda v: np.hypot(*(v.position - nb[i, 1:3])))
+        for i in range(len(nb))
+        if nb[i, 0] > 0.5 and conflict[0, i]
+    }
+    follower, o = ProfileFollower("go", 0.0, v_max, 0.0), obs
+    follower.reset("ego", seed)
+    for _ in range(30):
+        o, _, term, trunc, _ = world.step({"ego": follower.act(o["ego"])})
+        if term["ego"] or trunc["ego"]:
+            break
+    return {
+        "t": round(t * DT, 1),
+        "conflicts": [
+            {
+                "first_s": round(float(first[0, i]), 1),
+                "speed": round(float(np.hypot(*nb[i, 3:5])), 1),
+                "speed_3s": round(float(c.speed), 1),
+            }
+            for i, c in cars.items()
+        ],
+    }
 
 
 SEARCH_SPEEDS = (10.0, 7.0, 4.0, 0.0)  #: [m/s] target speeds of ``--method search``, tried in this order
@@ -124,15 +216,20 @@ def main(argv=None) -> None:
     p.add_argument("--v-max", type=float, default=10.0, help="[m/s] the profiles' top speed (the limit)")
     p.add_argument("--stop", type=float, default=17.0, help="[m] stop point, from the junction centre")
     p.add_argument("--agent", default="mpc_plus", help="agent run on the same seeds for comparison")
-    p.add_argument("--method", choices=("profiles", "search"), default="profiles")
+    p.add_argument("--method", choices=("profiles", "search", "go"), default="profiles")
     p.add_argument("--budget", type=int, default=2000, help="decision intervals per episode (--method search)")
     args = p.parse_args(argv)
     env = mabench.make(args.scenario)
     agent = mabench.make_agent(args.agent, env.observation_space("ego"), env.action_space("ego"))
     table = collections.Counter()
+    invisible_table = collections.Counter()
     for seed in range(args.seed, args.seed + args.episodes):
         found, row = None, {"seed": seed}
-        if args.method == "search":
+        if args.method == "go":
+            row["go"] = go_outcome(env, seed, args.v_max, ghost=False)
+            row["go_invisible"] = go_outcome(env, seed, args.v_max, ghost=True)
+            found = row["go"] == "success" or None
+        elif args.method == "search":
             speeds = tuple(min(v, args.v_max) for v in SEARCH_SPEEDS)
             found, row["intervals"] = search(env, seed, args.budget, speeds)
             row["speeds"] = found
@@ -143,19 +240,26 @@ def main(argv=None) -> None:
                     break
             row["passable_profile"] = found
         row[args.agent] = ended = outcome(env, agent, seed)
+        if args.method == "go":
+            invisible_table[(row["go"], row["go_invisible"], ended)] += 1
+            if row["go"] == "success" and ended == "timeout":
+                row["first_slowdown"] = first_slowdown(env, agent, seed, args.v_max)
         table[(found is not None, ended)] += 1
         print(json.dumps(row), flush=True)
     n = args.episodes
     passable = sum(v for (ok, _), v in table.items() if ok)
     agent_only = sum(v for (ok, o), v in table.items() if not ok and o == "success")
-    what = f"search (budget {args.budget})" if args.method == "search" else "profiles"
+    what = {"search": f"search (budget {args.budget})", "go": "go only"}.get(args.method, "profiles")
     print(f"# {args.scenario}, seeds {args.seed}-{args.seed + n - 1}, {what} at most {args.v_max} m/s")
     print(
-        f"# {'the search' if args.method == 'search' else 'a profile'} passes {passable} of {n}; "
+        f"# {dict(search='the search', go='go').get(args.method, 'a profile')} passes {passable} of {n}; "
         f"{args.agent} passes {agent_only} of the others: {passable + agent_only} known passable"
     )
     for (ok, o), v in sorted(table.items()):
         print(f"#   {'passable' if ok else 'no profile'} & {args.agent} {o}: {v}")
+    if args.method == "go":
+        for k, v in sorted(invisible_table.items()):
+            print(f"#   go {k[0]}, go invisible {k[1]}, {args.agent} {k[2]}: {v}")
 
 
 if __name__ == "__main__":
