@@ -93,6 +93,7 @@ TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
             ("defer 4, patience 3", {"defer_decel": 4.0, "patience": 3.0}, cell)
             for cell in (("intersection-easy", 5000, 200), ("intersection-moderate", 5000, 200), OTHERS[2])
         ],
+        ("defer 4, patience 2", {"defer_decel": 4.0, "patience": 2.0}, ("intersection-moderate", 5000, 200)),
     ],
 }
 
