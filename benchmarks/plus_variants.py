@@ -94,6 +94,10 @@ TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
             for cell in (("intersection-easy", 5000, 200), ("intersection-moderate", 5000, 200), OTHERS[2])
         ],
         ("defer 4, patience 2", {"defer_decel": 4.0, "patience": 2.0}, ("intersection-moderate", 5000, 200)),
+        ("stop margin 7", {"stop_margin": 7.0}, HARD),
+        ("stop margin 7, defer 4, patience 2", {"stop_margin": 7.0, "defer_decel": 4.0, "patience": 2.0}, HARD),
+        ("prediction=ctra", {"prediction": "ctra"}, HARD),
+        ("prediction=turns", {"prediction": "turns"}, HARD),
     ],
 }
 
