@@ -22,7 +22,7 @@ import collections
 import json
 
 import numpy as np
-from _dev import dev_parser
+from _dev import dev_parser, outcome
 
 import mabench
 from mabench.options import parse_key_values
@@ -36,13 +36,7 @@ def kind(fwd: float, ego_speed: float) -> str:
 
 def collision(env, agent, seed: int) -> dict | None:
     """The collision of episode ``seed`` (None if it ends otherwise)."""
-    obs, _ = env.reset(seed=seed)
-    agent.reset("ego", seed)
-    while True:
-        obs, _, term, trunc, info = env.step({"ego": agent.act(obs["ego"])})
-        if term["ego"] or trunc["ego"]:
-            break
-    if info["ego"]["outcome"] != "collision":
+    if outcome(env, agent, seed) != "collision":
         return None
     ego = env.vehicles["ego"]
     crashed = [v for v in ego.road.vehicles if v is not ego and v.crashed]

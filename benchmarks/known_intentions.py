@@ -21,7 +21,7 @@ import contextlib
 import json
 
 import numpy as np
-from _dev import dev_parser
+from _dev import dev_parser, outcome
 
 import mabench
 from mabench.agents.mpc import plus
@@ -59,15 +59,6 @@ def known_routes(env):
         yield
     finally:
         plus._predict = own
-
-
-def outcome(env, agent, seed: int) -> str:
-    obs, _ = env.reset(seed=seed)
-    agent.reset("ego", seed)
-    while True:
-        obs, _, term, trunc, info = env.step({"ego": agent.act(obs["ego"])})
-        if term["ego"] or trunc["ego"]:
-            return info["ego"]["outcome"]
 
 
 def main(argv=None) -> None:

@@ -42,7 +42,7 @@ import copy
 import json
 
 import numpy as np
-from _dev import dev_parser
+from _dev import dev_parser, outcome
 
 import mabench
 from mabench.agents.baselines import LaneFollow
@@ -82,13 +82,14 @@ class ProfileFollower(LaneFollow):
 
 
 @contextlib.contextmanager
-def invisible(ego):
-    """While inside, the traffic decides (``Road.act``, ``enforce_road_rules``) as if ``ego``
-    were not on the road; ``ego`` itself acts as usual and collisions are checked as usual."""
+def invisible(env):
+    """While inside, the traffic decides (``Road.act``, ``enforce_road_rules``) as if the ego of
+    ``env`` (the one of its latest reset) were not on the road; the ego itself acts as usual and
+    collisions are checked as usual."""
     act, rules = fast.FastRoad.act, fast.FastRegulatedRoad.enforce_road_rules
 
     def without(road, method):
-        everyone = road.vehicles
+        everyone, ego = road.vehicles, env.vehicles["ego"]
         road.vehicles = [v for v in everyone if v is not ego]
         try:
             method(road)
@@ -97,6 +98,7 @@ def invisible(ego):
 
     def ghost_act(road):
         without(road, act)
+        ego = env.vehicles["ego"]
         if ego in road.vehicles:
             ego.act()
 
@@ -110,14 +112,8 @@ def invisible(ego):
 
 def go_outcome(env, seed: int, v_max: float, ghost: bool) -> str:
     """The outcome of the ``go`` profile on ``seed``, the ego seen by the traffic or not."""
-    obs, _ = env.reset(seed=seed)
-    follower = ProfileFollower("go", 0.0, v_max, 0.0)
-    follower.reset("ego", seed)
-    with invisible(env.vehicles["ego"]) if ghost else contextlib.nullcontext():
-        while True:
-            obs, _, term, trunc, info = env.step({"ego": follower.act(obs["ego"])})
-            if term["ego"] or trunc["ego"]:
-                return info["ego"]["outcome"]
+    with invisible(env) if ghost else contextlib.nullcontext():
+        return outcome(env, ProfileFollower("go", 0.0, v_max, 0.0), seed)
 
 
 def first_slowdown(env, agent, seed: int, v_max: float) -> dict:
@@ -199,16 +195,6 @@ def search(env, seed: int, budget: int, speeds=SEARCH_SPEEDS) -> tuple[list[floa
         return None
 
     return dfs(env, obs, []), used
-
-
-def outcome(env, agent, seed: int) -> str:
-    """The ego's outcome of one episode of ``agent`` on ``seed``."""
-    obs, _ = env.reset(seed=seed)
-    agent.reset("ego", seed)
-    while True:
-        obs, _, term, trunc, info = env.step({"ego": agent.act(obs["ego"])})
-        if term["ego"] or trunc["ego"]:
-            return info["ego"]["outcome"]
 
 
 def main(argv=None) -> None:

@@ -111,7 +111,8 @@ def stop_times(s_path: np.ndarray, v0: float, s_stop: float, a_max: float) -> tu
 
 def deferred_stop_times(s_path, v0, target, s_stop, accel, decel, a_max, delay=TS):
     """(t_in, t_out) of driving the profile towards ``target`` for ``delay`` seconds, then braking
-    uniformly to a standstill at ``s_stop``; None if that needs more than ``a_max``."""
+    uniformly to a standstill at ``s_stop`` (:func:`stop_times` from there); None if that needs
+    more than ``a_max``."""
     v0 = max(float(v0), 0.0)
     a0 = accel if target > v0 else (-decel if target < v0 else 0.0)
     v1 = min(v0 + a0 * delay, target) if a0 > 0 else max(v0 + a0 * delay, target)
@@ -119,19 +120,12 @@ def deferred_stop_times(s_path, v0, target, s_stop, accel, decel, a_max, delay=T
     room = s_stop - s1
     if room <= 0.1 or v1 * v1 / (2.0 * room) > a_max:
         return None
-    a = max(v1 * v1 / (2.0 * room), 1e-9)
-    t_in = np.full(len(s_path), np.inf)
-    first = s_path <= s1
-    t_in[first] = _profile_times(np.ascontiguousarray(s_path[first]), v0, np.array([float(target)]), accel, decel)[0]
-    brake = (s_path > s1) & (s_path <= s_stop)
-    disc = np.maximum(v1 * v1 - 2.0 * a * (s_path[brake] - s1), 0.0)
-    t_in[brake] = delay + (v1 - np.sqrt(disc)) / a
-    t_out = t_in.copy()
-    reach = s_path <= s_stop
-    k_stop = int(np.nonzero(reach)[0].max()) if reach.any() else 0
-    if not np.isfinite(t_in[k_stop]):
-        t_in[k_stop] = 0.0
-    t_out[k_stop] = np.inf
+    t_in, t_out = stop_times(s_path - s1, v1, room, a_max)
+    t_in, t_out = t_in + delay, t_out + delay
+    first = (s_path <= s1) & np.isfinite(t_out)  # driven before the braking starts
+    t_in[first] = t_out[first] = _profile_times(
+        np.ascontiguousarray(s_path[first]), v0, np.array([float(target)]), accel, decel
+    )[0]
     return t_in, t_out
 
 
