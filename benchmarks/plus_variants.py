@@ -2,7 +2,8 @@
 
 Each row is ``mpc_plus`` with some ``--agent-option`` values on some dev seeds (below 10,000,
 outside the boards'); the tables are the ones of the sections "Revisited on 2026-12-18" and
-"Tried on 2026-12-18 (later): impatience" and "Tried on 2026-12-18 (seventh session): deferring".
+"Tried on 2026-12-18 (later): impatience", "Tried on 2026-12-18 (seventh session): deferring"
+and "Tried on 2026-12-18 (eighth session)".
 One JSON line per row is appended to ``--out`` as it
 finishes (a killed run goes on from there), with the row's options, seeds, counts and commit; the
 summary prints success / collision / timeout (and off-road where any).
@@ -10,6 +11,7 @@ summary prints success / collision / timeout (and off-road where any).
     python benchmarks/plus_variants.py --table revisited --workers 2
     python benchmarks/plus_variants.py --table impatience --workers 2
     python benchmarks/plus_variants.py --table defer --workers 2
+    python benchmarks/plus_variants.py --table starts --workers 2
     python benchmarks/plus_variants.py --table all --out benchmarks/results/plus_variants.jsonl
 """
 
@@ -98,6 +100,9 @@ TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
         ("stop margin 7, defer 4, patience 2", {"stop_margin": 7.0, "defer_decel": 4.0, "patience": 2.0}, HARD),
         ("prediction=ctra", {"prediction": "ctra"}, HARD),
         ("prediction=turns", {"prediction": "turns"}, HARD),
+    ],
+    "starts": [
+        *[(f"start_speed {v}", {"start_speed": v}, HARD) for v in (0.5, 1.5)],
     ],
 }
 
