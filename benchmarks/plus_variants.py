@@ -12,6 +12,7 @@ summary prints success / collision / timeout (and off-road where any).
     python benchmarks/plus_variants.py --table impatience --workers 2
     python benchmarks/plus_variants.py --table defer --workers 2
     python benchmarks/plus_variants.py --table starts --workers 2
+    python benchmarks/plus_variants.py --table profiles --workers 2
     python benchmarks/plus_variants.py --table all --out benchmarks/results/plus_variants.jsonl
 """
 
@@ -100,6 +101,18 @@ TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
         ("stop margin 7, defer 4, patience 2", {"stop_margin": 7.0, "defer_decel": 4.0, "patience": 2.0}, HARD),
         ("prediction=ctra", {"prediction": "ctra"}, HARD),
         ("prediction=turns", {"prediction": "turns"}, HARD),
+    ],
+    "profiles": [  # docs/mpc_plus.md, after "Sight speed": seeds 5000-5099 with the rule of 2026-12-17
+        *[
+            (name, {**RULE_1217, **o}, ("intersection-hard", 5000, 100))
+            for name, o in (
+                ("rule of 2026-12-17", {}),
+                ("six profiles", {"levels": (1.0, 0.85, 0.7, 0.55, 0.4, 0.25)}),
+                ("v_ref 15", {"v_ref": 15.0}),
+                ("v_ref 15, gap 0.3", {"v_ref": 15.0, "time_gap": 0.3}),
+                ("profiles 150 / 100 / 70 / 40 %", {"levels": (1.5, 1.0, 0.7, 0.4)}),
+            )
+        ],
     ],
     "starts": [
         *[(f"start_speed {v}", {"start_speed": v}, HARD) for v in (0.5, 1.5)],
