@@ -67,8 +67,10 @@ def check_writable(path: str, flag: str = "--out") -> None:
     if not path:
         raise MabenchError(f"{flag}: expected a file path, got an empty one")
     directory = os.path.dirname(os.path.abspath(path)) or "."
-    if os.path.isdir(path) or path.endswith(("/", os.sep)):
+    if os.path.isdir(path):
         raise MabenchError(f"{flag} {path!r} is a directory; expected a file path")
+    if path.endswith(("/", os.sep)):
+        raise MabenchError(f"{flag} {path!r} names a directory (it ends with {path[-1]!r}); expected a file path")
     if os.path.exists(directory) and not os.path.isdir(directory):
         raise MabenchError(f"{flag} {path!r}: {directory!r} is a file, not a directory")
     if not os.path.isdir(directory):

@@ -43,7 +43,7 @@ def check_value(
         if not isinstance(value, str):
             raise MabenchError(f"{where}: option {name!r} expects a string, got {value!r} ({type(value).__name__})")
         if choices is not None and value not in tuple(choices):
-            raise UnknownNameError(f"value of option {name!r} for {where}", value, tuple(choices))
+            raise UnknownNameError(f"value for option {name!r} of {where}:", value, tuple(choices))
         return value
     if kind is bool:
         if isinstance(value, bool) or (hasattr(value, "dtype") and value.dtype == bool):
@@ -79,13 +79,15 @@ def check_signature_options(
     positive: Iterable[str] = (),
     choices: dict[str, Iterable] | None = None,
     skip: Iterable[str] = (),
+    bounds: dict[str, tuple[float, float]] | None = None,
 ) -> dict[str, Any]:
     """Check ``options`` against the keyword defaults of ``func``: a numeric default asks for a
-    finite number >= 0 of that type (> 0 for the names in ``positive``), a bool for a bool, a
+    finite number >= 0 of that type (> 0 for the names in ``positive``; within ``bounds[name]``,
+    a closed ``(low, high)``, if given), a bool for a bool, a
     string for a string (one of ``choices[name]`` if given). Options without a typed default
     (None, tuples) or named in ``skip`` are left to ``func``. Returns ``options`` with each checked
     value as its type reads it (``warm_start="no"`` -> False, an int for a float -> float)."""
-    choices = choices or {}
+    choices, bounds = choices or {}, bounds or {}
     params = inspect.signature(func).parameters
     out = dict(options)
     for name, value in options.items():
@@ -96,11 +98,13 @@ def check_signature_options(
         if isinstance(default, bool):
             out[name] = check_value(where, name, value, bool)
         elif isinstance(default, int):
-            out[name] = check_value(where, name, value, int, low=0, high=INT_MAX, positive=name in positive)
+            low, high = bounds.get(name, (0, INT_MAX))
+            out[name] = check_value(where, name, value, int, low=low, high=high, positive=name in positive)
         elif isinstance(default, float):
             if isinstance(value, numbers.Integral) and not isinstance(value, bool):
                 value = float(value)
-            out[name] = check_value(where, name, value, float, low=0, positive=name in positive)
+            low, high = bounds.get(name, (0, None))
+            out[name] = check_value(where, name, value, float, low=low, high=high, positive=name in positive)
         elif isinstance(default, str):
             out[name] = check_value(where, name, value, str, choices=choices.get(name))
     return out

@@ -1,6 +1,8 @@
 """The two collision rules behind one option: the published rule (facts of the authors' code),
 mabench's own (``plus``), route speed limits as the MPC's nominal speed, and the option errors."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -8,7 +10,7 @@ import mabench
 from mabench.agents.mpc import MPCAgent, make_mpc, make_mpc_plus
 from mabench.agents.mpc import published as P
 from mabench.agents.mpc.agent import route_speed_limits
-from mabench.agents.mpc.model import N
+from mabench.agents.mpc.model import A_MAX, N
 from mabench.agents.mpc.plus import PlusAvoidance, deferred_stop_times, stop_times
 
 
@@ -296,3 +298,37 @@ def test_plus_rule_caps_the_reference_at_the_speed_it_can_stop_from_within_the_r
     pub.reset("ego")
     pub.act_with_speed(obs, 30.0)
     assert np.max(pub.last_v_ref) > np.sqrt(2 * A_MAX * 44.0)
+
+
+@pytest.mark.parametrize(
+    "options, name",
+    [
+        ({"dt": 0}, "'dt'"),
+        ({"dt": 1e-7}, "'dt'"),
+        ({"horizon": -1}, "'horizon'"),
+        ({"horizon": float("nan")}, "'horizon'"),
+        ({"horizon": "3"}, "'horizon'"),
+        ({"dt": 0.5, "horizon": 0.3}, "must not exceed 'horizon'"),
+        ({"time_gap": -1}, "'time_gap'"),
+        ({"radius": 0}, "'radius'"),
+        ({"d_across": -1}, "'d_across'"),
+        ({"stop_margin": -5}, "'stop_margin'"),
+        ({"start_speed": -1}, "'start_speed'"),
+        ({"accel": 50}, "'accel'"),
+        ({"decel": 0}, "'decel'"),
+        ({"release_steps": 1.7}, "'release_steps'"),
+        ({"w_v_active": -100}, "'w_v_active'"),
+        ({"patience": -1}, "'patience'"),
+        ({"levels": (1.0, 2.0)}, "fastest first"),
+        ({"levels": (1.0, 1.0)}, "fastest first"),
+        ({"levels": (1.0, float("inf"))}, "fastest first"),
+    ],
+)
+def test_plus_refuses_options_outside_their_range(options, name):
+    with pytest.raises(ValueError, match=re.escape(name)):
+        PlusAvoidance(**options)
+
+
+def test_plus_accepts_the_edges_of_its_ranges():
+    rule = PlusAvoidance(time_gap=0, start_speed=0, stop_margin=0, release_steps=0, accel=A_MAX, levels=(1.5, 1.0))
+    assert rule.time_gap == 0.0 and isinstance(rule.time_gap, float) and rule.release_steps == 0

@@ -136,9 +136,7 @@ def test_same_traffic_several_agents(scenario_id):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario_id", SCENARIOS)
-def test_same_traffic_20_seeds(request, scenario_id):
-    if "slow" not in (request.config.getoption("-m") or ""):
-        pytest.skip("slow: run with -m slow")
+def test_same_traffic_20_seeds(scenario_id):  # deselected by the default "-m 'not slow'"
     for seed in range(20):
         _check(scenario_id, seed)
 

@@ -153,11 +153,25 @@ def test_tracks_route_closed_loop(agent, track):
     assert agent.solver_failures == 0
 
 
-def test_respects_input_bounds(agent):
-    # far off the route, misaligned, slow: the unconstrained optimum would be large inputs
+def test_respects_input_bounds(agent, monkeypatch):
+    # far off the route, misaligned, slow: the unconstrained optimum would be large inputs. The
+    # controller clips what it returns, so the bounds are checked on the solver's own plans
+    # (every input of every solve, before any clipping), and the acceleration bound must be reached.
+    plans = []
+    problem_class = type(agent.controller.problem)
+    original = problem_class.inputs
+
+    def spy(self, z):
+        us = original(self, z)
+        plans.append(np.array(us, dtype=float))
+        return us
+
+    monkeypatch.setattr(problem_class, "inputs", spy)
     errs, actions, states = closed_loop(agent, [0.0, 4.0, -1.2, 1.0], "straight", steps=40)
-    assert np.all(np.abs(actions[:, 0]) <= A_MAX + 1e-9)
-    assert np.all(np.abs(actions[:, 1]) <= DELTA_MAX + 1e-9)
+    raw = np.concatenate(plans)
+    assert len(plans) >= 40 and agent.solver_failures == 0
+    assert np.all(np.abs(raw[:, 0]) <= A_MAX + 1e-6) and np.all(np.abs(raw[:, 1]) <= DELTA_MAX + 1e-6)
+    assert np.abs(raw[:, 0]).max() > 0.99 * A_MAX, np.abs(raw).max(axis=0)
     assert actions.dtype == np.float64 and actions.shape[1] == 2
     assert np.all(states[:, 3] >= -1e-6)  # the speed bound holds through the plant
     assert errs[-1] < 0.5

@@ -136,7 +136,12 @@ def test_traffic_agents_are_recorded(tmp_path):
         (["--agent", "mpc", "--scenario", "merge-easy", "--traffic-agent", "idle"], "--controlled-vehicles K"),
         (["--agent", "mpc", "--scenario", "merge-easy", "--traffic-agent", "idel"], "Did you mean 'idle'"),
         (["--agent", "lane_follow", "--scenario", "merge-easy", "--agent-option", "lookahead=-20"], "> 0 m"),
-        (["--agent", "mpc", "--scenario", "merge-easy", "--out", "/nonexistent-mabench-dir/"], "is a directory"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--out", "/nonexistent-mabench-dir/"], "names a directory"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--out", "/"], "is a directory"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--controlled-vehicles", "9"], "in [1, 7]"),
+        (["--agent", "mpc_plus", "--scenario", "merge-easy", "--agent-option", "levels=1,2"], "fastest first"),
+        (["--agent", "mpc_plus", "--scenario", "merge-easy", "--agent-option", "defer_decel=-1"], "[0.0, 5.0]"),
+        (["--agent", "mpc_plus", "--scenario", "merge-easy", "--agent-option", "dt=0"], "'dt' expects"),
         (["--agent", "mpc", "--scenario", "merge-easy", "--out", ""], "empty"),
         (["--agent", "mpc", "--scenario", "merge-easy", "--episodes", "100000000"], "at most 10,000,000"),
         (["--agent", "mpc", "--scenario", "merge-easy", "--epsiodes", "3"], "did you mean --episodes?"),
@@ -411,3 +416,14 @@ def test_a_real_ctrl_c_stops_the_run_and_keeps_what_finished(tmp_path, workers):
     result = json.loads(out.read_text())
     seeds = [r["seed"] for r in result["records"]]
     assert result["interrupted"] and len(seeds) < 100000 and len(set(seeds)) == len(seeds)
+
+
+def test_no_more_worker_processes_than_episodes(monkeypatch):
+    from mabench.evaluation import runner
+
+    def no_pool():
+        raise AssertionError("a pool was started for a single episode")
+
+    monkeypatch.setattr(runner, "process_context", no_pool)
+    records, interrupted = run_episodes(RunSpec("idle", "merge-easy", episodes=1), workers=64, progress=False)
+    assert len(records) == 1 and not interrupted

@@ -46,10 +46,11 @@ def test_a_scenario_declares_how_many_agents_it_places():
     env = EgoOnly("easy")
     env.reset(seed=0)
     assert env.agents == ["ego"]
-    with pytest.raises(MabenchError, match="at most 1"):
+    with pytest.raises(MabenchError, match=r"in \[1, 1\]"):
         EgoOnly("easy", controlled_vehicles=2)
-    with pytest.raises(MabenchError, match="at most 7"):
-        mabench.make("merge-hard", controlled_vehicles=8)
+    for k in (8, 9):  # the scenario's own bound, also beyond the generic 1-8
+        with pytest.raises(MabenchError, match=r"controlled_vehicles expects a value in \[1, 7\].*got " + str(k)):
+            mabench.make("merge-hard", controlled_vehicles=k)
 
 
 @pytest.mark.parametrize("sid", IDS)

@@ -63,12 +63,14 @@ def _run_one(seed: int) -> dict[str, Any]:
 def run_episodes(spec: RunSpec, workers: int = 1, progress: bool = True, on_record=None) -> tuple[list[dict], bool]:
     """Run ``spec.episodes`` episodes; returns (records sorted by seed, interrupted).
 
-    ``on_record(record)`` is called as each episode finishes (e.g. to stream to a file).
+    ``on_record(record)`` is called as each episode finishes (e.g. to stream to a file). At most
+    one worker process per episode is started.
     Ctrl-C stops the run and returns what finished.
     """
     from tqdm import tqdm
 
     seeds = range(spec.seed, spec.seed + spec.episodes)
+    workers = min(workers, len(seeds))  # no process without an episode to run
     records: list[dict] = []
     interrupted = False
     bar = tqdm(

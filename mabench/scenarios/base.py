@@ -41,6 +41,7 @@ are ``[acceleration m/s^2, steering rad]``; finite out-of-bound values are clipp
 
 from __future__ import annotations
 
+import numbers
 import pickle
 import types
 from typing import Any, ClassVar
@@ -164,10 +165,17 @@ class Scenario(ParallelEnv):
             )
         self.render_mode = render_mode
         self._window = None
+        k = options.get("controlled_vehicles")
+        if isinstance(k, numbers.Integral) and not isinstance(k, bool) and k > self.max_controlled_vehicles:
+            # before the generic range (1-8), so that the bound given is this scenario's
+            raise MabenchError(
+                f"{self.scenario_id}: controlled_vehicles expects a value in [1, {self.max_controlled_vehicles}] "
+                f"(the agents this scenario can place), got {k}"
+            )
         self.config = self.Config.build({**self.densities[density], **options}, self.scenario_id)
         if self.config.controlled_vehicles > self.max_controlled_vehicles:
             raise MabenchError(
-                f"{self.scenario_id}: controlled_vehicles expects at most {self.max_controlled_vehicles} "
+                f"{self.scenario_id}: controlled_vehicles expects a value in [1, {self.max_controlled_vehicles}] "
                 f"(the agents this scenario can place), got {self.config.controlled_vehicles}"
             )
         self.metadata = {**self.metadata, "name": self.scenario_id, "render_fps": self.config.policy_frequency}

@@ -18,6 +18,8 @@ from mabench.conflicts import arc_length
 from .collision import CollisionAvoidance
 from .controller import MPCController
 from .model import A_MAX, TS, N
+from .plus import OPTION_BOUNDS as PLUS_BOUNDS
+from .plus import POSITIVE as PLUS_POSITIVE
 from .plus import PREDICTIONS, PlusAvoidance
 from .published import PublishedAvoidance
 
@@ -250,7 +252,7 @@ def make_mpc(observation_space: Any = None, action_space: Any = None, **options:
         hints = {u: difflib.get_close_matches(u, valid, n=1) for u in unknown}
         hint = "; ".join(f"{u!r} (did you mean {h[0]!r}?)" for u, h in hints.items() if h)
         raise TypeError(
-            f"Unknown MPC option(s) {unknown}. Valid options: {valid}." + (f" Closest: {hint}." if hint else "")
+            f"Unknown MPC option(s) {unknown}." + (f" Closest: {hint}." if hint else "") + f" Valid options: {valid}."
         )
     return MPCAgent(**_check_numbers(options))
 
@@ -279,8 +281,10 @@ def _check_numbers(options: dict[str, Any]) -> dict[str, Any]:
                 f"mpc (avoidance={options.get('avoidance', 'published')!r})",
                 rule.__init__,
                 rule_options,
-                positive=("horizon", "dt", "ttc_threshold", "radius"),
+                positive=("horizon", "dt", "ttc_threshold", "radius")
+                + (PLUS_POSITIVE if rule is PlusAvoidance else ()),
                 choices={"prediction": PREDICTIONS},
+                bounds=PLUS_BOUNDS if rule is PlusAvoidance else None,
             )
         )
     return options

@@ -46,6 +46,8 @@ import numpy as np
 
 from mabench._jit import njit
 from mabench.conflicts import _arc_length, lowered_reference, speed_ramp
+from mabench.errors import MabenchError
+from mabench.options import check_signature_options
 
 from .model import A_MAX, TS
 
@@ -280,6 +282,33 @@ HALF_WIDTH = 1.0  #: [m] half width
 
 PREDICTIONS = ("cv", "ctrv", "ctra", "turns")  #: neighbour motion models (``prediction=``)
 
+#: ``[low, high]`` of each numeric option of :class:`PlusAvoidance` (``POSITIVE`` ones also > 0),
+#: checked by the rule and, before any episode, by the command line
+#: (``mabench.agents.mpc.agent._check_numbers``)
+OPTION_BOUNDS: dict[str, tuple[float, float]] = {
+    "accel": (0.0, A_MAX),
+    "decel": (0.0, A_MAX),
+    "horizon": (0.0, 10.0),
+    "dt": (0.01, 1.0),
+    "time_gap": (0.0, 2.0),
+    "radius": (0.0, 1000.0),
+    "d_along": (0.0, 20.0),
+    "d_across": (0.0, 20.0),
+    "max_turn": (0.0, 2.0 * np.pi),
+    "start_speed": (0.0, 40.0),
+    "turn_accel": (0.0, 20.0),
+    "stop_margin": (0.0, 50.0),
+    "release_steps": (0, 100),
+    "w_v_active": (0.0, 1e4),
+    "patience": (0.0, 1e3),
+    "impatient_gap": (0.0, 2.0),
+    "impatient_along": (0.0, 20.0),
+    "impatient_across": (0.0, 20.0),
+    "defer_decel": (0.0, A_MAX),
+}
+POSITIVE = ("accel", "decel", "horizon", "radius", "d_along", "d_across", "turn_accel", "w_v_active")
+POSITIVE += ("impatient_along", "impatient_across")
+
 
 class PlusAvoidance:
     """Speed-profile gap acceptance (module doc); the interface of ``CollisionAvoidance``.
@@ -360,36 +389,49 @@ class PlusAvoidance:
             self.levels = np.asarray(levels, dtype=float)
         except (TypeError, ValueError):
             self.levels = np.zeros(0)
-        if self.levels.ndim != 1 or len(self.levels) < 1 or not np.all(self.levels > 0):
+        if (
+            self.levels.ndim != 1
+            or len(self.levels) < 1
+            or not np.all(np.isfinite(self.levels) & (self.levels > 0))
+            or not np.all(np.diff(self.levels) < 0)
+        ):
             raise ValueError(
                 f"levels must be positive fractions of the reference speed, fastest first "
                 f"(on the command line: levels=1.0,0.7,0.4), got {levels!r}"
             )
-        self.accel, self.decel = float(accel), float(decel)
-        self.horizon, self.dt, self.time_gap = float(horizon), float(dt), float(time_gap)
-        self.radius, self.d_along, self.d_across = float(radius), float(d_along), float(d_across)
-        self.max_turn = float(max_turn)
-        if prediction not in PREDICTIONS:
-            raise ValueError(f"prediction must be 'cv', 'ctrv', 'ctra' or 'turns', got {prediction!r}")
-        self.prediction = prediction
-        self.start_speed = float(start_speed)
-        self.turn_accel = float(turn_accel)
-        self.stop_margin = float(stop_margin)
-        self.release_steps = int(release_steps)
-        self.w_v_active = float(w_v_active)
-        self.patience = float(patience)
-        self.impatient = (float(impatient_gap), float(impatient_along), float(impatient_across))
-        if wait_speed is not None and not (isinstance(wait_speed, numbers.Real) and wait_speed >= 0):
-            raise ValueError(
-                f"wait_speed must be a speed >= 0 m/s, or None to count every slowed step, got {wait_speed!r}"
-            )
-        self.wait_speed = np.inf if wait_speed is None else float(wait_speed)
         if not (isinstance(defer_decel, numbers.Real) and 0 <= defer_decel <= A_MAX):
             raise ValueError(
                 f"defer_decel must be a braking rate in [0, {A_MAX:g}] m/s^2 (0 turns deferring off), "
                 f"got {defer_decel!r}"
             )
-        self.defer_decel = float(defer_decel)
+        c = check_signature_options(
+            "avoidance='plus'",
+            PlusAvoidance.__init__,
+            {name: value for name, value in locals().items() if name in OPTION_BOUNDS},
+            positive=POSITIVE,
+            bounds=OPTION_BOUNDS,
+        )
+        if c["dt"] > c["horizon"]:
+            raise MabenchError(
+                f"avoidance='plus': option 'dt' (the prediction step) must not exceed 'horizon' "
+                f"({c['horizon']!r} s), got {c['dt']!r}"
+            )
+        self.accel, self.decel = c["accel"], c["decel"]
+        self.horizon, self.dt, self.time_gap = c["horizon"], c["dt"], c["time_gap"]
+        self.radius, self.d_along, self.d_across = c["radius"], c["d_along"], c["d_across"]
+        self.max_turn = c["max_turn"]
+        if prediction not in PREDICTIONS:
+            raise ValueError(f"prediction must be 'cv', 'ctrv', 'ctra' or 'turns', got {prediction!r}")
+        self.prediction = prediction
+        self.start_speed, self.turn_accel, self.stop_margin = c["start_speed"], c["turn_accel"], c["stop_margin"]
+        self.release_steps, self.w_v_active, self.patience = c["release_steps"], c["w_v_active"], c["patience"]
+        self.impatient = (c["impatient_gap"], c["impatient_along"], c["impatient_across"])
+        if wait_speed is not None and not (isinstance(wait_speed, numbers.Real) and wait_speed >= 0):
+            raise ValueError(
+                f"wait_speed must be a speed >= 0 m/s, or None to count every slowed step, got {wait_speed!r}"
+            )
+        self.wait_speed = np.inf if wait_speed is None else float(wait_speed)
+        self.defer_decel = c["defer_decel"]
         self.reset()
 
     def reset(self) -> None:
