@@ -126,6 +126,31 @@ def test_resume_does_not_redo_finished_episodes(tmp_path, monkeypatch):
     assert counts(resumed) == counts(full)
 
 
+def test_a_repeated_episode_counts_once_and_a_missing_one_keeps_the_board_incomplete(tmp_path, capsys):
+    suite = Suite("dup", (SuiteAgent("idle", "Idle"),), ("merge-easy",), 3, base_seed=0)
+    board = lb.run_suite(suite, str(tmp_path), workers=1, progress=False)
+    path = tmp_path / "dup.episodes.jsonl"
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join([lines[0], lines[0], lines[1]]) + "\n")  # seed 0 twice, seed 2 missing
+    records = lb.load_jsonl(str(path))
+    assert [r["seed"] for r in records] == [0, 1]
+    assert "1 record(s) repeat an episode" in capsys.readouterr().err
+    partial = lb.build(suite, [records[0], records[0], records[1]])  # build is just as careful
+    assert not partial["complete"] and partial["episodes_run"] == 2
+    assert sum(partial["cells"][0]["counts"].values()) == 2
+    resumed = lb.run_suite(suite, str(tmp_path), workers=1, progress=False, resume=True)
+    assert resumed["complete"] and resumed["episodes_run"] == 3 and counts(resumed) == counts(board)
+    assert len(path.read_text().splitlines()) == 3
+
+
+def test_a_second_run_on_the_same_episodes_file_is_refused(tmp_path):
+    suite = Suite("lock", (SuiteAgent("idle", "Idle"),), ("merge-easy",), 1, base_seed=0)
+    with lb._exclusive(lb.jsonl_path(str(tmp_path), suite)):
+        with pytest.raises(MabenchError, match="another mabench leaderboard run is writing"):
+            lb.run_suite(suite, str(tmp_path), workers=1, progress=False)
+    assert lb.run_suite(suite, str(tmp_path), workers=1, progress=False)["complete"]  # free again
+
+
 def test_resume_reruns_episodes_of_another_checkpoint(tmp_path, monkeypatch):
     out = tmp_path / "b"
     monkeypatch.setattr(

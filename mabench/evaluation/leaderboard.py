@@ -20,6 +20,7 @@ comparison metrics ``all_success``, ``any_collision`` and ``deadlock``.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import os
@@ -34,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from mabench._io import save_figure_atomic, write_json_atomic, write_lines_atomic, write_text_atomic
+from mabench._io import save_figure_atomic, write_atomic, write_json_atomic, write_lines_atomic, write_text_atomic
 from mabench.agents.checkpoint import describe
 from mabench.errors import MabenchError
 from mabench.evaluation import stats
@@ -306,8 +307,9 @@ RECORD_KEYS = ("agent", "scenario", "seed", "outcome")
 def load_jsonl(path: str, damaged: list[int] | None = None) -> list[dict]:
     """The episode records of ``path``. A line that is not a record (the last one a kill cut short,
     or a damaged one) is skipped with a warning, and every intact record is kept; a resumed run
-    then runs the skipped episodes again."""
-    records, bad = [], []
+    then runs the skipped episodes again. A repeat of an episode already read (same agent, cell
+    and seed: two runs appended to one file) is dropped with a warning; the first one is kept."""
+    records, bad, seen, repeats = [], [], set(), 0
     if not os.path.exists(path):
         return records
     with open(path) as fh:
@@ -321,6 +323,11 @@ def load_jsonl(path: str, damaged: list[int] | None = None) -> list[dict]:
         except json.JSONDecodeError:
             record = None
         if isinstance(record, dict) and all(k in record for k in RECORD_KEYS):
+            key = episode_key(record)
+            if key in seen:
+                repeats += 1
+                continue
+            seen.add(key)
             records.append(record)
         else:
             bad.append(number)
@@ -334,7 +341,18 @@ def load_jsonl(path: str, damaged: list[int] | None = None) -> list[dict]:
             f"{len(records)} records kept",
             file=sys.stderr,
         )
+    if repeats:
+        print(
+            f"warning: {path}: {repeats} record(s) repeat an episode read before (same agent, cell and seed): "
+            "dropped, the first of each kept",
+            file=sys.stderr,
+        )
     return records
+
+
+def episode_key(record: dict) -> tuple:
+    """What identifies an episode of a suite: its row, cell and seed."""
+    return (record["agent"], record["scenario"], record["seed"])
 
 
 def select_agents(suite: Suite, names: list[str] | None) -> list[SuiteAgent]:
@@ -371,6 +389,33 @@ def run_suite(
     rows = {a.label for a in select_agents(suite, agents)}
     os.makedirs(out_dir, exist_ok=True)
     path = jsonl_path(out_dir, suite)
+    with _exclusive(path):
+        return _run_suite(suite, out_dir, path, rows, workers, backend, address, resume, progress, overwrite)
+
+
+@contextlib.contextmanager
+def _exclusive(path: str):
+    """Hold ``<path>.lock`` while inside: a second run on the same episodes file is refused (its
+    appends would otherwise interleave with this run's, or go to a file this run replaces)."""
+    try:
+        import fcntl
+    except ImportError:  # not on this platform: no lock
+        yield
+        return
+    with open(path + ".lock", "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise MabenchError(
+                f"another mabench leaderboard run is writing {path!r}: wait for it to end, or give another --out"
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _run_suite(suite, out_dir, path, rows, workers, backend, address, resume, progress, overwrite) -> dict[str, Any]:
     if not resume and not overwrite and os.path.exists(path) and os.path.getsize(path) > 0:
         raise MabenchError(
             f"{path!r} already holds episodes of this suite: add --resume to keep them (it runs only the "
@@ -398,7 +443,7 @@ def run_suite(
         # previous_wall stays: it over-counts (it includes the discarded episodes), never under-counts
     if resume:
         if damaged:  # keep the file as it was, damaged lines included, beside the rewritten one
-            shutil.copyfile(path, path + ".damaged")
+            write_atomic(path + ".damaged", lambda tmp: shutil.copyfile(path, tmp))
             print(f"resume: the file as it was is kept as {path}.damaged", file=sys.stderr)
         # rewrite what was read (without stale episodes, and without a line a kill cut short,
         # which would otherwise hide every record appended after it), atomically
@@ -445,8 +490,7 @@ def _previous_wall(out_dir, suite) -> float:
 
 
 def _save_wall(out_dir, suite, wall) -> None:
-    with open(_wall_path(out_dir, suite), "w") as fh:
-        fh.write(f"{wall:.3f}\n")
+    write_text_atomic(_wall_path(out_dir, suite), f"{wall:.3f}\n")
 
 
 # --- statistics ----------------------------------------------------------------------------------
@@ -618,8 +662,11 @@ def build(
     the previous board's ``row_commits``, for episodes that do not record their commit."""
     expected = {(a.label, c, s) for a, c, s in suite.tasks()}
     grouped: dict[tuple, list] = defaultdict(list)
+    counted: set[tuple] = set()
     for r in records:
-        if (r["agent"], r["scenario"], r["seed"]) in expected:
+        key = episode_key(r)
+        if key in expected and key not in counted:  # each expected episode once
+            counted.add(key)
             grouped[(r["agent"], r["scenario"])].append(r)
     cells, by_cell = [], {}
     for agent in suite.agents:
@@ -648,7 +695,7 @@ def build(
         "success": [[by_cell[(a.label, c)]["rates"]["success"]["rate"] for c in suite.cells] for a in suite.agents],
         "collision": [[by_cell[(a.label, c)]["rates"]["collision"]["rate"] for c in suite.cells] for a in suite.agents],
     }
-    n_done = sum(len(v) for v in grouped.values())
+    n_done = len(counted)
     checkpoints = {a.label: checkpoint_info(a) for a in suite.agents}
     comparisons = _comparisons(suite, by_cell)
     return {
