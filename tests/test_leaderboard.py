@@ -151,6 +151,24 @@ def test_a_second_run_on_the_same_episodes_file_is_refused(tmp_path):
     assert lb.run_suite(suite, str(tmp_path), workers=1, progress=False)["complete"]  # free again
 
 
+def test_resume_says_when_a_row_mixes_definitions_or_commits(tmp_path, capsys):
+    def suite(speed):
+        return Suite("mix", (SuiteAgent("lane_follow", "Follow", {"speed": speed}),), ("merge-easy",), 2, base_seed=0)
+
+    lb.run_suite(suite(12.0), str(tmp_path), workers=1, progress=False)
+    path = tmp_path / "mix.episodes.jsonl"
+    first = json.loads(path.read_text().splitlines()[0])
+    path.write_text(json.dumps({**first, "commit": "0123456789abcdef"}) + "\n")  # one kept, another commit
+    capsys.readouterr()
+    lb.run_suite(suite(11.0), str(tmp_path), workers=1, progress=False, resume=True)
+    err = capsys.readouterr().err
+    assert "row 'Follow' was defined otherwise when its 1 kept episode(s) ran" in err
+    assert "'speed': 12.0" in err and "'speed': 11.0" in err
+    assert "keeps episodes of commit(s) 0123456789" in err or not lb._episode_commit()
+    lb.run_suite(suite(11.0), str(tmp_path), workers=1, progress=False, resume=True)  # nothing to run: quiet
+    assert "warning" not in capsys.readouterr().err
+
+
 def test_resume_reruns_episodes_of_another_checkpoint(tmp_path, monkeypatch):
     out = tmp_path / "b"
     monkeypatch.setattr(

@@ -189,6 +189,37 @@ def previous_row_commits(out_dir: str, suite: Suite) -> dict[str, list[str]]:
     return rows if isinstance(rows, dict) else {}
 
 
+def _warn_mixed_rows(out_dir: str, suite: Suite, done: list[dict], rows: set[str]) -> None:
+    """On ``--resume``, say which rows with episodes to run now will mix episodes of two definitions
+    (the previous board's row options differ) or of two commits (the kept episodes record another)."""
+    try:
+        with open(os.path.join(out_dir, f"{suite.name}.json")) as fh:
+            before = {a.get("label"): a for a in json.load(fh)["suite"]["agents"]}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        before = {}
+    now = {a["label"]: a for a in suite.to_json()["agents"]}
+    commit = _episode_commit()
+    have = {episode_key(r) for r in done}
+    to_run = {a.label for a, c, seed in suite.tasks() if (a.label, c, seed) not in have}
+    for label in sorted(rows & to_run):
+        kept = [r for r in done if r.get("agent") == label]
+        if not kept:
+            continue
+        if label in before and before[label] != now[label]:
+            print(
+                f"warning: resume: row {label!r} was defined otherwise when its {len(kept)} kept episode(s) ran "
+                f"({before[label]} then, {now[label]} now); use --overwrite to run it again in full",
+                file=sys.stderr,
+            )
+        others = sorted({r["commit"] for r in kept if r.get("commit") and r["commit"] != commit})
+        if commit and others:
+            print(
+                f"warning: resume: row {label!r} keeps episodes of commit(s) {', '.join(c[:10] for c in others)}; "
+                f"the rest run at {commit} (the board's row_commits lists both)",
+                file=sys.stderr,
+            )
+
+
 #: reset states each worker keeps: the agents of a (cell, seed) run together (see ``execute``)
 RESET_CACHE = 4
 
@@ -425,6 +456,8 @@ def _run_suite(suite, out_dir, path, rows, workers, backend, address, resume, pr
     damaged: list[int] = []
     done = load_jsonl(path, damaged) if resume else []
     previous_wall = _previous_wall(out_dir, suite) if resume and done else 0.0
+    if done:
+        _warn_mixed_rows(out_dir, suite, done, rows)
 
     def is_stale(r):  # an episode of a policy that has changed since
         return r.get("agent") in ids and r.get("checkpoint") != ids[r["agent"]]
