@@ -26,7 +26,7 @@ from pathlib import Path
 
 from mabench.evaluation.episode import RunSpec
 from mabench.evaluation.runner import run_episodes
-from mabench.provenance import git_commit
+from mabench.provenance import git_commit, short_commit
 
 #: the rule of 2026-12-17 (today's ``avoidance=plus`` with the defaults of that day)
 RULE_1217 = {"prediction": "cv", "accel": 4.0, "horizon": 3.5, "time_gap": 0.15}
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
             except ValueError:
                 continue  # a line a kill cut short
             done[row["key"]] = row
-    commit = (git_commit() or "")[:10]
+    commit = short_commit(git_commit()) or ""
     for table in tables:
         for name, options, cell in TABLES[table]:
             scenario, seed, episodes = cell[:3]

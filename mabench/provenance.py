@@ -21,19 +21,34 @@ def versions() -> dict[str, str | None]:
     return out
 
 
-def git_commit() -> str | None:
-    """The commit of the mabench checkout, if it is one."""
+DIRTY = "-dirty"  #: appended to the commit of a checkout whose tracked files differ from it
+
+
+def _git(*args: str) -> str | None:
     try:
         out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=os.path.dirname(os.path.abspath(__file__)),
+            ["git", *args], capture_output=True, text=True, check=True, cwd=os.path.dirname(os.path.abspath(__file__))
         )
     except (OSError, subprocess.CalledProcessError):
         return None
-    return out.stdout.strip() or None
+    return out.stdout.strip()
+
+
+def short_commit(commit: str | None) -> str | None:
+    """A commit's first 10 hex digits, keeping a ``-dirty`` mark."""
+    if not commit:
+        return commit
+    return commit[:10] + (DIRTY if commit.endswith(DIRTY) else "")
+
+
+def git_commit() -> str | None:
+    """The commit of the mabench checkout, if it is one, with ``-dirty`` appended when its tracked
+    files have changes not committed (results of such a run are not those of the commit alone)."""
+    head = _git("rev-parse", "HEAD")
+    if not head:
+        return None
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return head + DIRTY if status else head
 
 
 def platform_info() -> dict[str, str | int | None]:

@@ -597,3 +597,17 @@ def test_a_board_with_episodes_is_never_overwritten_unasked(tmp_path, capsys):
     # the command line: an empty --agents list is refused, before the output directory is made
     assert main(["leaderboard", "--suite", "ci", "--agents", ",", "--out", str(tmp_path / "new")]) == 2
     assert "expected comma-separated row names" in capsys.readouterr().err and not (tmp_path / "new").exists()
+
+
+def test_a_checkout_with_uncommitted_changes_is_marked_dirty(monkeypatch):
+    from mabench import provenance
+
+    head = "0123456789" + "a" * 30
+    answers = {("rev-parse", "HEAD"): head, ("status", "--porcelain", "--untracked-files=no"): ""}
+    monkeypatch.setattr(provenance, "_git", lambda *args: answers[args])
+    assert provenance.git_commit() == head and provenance.short_commit(head) == "0123456789"
+    answers[("status", "--porcelain", "--untracked-files=no")] = " M mabench/agents/mpc/plus.py"
+    assert provenance.git_commit() == head + "-dirty"
+    assert provenance.short_commit(provenance.git_commit()) == "0123456789-dirty"
+    answers[("rev-parse", "HEAD")] = None  # not a git checkout
+    assert provenance.git_commit() is None

@@ -43,7 +43,7 @@ from mabench.evaluation.episode import EpisodeRunner, RunSpec
 from mabench.evaluation.marl import EPISODE_METRICS, joint_stats
 from mabench.evaluation.runner import RESULT_OUTCOMES, process_context
 from mabench.evaluation.suites import REPRODUCTION_CELLS, Suite, SuiteAgent, is_plain, parse_cell
-from mabench.provenance import git_commit, platform_info, versions
+from mabench.provenance import git_commit, platform_info, short_commit, versions
 
 SCHEMA_VERSION = "2.2"
 SCHEMA_PATH = os.path.join(os.path.dirname(os.path.dirname(__file__)), "schemas", "leaderboard.schema.json")
@@ -155,10 +155,10 @@ def run_task(agent: SuiteAgent, cell: str, seed: int, checkpoint: str | None = N
 
 @functools.lru_cache(maxsize=1)
 def _episode_commit() -> str | None:
-    """The mabench commit that runs this episode (10 hex digits; once per process), so that a board
+    """The mabench commit that runs this episode (10 hex digits, ``-dirty`` after them for a
+    checkout with uncommitted changes; once per process), so that a board
     whose rows were run at different commits (``--resume``) says which commit ran each row."""
-    commit = git_commit()
-    return commit[:10] if commit else None
+    return short_commit(git_commit())
 
 
 def row_commits(
@@ -214,7 +214,7 @@ def _warn_mixed_rows(out_dir: str, suite: Suite, done: list[dict], rows: set[str
         others = sorted({r["commit"] for r in kept if r.get("commit") and r["commit"] != commit})
         if commit and others:
             print(
-                f"warning: resume: row {label!r} keeps episodes of commit(s) {', '.join(c[:10] for c in others)}; "
+                f"warning: resume: row {label!r} keeps episodes of commit(s) {', '.join(others)}; "
                 f"the rest run at {commit} (the board's row_commits lists both)",
                 file=sys.stderr,
             )
@@ -1062,7 +1062,7 @@ def _pct(x):
 def _rows_ran_at(board: dict[str, Any]) -> str:
     """Which commit ran each row, when that is not simply the board's commit (rows added with ``--resume``)."""
     rows = board.get("row_commits")
-    here = str(board.get("git_commit"))[:10]
+    here = str(short_commit(board.get("git_commit")))
     if not rows or all(c == [here] for c in rows.values() if c):
         return ""
     if all(c in ([], ["unrecorded"]) for c in rows.values()):
@@ -1081,7 +1081,7 @@ def markdown(board: dict[str, Any]) -> str:
         f"paired across agents){'' if board['complete'] else ' -- INCOMPLETE'}. "
         f"Wall time {wall / 60:.1f} min with {run['workers']} {run['backend']} worker(s) on {board['platform']['cpus']} CPUs "
         f"({board['platform']['machine']}, Python {board['platform']['python']}); mabench {board['versions'].get('mabench')}, "
-        f"commit {str(board.get('git_commit'))[:10]}{_rows_ran_at(board)}."
+        f"commit {short_commit(board.get('git_commit'))}{_rows_ran_at(board)}."
         if wall
         else ""
     )
