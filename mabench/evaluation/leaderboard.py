@@ -179,13 +179,19 @@ def row_commits(
     return {label: sorted(c) for label, c in seen.items()}
 
 
-def previous_row_commits(out_dir: str, suite: Suite) -> dict[str, list[str]]:
-    """``row_commits`` of the board a ``--resume`` adds to (empty if there is none, or it has none)."""
+def _previous_board(out_dir: str, suite: Suite) -> dict[str, Any]:
+    """The board a ``--resume`` adds to, as written (empty if there is none or it cannot be read)."""
     try:
         with open(os.path.join(out_dir, f"{suite.name}.json")) as fh:
-            rows = json.load(fh).get("row_commits")
-    except (OSError, ValueError, AttributeError):
+            board = json.load(fh)
+    except (OSError, ValueError):
         return {}
+    return board if isinstance(board, dict) else {}
+
+
+def previous_row_commits(out_dir: str, suite: Suite) -> dict[str, list[str]]:
+    """``row_commits`` of the board a ``--resume`` adds to (empty if there is none, or it has none)."""
+    rows = _previous_board(out_dir, suite).get("row_commits")
     return rows if isinstance(rows, dict) else {}
 
 
@@ -193,9 +199,8 @@ def _warn_mixed_rows(out_dir: str, suite: Suite, done: list[dict], rows: set[str
     """On ``--resume``, say which rows with episodes to run now will mix episodes of two definitions
     (the previous board's row options differ) or of two commits (the kept episodes record another)."""
     try:
-        with open(os.path.join(out_dir, f"{suite.name}.json")) as fh:
-            before = {a.get("label"): a for a in json.load(fh)["suite"]["agents"]}
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        before = {a.get("label"): a for a in _previous_board(out_dir, suite)["suite"]["agents"]}
+    except (KeyError, TypeError, AttributeError):
         before = {}
     now = {a["label"]: a for a in suite.to_json()["agents"]}
     commit = _episode_commit()

@@ -306,8 +306,8 @@ OPTION_BOUNDS: dict[str, tuple[float, float]] = {
     "impatient_across": (0.0, 20.0),
     "defer_decel": (0.0, A_MAX),
 }
-POSITIVE = ("accel", "decel", "horizon", "radius", "d_along", "d_across", "turn_accel", "w_v_active")
-POSITIVE += ("impatient_along", "impatient_across")
+POSITIVE = ("accel", "decel", "horizon", "radius", "d_along", "d_across", "turn_accel", "w_v_active",
+            "impatient_along", "impatient_across")  # fmt: skip
 
 
 class PlusAvoidance:
