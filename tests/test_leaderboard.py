@@ -143,6 +143,21 @@ def test_a_repeated_episode_counts_once_and_a_missing_one_keeps_the_board_incomp
     assert len(path.read_text().splitlines()) == 3
 
 
+def test_a_rebuild_with_nothing_to_run_keeps_the_runs_provenance(tmp_path, monkeypatch):
+    suite = Suite("keep_run", (SuiteAgent("idle", "Idle"),), ("merge-easy",), 2, base_seed=0)
+    lb.run_suite(suite, str(tmp_path), workers=2, progress=False)
+    path = tmp_path / "keep_run.json"
+    board = json.loads(path.read_text())
+    board.update(git_commit="0123456789abcdef", run={**board["run"], "wall_time_s": 99.0})
+    path.write_text(json.dumps(board))
+    (tmp_path / ".keep_run.wall").write_text("99.000\n")
+    monkeypatch.setattr(lb, "git_commit", lambda: "fedcba9876543210")
+    rebuilt = lb.run_suite(suite, str(tmp_path), workers=1, progress=False, resume=True)
+    assert rebuilt["git_commit"] == "0123456789abcdef"  # the commit of the run, not of the rebuild
+    assert rebuilt["run"]["workers"] == 2 and rebuilt["run"]["wall_time_s"] == 99.0
+    assert counts(rebuilt) == counts(board)
+
+
 def test_a_second_run_on_the_same_episodes_file_is_refused(tmp_path):
     suite = Suite("lock", (SuiteAgent("idle", "Idle"),), ("merge-easy",), 1, base_seed=0)
     with lb._exclusive(lb.jsonl_path(str(tmp_path), suite)):

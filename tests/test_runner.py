@@ -366,6 +366,19 @@ def test_summary_counts_wrong_exit_and_prints_the_papers_any_exit_success():
     assert "wrong_exit      2" in text and "any exit        3   75.0%" in text
 
 
+def test_the_summary_names_the_seeds_that_ran_after_an_interruption():
+    from mabench.evaluation.runner import RunSpec, format_table, summarise
+
+    def head(seeds, requested=6):
+        records = [{"seed": s, "outcome": "success", "steps": 10, "return": 0.0} for s in seeds]
+        return format_table(summarise(RunSpec("idle", "intersection-easy", requested, seed=3), records)).splitlines()[0]
+
+    assert head([3, 4, 5, 6, 7, 8]).endswith("6 episodes (seeds 3..8)")
+    assert head([3, 4]).endswith("2 episodes (seeds 3..4)")
+    # two workers stopped by Ctrl-C: seeds 3 and 5 finished, 4 did not
+    assert head([5, 3]).endswith("2 episodes (2 of seeds 3..8)")
+
+
 @pytest.mark.parametrize("controlled", [1, 2])
 def test_a_seeded_random_agent_gives_the_same_records_for_1_2_and_3_workers(controlled):
     # MPC-RL with a random reference speed draws from the agent's seed every step: a runner that

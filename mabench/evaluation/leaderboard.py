@@ -505,14 +505,21 @@ def _run_suite(suite, out_dir, path, rows, workers, backend, address, resume, pr
             execute(tasks, workers, backend, address, on_record, progress, group=len(rows))
         except KeyboardInterrupt:
             interrupted = True
-    wall = previous_wall + time.perf_counter() - t0
+    wall = previous_wall + (time.perf_counter() - t0 if tasks else 0.0)
     _save_wall(out_dir, suite, wall)
     known = previous_row_commits(out_dir, suite) if resume else {}
     board = build(suite, done, wall_time=wall, workers=workers, backend=backend, known_commits=known)
+    if resume and not tasks:
+        # a rebuild (nothing left to run) keeps the provenance of the run that made the episodes
+        previous = _previous_board(out_dir, suite)
+        board.update({k: previous[k] for k in _RUN_PROVENANCE if k in previous})
     write_board(board, out_dir)  # an interrupted run writes its partial board too ("complete": false)
     if interrupted:
         raise KeyboardInterrupt(f"{len(done)} of {len(suite.tasks())} episodes are in {path}; rerun with --resume")
     return board
+
+
+_RUN_PROVENANCE = ("git_commit", "versions", "platform", "run")  #: what a rebuild keeps of the board it rebuilds
 
 
 def _wall_path(out_dir, suite):
@@ -1108,6 +1115,12 @@ def markdown(board: dict[str, Any]) -> str:
             "The paper's numbers are in the reproduction table below, under its own scoring."
             if board.get("reproduction")
             else ""
+        )
+        + (
+            "In a multi-agent cell (`<scenario>@<k>`) the rates of this table and of the transfer matrix are the "
+            "ego's; the multi-agent table below has every car's."
+            if any(c.get("joint") for c in board["cells"])
+            else ""
         ),
         "",
     ]
@@ -1137,7 +1150,9 @@ def markdown(board: dict[str, Any]) -> str:
         "",
         "## Pairwise comparisons",
         "",
-        "Fisher's exact test (two-sided), Holm-corrected over all comparisons listed; relative change of A vs B as the paper reports it.",
+        "Fisher's exact test (two-sided), Holm-corrected over all comparisons listed; relative change of A vs B as the paper reports it. "
+        "The test treats the two rows' episodes as independent samples; they are paired by seed, so the p-values are "
+        "conservative (`python benchmarks/paired_tests.py --suite <name>` gives exact McNemar tests of the same pairs).",
         "",
         "| scope | A vs B | metric | A | B | relative change | p | p (Holm) |",
         "|---|---|---|---|---|---|---|---|",
@@ -1152,6 +1167,11 @@ def markdown(board: dict[str, Any]) -> str:
         "",
         "## Transfer matrix (success %)",
         "",
+        *(
+            ["In a multi-agent cell: the ego's success (every car's is in the multi-agent table above).", ""]
+            if any(c.get("joint") for c in board["cells"])
+            else []
+        ),
         "| agent (trained on) | " + " | ".join(m["columns"]) + " |",
         "|---|" + "---|" * len(m["columns"]),
     ]
@@ -1249,7 +1269,9 @@ def marl_markdown(board: dict[str, Any]) -> str:
         "not: read them as too narrow); then per episode: every car succeeds, any car collides, deadlock (two or "
         "more cars time out standing, below 1 m/s), with honest Wilson intervals (the Fisher tests below use "
         "these and the ego's own rates); colliding cars by what they hit (another controlled car or its wreck / "
-        "traffic / obstacle); mean time to success of the successful cars [s].",
+        "traffic / obstacle); mean time to success of the successful cars [s]. In the JSON, the Wilson intervals "
+        "of the colliding cars by what they hit and the Student-t interval of the time to success count cars as "
+        "independent too.",
         "",
         "| cell | agent | cars: success | cars: collision | cars: timeout | ego success | every car succeeds "
         "| any collision | deadlock | hit controlled / traffic / obstacle | time to success [s] |",
@@ -1280,10 +1302,10 @@ def _joint_plot(board: dict[str, Any], out_dir: str) -> None:
     by = {(c["agent"], c["scenario"]): c["joint"] for c in board["cells"] if c.get("joint")}
     cells = [c for c in s["cells"] if any((a, c) in by for a in agents)]
     panels = (
-        ("cars: success", lambda j: j["pooled"]["rates"]["success"]),
+        ("cars: success*", lambda j: j["pooled"]["rates"]["success"]),
         ("every car succeeds", lambda j: j["all_success"]),
         ("any car collides", lambda j: j["any_collision"]),
-        ("cars hitting a controlled car", lambda j: j["collisions"]["by_partner"]["controlled"]),
+        ("cars hitting a controlled car*", lambda j: j["collisions"]["by_partner"]["controlled"]),
         ("deadlock (>= 2 cars stopped at timeout)", lambda j: j["deadlock"]),
     )
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.4), constrained_layout=True)
@@ -1299,7 +1321,10 @@ def _joint_plot(board: dict[str, Any], out_dir: str) -> None:
         ax.grid(axis="y", alpha=0.3)
     axes[0].set_ylabel("rate [%] (Wilson 95%)")
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"mabench `{s['name']}`: multi-agent cells, {s['episodes']} episodes per cell")
+    fig.suptitle(
+        f"mabench `{s['name']}`: multi-agent cells, {s['episodes']} episodes per cell "
+        "(* over cars: the intervals count the cars of one episode as independent, too narrow)"
+    )
     save_figure_atomic(fig, os.path.join(out_dir, f"{s['name']}_joint.png"))
 
 

@@ -154,12 +154,21 @@ def _control_period(spec: RunSpec) -> float:
     return 1.0 / registry.scenario_spec(spec.scenario).config(**spec.scenario_options).policy_frequency
 
 
+def _seed_label(result: dict[str, Any]) -> str:
+    """ "seeds a..b" for the seeds run; after an interruption with several workers the finished
+    seeds need not be the first ones: "n of seeds a..b" then (the requested range)."""
+    first, n = result["seed"], result["episodes"]
+    seeds = sorted(r["seed"] for r in result.get("records") or [])
+    if not seeds or seeds == list(range(first, first + len(seeds))):
+        return f"seeds {first}..{first + max(n, 1) - 1}"
+    last = first + max(result.get("episodes_requested") or n, 1) - 1
+    return f"{len(seeds)} of seeds {first}..{last}"
+
+
 def format_table(result: dict[str, Any]) -> str:
     """A short human-readable summary of a run."""
     n = result["episodes"]
-    lines = [
-        f"{result['agent']} on {result['scenario']}: {n} episodes (seeds {result['seed']}..{result['seed'] + max(n, 1) - 1})"
-    ]
+    lines = [f"{result['agent']} on {result['scenario']}: {n} episodes ({_seed_label(result)})"]
     lines.append(f"  {'outcome':<10} {'count':>6} {'rate':>7}   95% CI (Wilson)")
     for o in RESULT_OUTCOMES:
         c = result["counts"][o]

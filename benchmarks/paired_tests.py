@@ -1,0 +1,102 @@
+"""Paired (McNemar) tests of a committed board's comparisons, beside its Fisher tests.
+
+A board's comparisons (SPEC section 5) use Fisher's exact test, which treats the two rows'
+episodes as independent samples. They are not: episode i of a cell runs the same seed for every
+row. This script re-tests each comparison of ``<dir>/<suite>.json`` on the same episodes,
+paired by (cell, seed), with the exact McNemar test (a two-sided binomial test on the discordant
+pairs, ``scipy.stats.binomtest``), Holm-corrected over the same family, and prints the
+comparisons whose verdict at ``--alpha`` differs between the two tests.
+
+    python benchmarks/paired_tests.py --suite paper
+    python benchmarks/paired_tests.py --suite sweep --all     # every comparison
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from scipy import stats as sps
+
+from mabench.evaluation import stats
+from mabench.evaluation.leaderboard import load_jsonl
+from mabench.evaluation.marl import EPISODE_METRICS, episode_flags
+from mabench.evaluation.suites import REPRODUCTION_CELLS, is_plain, parse_cell
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def scope_members(cells: list[str]) -> dict[str, list[str]]:
+    """Scope name -> its cells, as the leaderboard forms them (single cells, and per family the
+    plain single-agent cells pooled, ``merge-paper`` apart)."""
+    single = [c for c in cells if parse_cell(c)[1] == 1]
+    scopes = {c: [c] for c in cells}
+    pooled = [c for c in single if is_plain(c) and c not in REPRODUCTION_CELLS]
+    for family in sorted({c.split("-")[0] for c in pooled}):
+        members = [c for c in pooled if c.split("-")[0] == family]
+        if len(members) > 1:
+            scopes[f"{family} (pooled)"] = members
+    return scopes
+
+
+def indicator(record: dict, metric: str) -> bool:
+    if metric in EPISODE_METRICS:
+        return episode_flags(record)[metric]
+    return record["outcome"] == metric
+
+
+def mcnemar(a: list[bool], b: list[bool]) -> tuple[float, int, int]:
+    """Exact two-sided McNemar p-value of paired binary outcomes, and the discordant counts
+    (a only, b only)."""
+    only_a = sum(x and not y for x, y in zip(a, b))
+    only_b = sum(y and not x for x, y in zip(a, b))
+    if only_a + only_b == 0:
+        return 1.0, 0, 0
+    return float(sps.binomtest(only_a, only_a + only_b, 0.5).pvalue), only_a, only_b
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--suite", default="paper")
+    p.add_argument("--dir", type=Path, default=ROOT / "leaderboards")
+    p.add_argument("--alpha", type=float, default=0.05)
+    p.add_argument("--all", action="store_true", help="print every comparison, not only changed verdicts")
+    args = p.parse_args(argv)
+    board = json.loads((args.dir / f"{args.suite}.json").read_text())
+    records = {
+        (r["agent"], r["scenario"], r["seed"]): r for r in load_jsonl(str(args.dir / f"{args.suite}.episodes.jsonl"))
+    }
+    scopes = scope_members(board["suite"]["cells"])
+    rows = []
+    for c in board["comparisons"]:
+        a, b = [], []
+        for cell in scopes[c["scope"]]:
+            seeds = sorted({s for (ag, sc, s) in records if sc == cell and ag in (c["a"], c["b"])})
+            for seed in seeds:
+                ra, rb = records.get((c["a"], cell, seed)), records.get((c["b"], cell, seed))
+                if ra is not None and rb is not None:
+                    a.append(indicator(ra, c["metric"]))
+                    b.append(indicator(rb, c["metric"]))
+        pm, only_a, only_b = mcnemar(a, b)
+        rows.append({**c, "pairs": len(a), "only_a": only_a, "only_b": only_b, "p_paired": pm})
+    for row, adj in zip(rows, stats.holm([r["p_paired"] for r in rows])):
+        row["p_paired_holm"] = adj
+    changed = [r for r in rows if (r["p_holm"] < args.alpha) != (r["p_paired_holm"] < args.alpha)]
+    print(
+        f"# {args.suite}: {len(rows)} comparisons; Holm-significant at {args.alpha}: Fisher "
+        f"{sum(r['p_holm'] < args.alpha for r in rows)}, paired McNemar {sum(r['p_paired_holm'] < args.alpha for r in rows)}; "
+        f"verdicts that differ: {len(changed)}"
+    )
+    print("| scope | A vs B | metric | A | B | pairs | A only / B only | Fisher p (Holm) | McNemar p (Holm) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows if args.all else changed:
+        print(
+            f"| {r['scope']} | {r['a']} vs {r['b']} | {r['metric']} | {100 * r['a_rate']:.1f} | {100 * r['b_rate']:.1f} "
+            f"| {r['pairs']} | {r['only_a']} / {r['only_b']} | {r['p']:.3g} ({r['p_holm']:.3g}) "
+            f"| {r['p_paired']:.3g} ({r['p_paired_holm']:.3g}) |"
+        )
+
+
+if __name__ == "__main__":
+    main()
