@@ -155,8 +155,8 @@ def _control_period(spec: RunSpec) -> float:
 
 
 def _seed_label(result: dict[str, Any]) -> str:
-    """ "seeds a..b" for the seeds run; after an interruption with several workers the finished
-    seeds need not be the first ones: "n of seeds a..b" then (the requested range)."""
+    """The seeds a run's summary names: "seeds a..b", or after an interruption with several workers,
+    whose finished seeds need not be the first ones, "n of seeds a..b" (the requested range)."""
     first, n = result["seed"], result["episodes"]
     seeds = sorted(r["seed"] for r in result.get("records") or [])
     if not seeds or seeds == list(range(first, first + len(seeds))):
