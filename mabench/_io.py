@@ -62,6 +62,21 @@ def save_figure_atomic(fig, path: str, dpi: int = 100) -> None:
     write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt), suffix=suffix)
 
 
+def make_out_dir(path: str, flag: str = "--out") -> None:
+    """Create the output directory ``path`` (and its parents), or fail with what stopped it."""
+    try:
+        os.makedirs(path, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise MabenchError(f"{flag} {path!r}: a part of the path is a file, not a directory") from None
+    except OSError as exc:
+        raise MabenchError(f"{flag} {path!r}: cannot create the directory: {exc.strerror}") from None
+    try:
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".mabench-check-"):
+            pass
+    except OSError as exc:
+        raise MabenchError(f"{flag} {path!r} is not writable: {exc.strerror}") from None
+
+
 def check_writable(path: str, flag: str = "--out") -> None:
     """Fail early (before any episode) if ``path`` cannot be written."""
     if not path:

@@ -12,21 +12,27 @@ from typing import Any
 import numpy as np
 
 
+def _expect(condition, message: str) -> None:
+    """An ``AssertionError`` with ``message`` unless ``condition`` holds (also under ``python -O``,
+    which strips ``assert`` statements)."""
+    if not condition:
+        raise AssertionError(message)
+
+
 def check_observation(env, agent: str, observation: dict[str, np.ndarray]) -> None:
     """The observation of ``agent`` has the documented fields, shapes and ranges."""
     space = env.observation_space(agent)
-    assert set(observation) == set(space.spaces), f"observation keys {sorted(observation)} != {sorted(space.spaces)}"
+    _expect(set(observation) == set(space.spaces), f"observation keys {sorted(observation)} != {sorted(space.spaces)}")
     for key, sub in space.spaces.items():
         value = observation[key]
-        assert value.shape == sub.shape, f"{key}: shape {value.shape}, expected {sub.shape}"
-        assert value.dtype == sub.dtype, f"{key}: dtype {value.dtype}, expected {sub.dtype}"
-        assert np.all(np.isfinite(value)), f"{key}: non-finite values"
-        assert sub.contains(value), f"{key}: values outside the declared bounds"
-    assert observation["neighbours"][:, 0].tolist() == sorted(observation["neighbours"][:, 0].tolist(), reverse=True), (
-        "present neighbours come first"
-    )
+        _expect(value.shape == sub.shape, f"{key}: shape {value.shape}, expected {sub.shape}")
+        _expect(value.dtype == sub.dtype, f"{key}: dtype {value.dtype}, expected {sub.dtype}")
+        _expect(np.all(np.isfinite(value)), f"{key}: non-finite values")
+        _expect(sub.contains(value), f"{key}: values outside the declared bounds")
+    present = observation["neighbours"][:, 0].tolist()
+    _expect(present == sorted(present, reverse=True), "present neighbours come first")
     spacing = np.linalg.norm(np.diff(observation["route"][:, :2], axis=0), axis=1)
-    assert np.all(spacing <= 1.0 + 1e-6), "route waypoints are at most 1 m apart"
+    _expect(np.all(spacing <= 1.0 + 1e-6), "route waypoints are at most 1 m apart")
 
 
 def supported_agent_counts(scenario_id, wanted: tuple[int, ...] = (1, 3)) -> list[int]:
@@ -79,13 +85,14 @@ def check_agent(
             agent.reset("ego", seed + ep)
             while env.agents:
                 action = np.asarray(agent.act(obs["ego"]), dtype=float)
-                assert action.shape == (2,), f"action shape {action.shape}, expected (2,)"
-                assert np.all(np.isfinite(action)), "non-finite action"
+                _expect(action.shape == (2,), f"action shape {action.shape}, expected (2,)")
+                _expect(np.all(np.isfinite(action)), "non-finite action")
                 space = env.action_space("ego")
-                assert np.all(action >= space.low) and np.all(action <= space.high), (
-                    f"action {action.tolist()} outside the action space [{space.low.tolist()}, {space.high.tolist()}]"
+                _expect(
+                    np.all(action >= space.low) and np.all(action <= space.high),
+                    f"action {action.tolist()} outside the action space [{space.low.tolist()}, {space.high.tolist()}]",
                 )
                 actions.append(action)
                 obs, *_ = env.step({"ego": action})
         runs.append(np.array(actions))
-    assert runs[0].shape == runs[1].shape and np.allclose(runs[0], runs[1]), "same seeds must give the same actions"
+    _expect(runs[0].shape == runs[1].shape and np.allclose(runs[0], runs[1]), "same seeds must give the same actions")

@@ -74,6 +74,7 @@ import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from mabench import provenance
+from mabench._io import make_out_dir
 from mabench.agents.checkpoint import concat_space, input_prefix, policy_input, sha256
 from mabench.agents.learned import MPC_RL_ACTION_SPACE, PPO_ACTION_SPACE, route_speed_limit, v_ref_from_alpha
 from mabench.errors import MabenchError
@@ -739,7 +740,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
             raise MabenchError(
                 f"--resume {cfg.out!r}: the run reads the field shapes {saved_shapes}, not {cfg.observation_shapes}"
             )
-    os.makedirs(cfg.out, exist_ok=True)
+    make_out_dir(cfg.out)
     torch.set_num_threads(1)
     venv = make_vec_env(cfg)
     model = _build_model(cfg, venv)
@@ -752,8 +753,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
     start = int(model.num_timesteps)
     learning = cfg.steps > start  # False: export the saved state only (e.g. --resume DIR --steps 1)
     rollout = int(model.n_steps) * int(model.n_envs)
+    ends = start + -(-(cfg.steps - start) // rollout) * rollout if learning else cfg.steps  # whole rollouts
     if learning and (cfg.steps - start) % rollout:
-        ends = start + -(-(cfg.steps - start) // rollout) * rollout
         print(
             f"note: PPO learns in whole rollouts of {rollout} steps ({model.n_steps} x {model.n_envs} environments "
             f"and agents): this run ends at {ends:,} steps, not {cfg.steps:,}",
@@ -791,7 +792,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         formats = ["csv"] + (["tensorboard"] if cfg.tensorboard else [])
         model.set_logger(configure(cfg.out, formats))
         _write_run_json(cfg, segments + [segment])
-    callback = _Progress(cfg, cfg.steps, start, cfg.checkpoint_every, with_segment)
+    callback = _Progress(cfg, ends, start, cfg.checkpoint_every, with_segment)
     interrupted = False
     try:
         if learning:
@@ -822,6 +823,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
     return {
         "run_dir": cfg.out,
         "steps": done,
+        "steps_trained": done - start,  # 0: the run was already at cfg.steps (the policy is exported again)
         "policy": policy,
         "steps_per_s": throughput,
         "wall_time_s": elapsed,

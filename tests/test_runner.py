@@ -235,6 +235,35 @@ def test_ctrl_c_keeps_finished_episodes(monkeypatch):
     assert interrupted and [r["seed"] for r in records] == [0, 1]
 
 
+@pytest.mark.parametrize("finished", [0, 2])
+def test_an_interrupted_run_never_replaces_an_earlier_result(finished, monkeypatch, tmp_path, capsys):
+    from mabench.evaluation import runner
+
+    out = tmp_path / "r.json"
+    out.write_text('{"earlier": true}')
+    records = [{"seed": s, "outcome": "timeout", "steps": 5, "return": 0.0} for s in range(finished)]
+    monkeypatch.setattr(runner, "run_episodes", lambda spec, workers, progress: (records, True))
+    argv = ["run", "--agent", "idle", "--scenario", "merge-easy", "--episodes", "5", "--out", str(out), "--no-progress"]
+    assert main(argv) == 130
+    assert json.loads(out.read_text()) == {"earlier": True}
+    partial = tmp_path / "r.interrupted.json"
+    assert partial.exists() == bool(finished)
+    if finished:
+        assert json.loads(partial.read_text())["episodes"] == finished
+    else:
+        assert "nothing written" in capsys.readouterr().out
+
+
+def test_the_default_result_path_names_the_controlled_cars():
+    from mabench.cli.main import default_run_path
+
+    assert default_run_path(RunSpec("mpc", "intersection-hard", 1)) == os.path.join(
+        "runs", "mpc_intersection-hard.json"
+    )
+    four = RunSpec("mpc", "intersection-hard", 1, controlled_vehicles=4)
+    assert default_run_path(four) == os.path.join("runs", "mpc_intersection-hard@4.json")
+
+
 PLUGIN = '''
 import numpy as np
 

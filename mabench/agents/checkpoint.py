@@ -254,9 +254,15 @@ def load_actor(path: str, observation_space=None, action_space=None) -> MLPActor
         )
     base = _base(path)
     meta_path, weights_path = base + ".json", base + ".safetensors"
+    if base == path and os.path.isfile(path):  # a file that is neither part of a checkpoint
+        raise CheckpointError(
+            f"checkpoint {path!r} is not a checkpoint file: expected its .json (e.g. policy.json in a "
+            "`mabench train` run directory), its .safetensors, or their base name"
+        )
     for p in (meta_path, weights_path):
         if not os.path.exists(p):
-            raise CheckpointError(f"checkpoint file {p!r} does not exist")
+            given = "" if p == path else f" (from the checkpoint {path!r} given)"
+            raise CheckpointError(f"checkpoint file {p!r} does not exist{given}")
     try:
         with open(meta_path) as fh:
             meta = json.load(fh)

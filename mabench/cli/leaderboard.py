@@ -6,11 +6,15 @@ import os
 import sys
 import tempfile
 
+from mabench._io import make_out_dir
+
 
 def add_parser(sub, help_text: str) -> None:
+    from mabench.cli._types import _positive_int
+
     p = sub.add_parser("leaderboard", help=help_text)
     p.add_argument("--suite", required=True, help="suite name: paper, marl, robustness, sweep, ablation, ci")
-    p.add_argument("--workers", type=int, default=1, help="processes (local) or CPUs (ray)")
+    p.add_argument("--workers", type=_positive_int, default=1, help="processes (local) or CPUs (ray)")
     p.add_argument(
         "--backend", default="local", choices=["local", "ray"], help="local processes, or a Ray cluster (ray)"
     )
@@ -74,7 +78,9 @@ def cmd_leaderboard(args) -> int:
         if not agents:
             raise MabenchError(f"--agents: expected comma-separated row names, e.g. mpc,mpc_plus, got {args.agents!r}")
     lb.select_agents(suite, agents)  # unknown names fail before any episode
-    os.makedirs(args.out, exist_ok=True)
+    if args.backend == "ray":
+        lb.require_ray()  # before the output directory is made
+    make_out_dir(args.out)
     try:
         board = lb.run_suite(
             suite,

@@ -14,40 +14,9 @@ import os
 import sys
 import time
 
+from mabench.cli._types import _int_range, _positive_int, _seed
 from mabench.errors import MabenchError
 from mabench.options import parse_key_values as _parse_options
-
-
-def _int_at_least(low: int, expected: str):
-    """An argparse type: an integer >= ``low``, else an error naming ``expected``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"expected {expected}, got {value}")
-        return value
-
-    return parse
-
-
-def _int_range(low: int, high: int):
-    """An argparse type: an integer in [low, high]."""
-    at_least = _int_at_least(low, f"an integer in [{low}, {high}]")
-
-    def parse(text: str) -> int:
-        value = at_least(text)
-        if value > high:
-            raise argparse.ArgumentTypeError(f"expected an integer in [{low}, {high}], got {value}")
-        return value
-
-    return parse
-
-
-_positive_int = _int_at_least(1, "a positive integer")
-_seed = _int_at_least(0, "an integer >= 0")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -124,7 +93,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--episodes", type=_positive_int, default=100, help="episodes (seeds SEED .. SEED+N-1)")
     r.add_argument("--seed", type=_seed, default=0, help="base seed (>= 0)")
     r.add_argument("--workers", type=_positive_int, default=1, help="processes (results are identical for any count)")
-    r.add_argument("--out", default=None, help="result JSON path (default: runs/<agent>_<scenario>.json)")
+    r.add_argument(
+        "--out",
+        default=None,
+        help="result JSON path (default: runs/<agent>_<scenario>.json, with @K for K controlled cars)",
+    )
     r.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
     v = sub.add_parser("render", help="write an animated GIF of one episode")
@@ -177,21 +150,37 @@ def _spec(args, episodes: int, seed: int):
     )
 
 
+def default_run_path(spec) -> str:
+    """``runs/<agent>_<scenario>.json``, ``runs/<agent>_<scenario>@<k>.json`` with k controlled cars
+    (the leaderboard's cell name), so the two commands of the README's quick start keep both files."""
+    k = spec.controlled_vehicles
+    return os.path.join("runs", f"{spec.agent}_{spec.scenario}{f'@{k}' if k and k > 1 else ''}.json")
+
+
 def cmd_run(args) -> int:
     from mabench._io import check_writable, write_json_atomic
     from mabench.evaluation import runner
 
     spec = _spec(args, args.episodes, args.seed)
-    out = args.out if args.out is not None else os.path.join("runs", f"{spec.agent}_{spec.scenario}.json")
+    spec.validate()  # unknown agent/scenario/options fail here, before any episode or directory
+    out = args.out if args.out is not None else default_run_path(spec)
     if args.out is None:
         os.makedirs("runs", exist_ok=True)
     check_writable(out)
-    spec.validate()  # unknown agent/scenario/options fail here, before any episode
     t0 = time.perf_counter()
     records, interrupted = runner.run_episodes(spec, workers=args.workers, progress=not args.no_progress)
     result = runner.summarise(spec, records, interrupted, time.perf_counter() - t0, args.workers)
-    write_json_atomic(out, result)
     print(runner.format_table(result))
+    if interrupted and not records:
+        print(
+            f"interrupted before any episode finished: nothing written{f' ({out} is unchanged)' if os.path.exists(out) else ''}"
+        )
+        return 130
+    if interrupted and os.path.exists(out):  # a partial run never replaces a result
+        root, ext = os.path.splitext(out)
+        kept, out = out, f"{root}.interrupted{ext or '.json'}"
+        print(f"{kept} is kept as it was")
+    write_json_atomic(out, result)
     print(f"wrote {out}" + (" (interrupted: partial results)" if interrupted else ""))
     if interrupted:
         return 130

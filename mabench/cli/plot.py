@@ -51,7 +51,12 @@ def plot_training(runs: list[str], out: str) -> str:
             ax.set_title(title)
             ax.set_xlabel("environment steps")
             ax.grid(alpha=0.3)
-    axes[0, 0].legend()
+    for ax in axes.ravel():
+        if not ax.get_lines():  # e.g. a run of one update has no rolling episode statistics yet
+            ax.text(0.5, 0.5, "no data yet", ha="center", va="center", transform=ax.transAxes, color="grey")
+    with_lines = [ax for ax in axes.ravel() if ax.get_lines()]
+    if with_lines:
+        with_lines[0].legend()
     save_figure_atomic(fig, out, dpi=110)
     return out
 

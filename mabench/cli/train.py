@@ -6,6 +6,7 @@ import os
 
 
 def add_parser(sub, help_text: str) -> None:
+    from mabench.cli._types import _integer
     from mabench.training import AGENTS, TRAIN_MPC_OPTIONS, TrainConfig
 
     t = sub.add_parser(
@@ -31,15 +32,15 @@ def add_parser(sub, help_text: str) -> None:
     )
     t.add_argument(
         "--steps",
-        type=int,
+        type=_integer,
         default=None,
         help=f"environment steps in total (default {d.steps}; a resumed run continues to this total, default the run's)",
     )
-    t.add_argument("--seed", type=int, default=None, help=f"default {d.seed}")
-    t.add_argument("--envs", type=int, default=None, help=f"parallel environment processes (default {d.envs})")
+    t.add_argument("--seed", type=_integer, default=None, help=f"default {d.seed}")
+    t.add_argument("--envs", type=_integer, default=None, help=f"parallel environment processes (default {d.envs})")
     t.add_argument(
         "--controlled-vehicles",
-        type=int,
+        type=_integer,
         default=None,
         help=f"agents per environment sharing the policy (default {d.controlled_vehicles})",
     )
@@ -55,7 +56,7 @@ def add_parser(sub, help_text: str) -> None:
     )
     t.add_argument(
         "--checkpoint-every",
-        type=int,
+        type=_integer,
         default=None,
         help=f"steps between resumable saves (default {d.checkpoint_every})",
     )
@@ -186,6 +187,12 @@ def cmd_train(args) -> int:
         _check_new_run(cfg, overwrite=args.overwrite)
     summary = train(cfg, resume=bool(args.resume))
     rate = f"{summary['steps_per_s']:.0f} steps/s" if summary["steps_per_s"] else "n/a"
+    if not summary.get("interrupted") and summary.get("steps_trained") == 0:
+        print(
+            f"nothing to train: the run is at {summary['steps']} steps, --steps asks for {cfg.steps}; policy exported "
+            f"again: {summary['policy']}; train on with: mabench train --resume {cfg.out} --steps N (N > {summary['steps']})"
+        )
+        return 0
     print(
         ("interrupted: " if summary.get("interrupted") else "")
         + f"trained {summary['steps']} steps in {summary['wall_time_s']:.0f} s ({rate}); policy: {summary['policy']}; "

@@ -299,11 +299,17 @@ def execute(
         bar.close()
 
 
-def _execute_ray(tasks, workers, address, on_record, bar, group: int = 1) -> None:
+def require_ray():
+    """The ``ray`` module, or a clear error naming the extra that installs it."""
     try:
         import ray
     except ImportError:
         raise MabenchError("the ray backend needs Ray: pip install 'mabench[ray]'") from None
+    return ray
+
+
+def _execute_ray(tasks, workers, address, on_record, bar, group: int = 1) -> None:
+    ray = require_ray()
     started = not ray.is_initialized()
     if started:
         ray.init(
@@ -491,6 +497,7 @@ def _run_suite(suite, out_dir, path, rows, workers, backend, address, resume, pr
         (a, c, s, ids[a.label]) for a, c, s in suite.tasks() if (a.label, c, s) not in finished and a.label in rows
     ]
     t0 = time.perf_counter()
+    kept = len(done)
     with open(path, "a" if resume else "w") as fh:
         if resume and done:
             fh.seek(0, os.SEEK_END)
@@ -515,7 +522,11 @@ def _run_suite(suite, out_dir, path, rows, workers, backend, address, resume, pr
         board.update({k: previous[k] for k in _RUN_PROVENANCE if k in previous})
     write_board(board, out_dir)  # an interrupted run writes its partial board too ("complete": false)
     if interrupted:
-        raise KeyboardInterrupt(f"{len(done)} of {len(suite.tasks())} episodes are in {path}; rerun with --resume")
+        ran = len(done) - kept
+        raise KeyboardInterrupt(
+            f"{ran} of the {len(tasks)} episodes this run had to run finished; {len(done)} of the suite's "
+            f"{len(suite.tasks())} are in {path}; rerun with --resume"
+        )
     return board
 
 

@@ -158,6 +158,8 @@ def _seed_label(result: dict[str, Any]) -> str:
     """The seeds a run's summary names: "seeds a..b", or after an interruption with several workers,
     whose finished seeds need not be the first ones, "n of seeds a..b" (the requested range)."""
     first, n = result["seed"], result["episodes"]
+    if n == 0:
+        return "none finished"
     seeds = sorted(r["seed"] for r in result.get("records") or [])
     if not seeds or seeds == list(range(first, first + len(seeds))):
         return f"seeds {first}..{first + max(n, 1) - 1}"

@@ -250,9 +250,9 @@ def make_mpc(observation_space: Any = None, action_space: Any = None, **options:
         import difflib
 
         hints = {u: difflib.get_close_matches(u, valid, n=1) for u in unknown}
-        hint = "; ".join(f"{u!r} (did you mean {h[0]!r}?)" for u, h in hints.items() if h)
+        hint = " ".join(f"For {u!r}, did you mean {h[0]!r}?" for u, h in hints.items() if h)
         raise TypeError(
-            f"Unknown MPC option(s) {unknown}." + (f" Closest: {hint}." if hint else "") + f" Valid options: {valid}."
+            f"Unknown MPC option(s) {unknown}." + (f" {hint}" if hint else "") + f" Valid options: {valid}."
         )
     return MPCAgent(**_check_numbers(options))
 
