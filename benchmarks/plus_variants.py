@@ -13,6 +13,7 @@ summary prints success / collision / timeout (and off-road where any).
     python benchmarks/plus_variants.py --table defer --workers 2
     python benchmarks/plus_variants.py --table starts --workers 2
     python benchmarks/plus_variants.py --table profiles --workers 2
+    python benchmarks/plus_variants.py --table release --workers 2
     python benchmarks/plus_variants.py --table all --out benchmarks/results/plus_variants.jsonl
 """
 
@@ -116,6 +117,13 @@ TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
     ],
     "starts": [
         *[(f"start_speed {v}", {"start_speed": v}, HARD) for v in (0.5, 1.5)],
+    ],
+    "release": [  # docs/mpc_plus.md, ninth session: a faster profile only after n clear steps
+        *[(f"release_steps {n}", {"release_steps": n}, HARD) for n in (2, 3)],
+        *[
+            (f"release_steps {n}, defer 4, patience 2", {"release_steps": n, "defer_decel": 4.0, "patience": 2.0}, HARD)
+            for n in (2, 3)
+        ],
     ],
 }
 
