@@ -27,9 +27,10 @@ authors' published code, which the paper's three merge rows all come from (it re
 density): the first ``highway_vehicles`` (6) of ``PUBLISHED_TRAFFIC``, IDM cars at
 x = 30, 90, 70, 5 m (each on a random highway lane) and 200, 260 m (right lane), each
 position +-5 m and speed +-1 m/s uniform at random (30, 29, 31, 31.5, 29, 28 m/s), drawn
-from the scenario's seeded generator. This traffic is fast and mostly passes or leads the
-ego; mabench's own merges place slower traffic so that it meets the ego, and stay the
-benchmark's merge. The published code has no time limit; 600 steps (60 s) never binds: at
+from the scenario's seeded generator. This traffic starts fast (highway-env's IDM then clips
+its target speed at the lanes' 20 m/s limit: about 20-22 m/s after 2 s; docs/decisions.md);
+mabench's own merges place slower traffic so that it meets the ego, and stay the benchmark's
+merge. The published code has no time limit; 600 steps (60 s) never binds: at
 even 10 m/s the ego covers the 260 m to x = 370 m in 26 s. With ``controlled_vehicles > 1``
 a published car within ``MIN_GAP`` of a controlled highway car is left out.
 """

@@ -5,7 +5,7 @@ Fields (SI units, global frame unless normalised):
 ============== ============ ==========================================================
 ``features``   (86,) f32    the paper's vector (Section III-B.1), normalised to ~[-1, 1]
 ``state``      (4,) f64     own [x, y, heading, speed]           [m, m, rad, m/s]
-``neighbours`` (9, 6) f64   9 nearest others' [presence, x, y, vx, vy, heading]
+``neighbours`` (9, 6) f64   9 nearest others' [presence, x, y, vx, vy, heading] (heading not wrapped)
 ``route``      (50, 4) f64  waypoints [x, y, heading, speed_limit], 1 m apart, from the
                             own projection          [m, m, rad, m/s]
 ``navigation`` (10,) f32    the route seen from the agent itself, normalised (below)
