@@ -15,29 +15,16 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections import defaultdict
 from pathlib import Path
 
 from scipy import stats as sps
 
 from mabench.evaluation import stats
-from mabench.evaluation.leaderboard import load_jsonl
+from mabench.evaluation.leaderboard import comparison_scopes, load_jsonl
 from mabench.evaluation.marl import EPISODE_METRICS, episode_flags
-from mabench.evaluation.suites import REPRODUCTION_CELLS, is_plain, parse_cell
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def scope_members(cells: list[str]) -> dict[str, list[str]]:
-    """Scope name -> its cells, as the leaderboard forms them (single cells, and per family the
-    plain single-agent cells pooled, ``merge-paper`` apart)."""
-    single = [c for c in cells if parse_cell(c)[1] == 1]
-    scopes = {c: [c] for c in cells}
-    pooled = [c for c in single if is_plain(c) and c not in REPRODUCTION_CELLS]
-    for family in sorted({c.split("-")[0] for c in pooled}):
-        members = [c for c in pooled if c.split("-")[0] == family]
-        if len(members) > 1:
-            scopes[f"{family} (pooled)"] = members
-    return scopes
 
 
 def indicator(record: dict, metric: str) -> bool:
@@ -64,20 +51,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--all", action="store_true", help="print every comparison, not only changed verdicts")
     args = p.parse_args(argv)
     board = json.loads((args.dir / f"{args.suite}.json").read_text())
-    records = {
-        (r["agent"], r["scenario"], r["seed"]): r for r in load_jsonl(str(args.dir / f"{args.suite}.episodes.jsonl"))
-    }
-    scopes = scope_members(board["suite"]["cells"])
+    by_row: dict[tuple[str, str], dict[int, dict]] = defaultdict(dict)  # (agent, cell) -> seed -> record
+    for r in load_jsonl(str(args.dir / f"{args.suite}.episodes.jsonl")):
+        by_row[(r["agent"], r["scenario"])][r["seed"]] = r
+    cells = board["suite"]["cells"]
+    scopes = {**{c: [c] for c in cells}, **dict(comparison_scopes(cells))}  # multi-agent cells: their own scope
     rows = []
     for c in board["comparisons"]:
         a, b = [], []
         for cell in scopes[c["scope"]]:
-            seeds = sorted({s for (ag, sc, s) in records if sc == cell and ag in (c["a"], c["b"])})
-            for seed in seeds:
-                ra, rb = records.get((c["a"], cell, seed)), records.get((c["b"], cell, seed))
-                if ra is not None and rb is not None:
-                    a.append(indicator(ra, c["metric"]))
-                    b.append(indicator(rb, c["metric"]))
+            ra, rb = by_row[(c["a"], cell)], by_row[(c["b"], cell)]
+            for seed in sorted(ra.keys() & rb.keys()):
+                a.append(indicator(ra[seed], c["metric"]))
+                b.append(indicator(rb[seed], c["metric"]))
         pm, only_a, only_b = mcnemar(a, b)
         rows.append({**c, "pairs": len(a), "only_a": only_a, "only_b": only_b, "p_paired": pm})
     for row, adj in zip(rows, stats.holm([r["p_paired"] for r in rows])):

@@ -70,11 +70,16 @@ def make_out_dir(path: str, flag: str = "--out") -> None:
         raise MabenchError(f"{flag} {path!r}: a part of the path is a file, not a directory") from None
     except OSError as exc:
         raise MabenchError(f"{flag} {path!r}: cannot create the directory: {exc.strerror}") from None
+    _probe(path, f"{flag} {path!r}")
+
+
+def _probe(directory: str, what: str) -> None:
+    """Fail unless a file can be created in ``directory`` (``what`` names it in the message)."""
     try:
-        with tempfile.NamedTemporaryFile(dir=path, prefix=".mabench-check-"):
+        with tempfile.NamedTemporaryFile(dir=directory, prefix=".mabench-check-"):
             pass
     except OSError as exc:
-        raise MabenchError(f"{flag} {path!r} is not writable: {exc.strerror}") from None
+        raise MabenchError(f"{what} is not writable: {exc.strerror}") from None
 
 
 def check_writable(path: str, flag: str = "--out") -> None:
@@ -90,8 +95,4 @@ def check_writable(path: str, flag: str = "--out") -> None:
         raise MabenchError(f"{flag} {path!r}: {directory!r} is a file, not a directory")
     if not os.path.isdir(directory):
         raise MabenchError(f"{flag} {path!r}: directory {directory!r} does not exist")
-    try:
-        with tempfile.NamedTemporaryFile(dir=directory, prefix=".mabench-check-"):
-            pass
-    except OSError as exc:
-        raise MabenchError(f"{flag} {path!r} is not writable: {exc.strerror}") from None
+    _probe(directory, f"{flag} {path!r}")

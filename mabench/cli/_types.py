@@ -5,14 +5,6 @@ from __future__ import annotations
 import argparse
 
 
-def _integer(text: str) -> int:
-    """An argparse type: an integer (a subcommand checks its range with the rest of its configuration)."""
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-
-
 def _int_at_least(low: int, expected: str):
     """An argparse type: an integer >= ``low``, else an error naming ``expected``."""
 
@@ -41,5 +33,6 @@ def _int_range(low: int, high: int):
     return parse
 
 
+_integer = _int_at_least(-(2**63), "an integer")  # its range is checked with the rest of a configuration
 _positive_int = _int_at_least(1, "a positive integer")
 _seed = _int_at_least(0, "an integer >= 0")

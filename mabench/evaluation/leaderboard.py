@@ -629,17 +629,24 @@ def quality_stats(records: list[dict]) -> dict[str, Any] | None:
     return out
 
 
-def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
-    labels = [a.label for a in suite.agents]
-    single = [c for c in suite.cells if parse_cell(c)[1] == 1]
+def comparison_scopes(cells) -> list[tuple[str, list[str]]]:
+    """(scope, its cells) of the single-agent comparisons: every single-agent cell, and per family
+    ("intersection", "merge") its plain cells pooled."""
+    single = [c for c in cells if parse_cell(c)[1] == 1]
     scopes = [(c, [c]) for c in single]
     plain = [c for c in single if is_plain(c)]
-    # merge-paper is not one of the merges; multi-agent cells are compared on their own (below)
+    # merge-paper is not one of the merges; multi-agent cells are compared on their own (_comparisons)
     pooled = [c for c in plain if c not in REPRODUCTION_CELLS]
     for family in sorted({c.split("-")[0] for c in pooled}):
         members = [c for c in pooled if c.split("-")[0] == family]
         if len(members) > 1:
             scopes.append((f"{family} (pooled)", members))
+    return scopes
+
+
+def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
+    labels = [a.label for a in suite.agents]
+    scopes = comparison_scopes(suite.cells)
     rows = []
     # A later agent of the suite against an earlier one ("MPC-RL vs Pure MPC"): the paper's
     # framing, the new method against the baseline, so a relative change is A's gain over B.

@@ -162,7 +162,7 @@ def _seed_label(result: dict[str, Any]) -> str:
         return "none finished"
     seeds = sorted(r["seed"] for r in result.get("records") or [])
     if not seeds or seeds == list(range(first, first + len(seeds))):
-        return f"seeds {first}..{first + max(n, 1) - 1}"
+        return f"seeds {first}..{first + n - 1}"
     last = first + max(result.get("episodes_requested") or n, 1) - 1
     return f"{len(seeds)} of seeds {first}..{last}"
 

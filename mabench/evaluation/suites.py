@@ -256,9 +256,9 @@ SUITES = {
         base_seed=ABLATION_SEED,
         reference=("MPC-RL", "MPC-RL+ (mabench)"),
         description="the published code's ablations of MPC-RL and of mabench's own MPC-RL+ (the plus rule): "
-        "without collision avoidance, a constant 7.5 m/s reference (no RL), a constant 15 m/s reference (alpha = 1, "
-        "the ceiling), a random reference every step, MPC horizons 4 / 8 / 24 (against 16), each against its full method, on the three intersection densities, "
-        "500 paired episodes each",
+        "without collision avoidance, a constant 7.5 m/s reference (no RL), a constant 15 m/s reference "
+        "(alpha = 1, the ceiling), a random reference every step, MPC horizons 4 / 8 / 24 (against 16), each "
+        "against its full method, on the three intersection densities, 500 paired episodes each",
     ),
     "robustness": Suite(
         "robustness",
