@@ -470,6 +470,14 @@ def test_reproduction_table_uses_the_papers_scoring_and_marks_values_outside_our
     assert md.rstrip("\n") in lb.markdown(board)  # the board's page carries it
     assert lb.reproduction_markdown(board, heading=None).startswith("The paper's reported")
 
+    brief = lb.reproduction_summary_markdown(board).splitlines()  # the README's form: one row per cell of ours
+    assert len(brief) == 2 + 4 and brief[-1].startswith("| merge-easy / merge-moderate / merge-hard (`merge-paper`) |")
+    assert sum(line.count(lb.OUTSIDE_MARK) for line in brief) == n_marks
+    header, easy = ([c.strip() for c in line.strip("|").split("|")][1:] for line in (brief[0], brief[2]))
+    easy = dict(zip(header, easy, strict=True))
+    assert easy["Pure MPC"].endswith("\u2192 90.0/10.0") and lb.OUTSIDE_MARK not in easy["Pure MPC"]
+    assert easy["MPC-RL"].split(" \u2192 ")[0].count(lb.OUTSIDE_MARK) == 2
+
 
 def test_merge_paper_is_not_pooled_with_the_merges():
     suite = get_suite("paper")

@@ -958,6 +958,43 @@ def reproduction(
     }
 
 
+def reproduction_summary_markdown(board: dict[str, Any]) -> str:
+    """The reproduction table of a board in brief: one row per cell of ours (the paper's three
+    merge rows share ``merge-paper``), one column per paper method, ``paper -> ours`` success /
+    collision [%] under the paper's scoring, with ``OUTSIDE_MARK`` on a paper value outside our
+    Wilson interval and ``*`` on ours when a stand-in row was measured. The README's
+    reproduction table is this text (``tests/test_readme.py`` checks it against
+    ``leaderboards/paper.json``); :func:`reproduction_markdown` has the intervals."""
+    rep = board.get("reproduction")
+    if not rep:
+        raise MabenchError(
+            f"leaderboard {board.get('suite', {}).get('name')!r} has no reproduction table "
+            "(it needs the paper's methods and cells)"
+        )
+    metrics = ("success", "collision")
+    methods = list(dict.fromkeys(r["agent"] for r in rep["rows"]))
+    groups: dict[str, dict[str, list]] = {}  # our cell -> method -> its rows (one per paper cell)
+    for r in rep["rows"]:
+        groups.setdefault(r["cell"], {}).setdefault(r["agent"], []).append(r)
+
+    def entry(rows):
+        paper = ", ".join(
+            "/".join(f"{100 * r['paper'][m]:.1f}{OUTSIDE_MARK if r['outside'][m] else ''}" for m in metrics)
+            for r in rows
+        )
+        if not rows[0]["episodes"]:
+            return f"{paper} \u2192 n/a"
+        ours = "/".join(_pct(rows[0]["ours"][m]["rate"]) for m in metrics)
+        return f"{paper} \u2192 {ours}{'*' if rows[0].get('row') else ''}"
+
+    out = ["| paper cell (ours) | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
+    for cell, by_method in groups.items():
+        paper_cells = [r["paper_cell"] for r in next(iter(by_method.values()))]
+        label = cell if paper_cells == [cell] else f"{' / '.join(paper_cells)} (`{cell}`)"
+        out.append(f"| {label} | " + " | ".join(entry(by_method[m]) for m in methods) + " |")
+    return "\n".join(out) + "\n"
+
+
 def reproduction_markdown(
     board: dict[str, Any], heading: str | None = "## Reproduction of the paper's Tables IV and V"
 ) -> str:

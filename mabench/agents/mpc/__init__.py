@@ -4,7 +4,8 @@
 - ``problem``: the NLP of eq. (6), built once as a parametric solver.
 - ``controller``: ``MPCController`` (reference sampling, warm start, fallback).
 - ``published``: ``PublishedAvoidance``, the paper's published collision rule (``mpc``).
-- ``collision``: ``CollisionAvoidance``, mabench's own rule (``avoidance="plus"``, ``mpc_plus``).
+- ``plus``: ``PlusAvoidance``, mabench's own rule (``avoidance="plus"``, ``mpc_plus``).
+- ``collision``: ``CollisionAvoidance``, mabench's first rule (``avoidance="cautious"``).
 - ``agent``: ``MPCAgent`` and the entry-point factory ``make_mpc``.
 """
 

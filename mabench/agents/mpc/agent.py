@@ -1,4 +1,4 @@
-"""The pure-MPC agent (paper Section III-A): route tracking + TTC-triggered speed change.
+"""The pure-MPC agent (paper Section III-A): route tracking + a collision rule's speed change.
 
 ``MPCAgent`` follows the agent protocol (``mabench.agents.base``): ``reset(agent_id, seed)`` and
 ``act(observation) -> [a, delta]``. It reads only the physical-unit observation fields

@@ -1,4 +1,5 @@
-"""TTC-triggered reference-speed change (paper Section III-A.3).
+"""The cautious rule (``avoidance="cautious"``, mabench's first, not the paper's): a TTC-triggered
+reference-speed change after the paper's Section III-A.3.
 
 Every control step the ego's route is checked against constant-velocity predictions of its
 neighbours (``mabench.conflicts.predict_conflicts``: crossing = entry of the ego route into
