@@ -11,7 +11,7 @@ from mabench.agents.mpc import MPCAgent, make_mpc, make_mpc_plus
 from mabench.agents.mpc import published as P
 from mabench.agents.mpc.agent import route_speed_limits
 from mabench.agents.mpc.model import A_MAX, N
-from mabench.agents.mpc.plus import PlusAvoidance, deferred_stop_times, stop_times
+from mabench.agents.mpc.plus import PlusAvoidance, deferred_stop_times, profile_times, stop_times
 
 
 def straight_route(v_limit=10.0, k=50, x0=0.0):
@@ -332,3 +332,101 @@ def test_plus_refuses_options_outside_their_range(options, name):
 def test_plus_accepts_the_edges_of_its_ranges():
     rule = PlusAvoidance(time_gap=0, start_speed=0, stop_margin=0, release_steps=0, accel=A_MAX, levels=(1.5, 1.0))
     assert rule.time_gap == 0.0 and isinstance(rule.time_gap, float) and rule.release_steps == 0
+
+
+# --- facts that a planted bug once got past (a hand-made mutation audit) ----------------------------
+def test_published_rule_holds_the_nearest_conflict_along_the_ego_path():
+    # two conflicting cars; the nearer crossing along the ego path is reached later by its car
+    nb = crossing_car(10.0, 1.6)  # ego index 10, the car's 16
+    nb[1] = crossing_car(20.0, 1.4)[0]  # ego index 20, the car's 14
+    rule = P.PublishedAvoidance()
+    assert rule.update(np.array([0.0, 0.0, 0.0, 10.0]), straight_route(), nb)
+    assert np.allclose(rule.crossing, [10.0, 0.0]) and rule.s_cross == pytest.approx(10.0)
+
+
+def test_published_ramp_stands_still_five_metres_before_the_crossing():
+    rule = P.PublishedAvoidance()
+    assert rule.update(np.array([0.0, 0.0, 0.0, 10.0]), straight_route(), crossing_car(20.0, 2.0))
+    v, w_v = rule.reference_speed(10.0, 10.0, 100, 0.1)  # long enough to come to rest
+    assert w_v == 100.0  # the published code's speed weight while a conflict is held
+    travelled = np.sum(v[:-1]) * 0.1
+    assert 20.0 - 5.0 - 1.0 < travelled <= 20.0 - 5.0 + 1e-9 and np.all(v[-50:] == 0.0)
+
+
+def test_published_crossing_beyond_the_route_end_counts_the_distance_past_it():
+    # a 4 m route; the ego prediction goes straight on past its end and meets a car at x = 15 m
+    rule = P.PublishedAvoidance()
+    assert rule.update(np.array([0.0, 0.0, 0.0, 10.0]), straight_route(k=5), crossing_car(15.0, 1.5))
+    assert np.allclose(rule.crossing, [15.0, 0.0]) and rule.s_cross == pytest.approx(15.0)
+
+
+def test_published_rule_keeps_the_first_of_two_crossings_with_one_car():
+    # a weaving route crosses the straight path of a car driving alongside it twice, both in time
+    x = np.arange(60.0)
+    y = 2.0 * np.sin(2.0 * np.pi * x / 20.0)
+    route = np.stack([x, y, np.arctan2(np.gradient(y), 1.0), np.full(60, 10.0)], axis=1)
+    nb = np.zeros((9, 6))
+    nb[0] = [1.0, 0.0, 0.5, 10.0, 0.0, 0.0]
+    for conflict, point, ie, _ in (
+        P.published_conflicts(route, 10.0, nb),
+        P.published_conflicts_numpy(route, 10.0, nb),
+    ):
+        assert conflict[0] and point[0][0] < 2.0 and ie[0] <= 2  # the first crossing, ~0.8 m ahead
+
+
+def test_nominal_speed_of_a_standing_car_follows_the_limit_ahead():
+    route = straight_route(10.0)
+    route[10:, 3] = 20.0
+    obs = {"state": np.array([0.0, 0.0, 0.0, 0.0]), "route": route}
+    limits = route_speed_limits(obs)  # indexed at max(v, limit here) = 10 m/s, not at the standstill
+    assert limits[9] == 10.0 and limits[11] == 20.0
+
+
+def test_plus_keeps_the_profile_it_chose_while_it_stays_clear():
+    rule = PlusAvoidance(prediction="cv", time_gap=0.3, release_steps=3)
+    state = np.array([0.0, 0.0, 0.0, 10.0])
+    levels = []
+    for _ in range(4):
+        rule.update(state, straight_route(), crossing_car(20.0, 1.2), v_cruise=10.0)
+        levels.append(rule.level)
+    assert levels == [1] * 4
+
+
+def test_plus_reference_ramps_at_the_profile_rates():
+    rule = PlusAvoidance(prediction="cv", time_gap=0.3)  # accel 5, decel 3 m/s^2
+    state = np.array([0.0, 0.0, 0.0, 10.0])
+    rule.update(state, straight_route(), crossing_car(20.0, 1.2), v_cruise=10.0)
+    assert rule.level == 1  # 70 % of 10 m/s
+    down, _ = rule.reference_speed(10.0, 10.0, N + 1, 0.1)
+    assert np.allclose(down[:5], 10.0 - 0.3 * np.arange(5)) and down[-1] == pytest.approx(7.0)
+    up, _ = rule.reference_speed(10.0, 2.0, N + 1, 0.1)
+    assert np.allclose(up[:5], 2.0 + 0.5 * np.arange(5)) and up[-1] == pytest.approx(7.0)
+
+
+@pytest.mark.parametrize("x, conflicts", [(4.0, True), (8.0, True), (-8.0, False)])
+def test_plus_ignores_only_followers_behind_the_ego(x, conflicts):
+    nb = np.zeros((9, 6))
+    nb[0] = [1.0, x, 0.0, 2.0, 0.0, 0.0]  # in the ego's lane, its way, at 2 m/s
+    rule = PlusAvoidance()
+    rule.update(np.array([0.0, 0.0, 0.0, 10.0]), straight_route(), nb, v_cruise=10.0)
+    assert bool(rule.last_conflicts[0][0, 0]) == conflicts
+
+
+def test_plus_takes_the_profile_whose_first_conflict_comes_latest_when_nothing_is_clear():
+    nb = crossing_car(9.0, 1.8)  # passes 9 m ahead just after the full-speed ego
+    nb[1] = [1.0, 60.0, 0.0, -15.0, 0.0, np.pi]  # oncoming on the ego's lane
+    rule = PlusAvoidance()
+    rule.update(np.array([0.0, 0.0, 0.0, 10.0]), straight_route(), nb, v_cruise=10.0)
+    first = rule.last_first.min(axis=1)
+    assert np.all(np.isfinite(first)) and rule.last_conflicts[3] is False  # no profile and no stop is clear
+    assert rule.level == int(np.argmax(first)) == 0 and first[0] > first[1:].max()
+
+
+def test_plus_profile_times_are_the_closed_form_accelerate_or_brake_then_hold():
+    s = np.linspace(0.0, 40.0, 81)
+    up = profile_times(s, 4.0, np.array([10.0]), 5.0, 3.0)[0]  # 4 -> 10 m/s at 5 m/s^2 over 8.4 m
+    expected = np.where(s <= 8.4, (-4.0 + np.sqrt(16.0 + 10.0 * s)) / 5.0, 1.2 + (s - 8.4) / 10.0)
+    assert np.allclose(up, expected)
+    down = profile_times(s, 10.0, np.array([4.0]), 5.0, 3.0)[0]  # 10 -> 4 m/s at 3 m/s^2 over 14 m
+    expected = np.where(s <= 14.0, (10.0 - np.sqrt(np.maximum(100.0 - 6.0 * s, 0.0))) / 3.0, 2.0 + (s - 14.0) / 4.0)
+    assert np.allclose(down, expected)

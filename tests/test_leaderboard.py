@@ -287,6 +287,9 @@ def test_ablation_rows_are_tested_against_their_own_full_method_only():
     # 14 variants x (3 cells + the pooled intersection) x (success, collision), Holm over exactly these
     assert len(variants) == 14 and len(rows) == len(variants) * 4 * 2
     assert all(r["p"] <= r["p_holm"] for r in rows)
+    # Holm over the whole family: the adjusted p-values are stats.holm of the raw ones, and correct some
+    assert [r["p_holm"] for r in rows] == stats.holm([r["p"] for r in rows])
+    assert any(r["p_holm"] > r["p"] for r in rows if r["p"] < 1)
 
 
 def test_a_suite_refuses_references_it_cannot_use():

@@ -611,3 +611,37 @@ def test_an_interrupt_during_a_solve_reaches_python():
     obs = observation(np.array([0.0, 0.2, 0.0, 8.0]), route_from(0.0, 0.0, 0.0))
     with pytest.raises(KeyboardInterrupt):
         agent.act(obs)
+
+
+def test_cost_is_eq_6_with_the_published_weights():
+    """The NLP's cost on random states, inputs and reference against eq. (6) written out in NumPy
+    with its numbers: 10 (4 e_perp^2 + 2 e_par^2 + w_v dv^2 + 0.5 e_theta^2) + 0.01 |u|^2 +
+    0.01 |u_k - u_{k-1}|^2 per stage (u_{-1} the previous input); 100 (dx^2 + dy^2 + 20 dv^2 +
+    dtheta^2) at the end."""
+    import casadi as ca
+
+    from mabench.agents.mpc.problem import _cost_terms, pack_params
+
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(4, N + 1)) * [[5.0], [5.0], [3.0], [4.0]]
+    U = rng.normal(size=(2, N))
+    ref = rng.normal(size=(N + 1, 4)) * [5.0, 5.0, 3.0, 4.0]
+    w_v, u_prev = 100.0, np.array([0.3, -0.2])
+    p = pack_params(X[:, 0], ref, w_v, u_prev)
+    got = float(_cost_terms(ca.DM(X), ca.DM(U), ca.DM(p)))
+
+    def wrap(a):
+        return np.arctan2(np.sin(a), np.cos(a))
+
+    want = 0.0
+    for k in range(N):
+        dx, dy = X[0, k] - ref[k, 0], X[1, k] - ref[k, 1]
+        t = np.array([np.cos(ref[k, 2]), np.sin(ref[k, 2])])
+        e_par, e_perp = dx * t[0] + dy * t[1], -dx * t[1] + dy * t[0]
+        dv, e_th = X[3, k] - ref[k, 3], wrap(X[2, k] - ref[k, 2])
+        want += 10.0 * (4.0 * e_perp**2 + 2.0 * e_par**2 + w_v * dv**2 + 0.5 * e_th**2)
+        du = U[:, k] - (u_prev if k == 0 else U[:, k - 1])
+        want += 0.01 * np.sum(U[:, k] ** 2) + 0.01 * np.sum(du**2)
+    e = X[:, N] - ref[N]
+    want += 100.0 * (e[0] ** 2 + e[1] ** 2 + 20.0 * e[3] ** 2 + wrap(e[2]) ** 2)
+    assert got == pytest.approx(want, rel=1e-12)

@@ -96,3 +96,24 @@ def test_each_pair_of_outcomes_that_can_hold_together_is_decided_in_the_document
     if "crashed" in case:
         vehicle.crashed = True
     assert step_ego(env)[4]["ego"]["outcome"] == expected  # step 2 of 2: the episode's last
+
+
+def test_an_exit_counts_from_25_m_into_the_exit_lane(env):
+    place(env, "ego", ("ir0", "il2", 0), 5.0)
+    step_ego(env)
+    place(env, "ego", ("il2", "o2", 0), 23.5)  # 24 m along after the step
+    _, _, terms, _, infos = step_ego(env)
+    assert not terms["ego"] and "outcome" not in infos["ego"]
+    place(env, "ego", ("il2", "o2", 0), 25.0)
+    assert step_ego(env)[4]["ego"]["outcome"] == "wrong_exit"
+
+
+def test_merge_success_is_past_x_370_m_on_the_right_lane():
+    env = mabench.make("merge-easy")
+    env.reset(seed=0)
+    lane = ("c", "d", 1)
+    place(env, "ego", lane, 369.0 - 310.0)  # the lane starts at x = 310 m; 369.5 m after the step
+    _, _, terms, _, infos = step_ego(env)
+    assert not terms["ego"] and "outcome" not in infos["ego"]
+    place(env, "ego", lane, 370.0 - 310.0)
+    assert step_ego(env)[4]["ego"]["outcome"] == "success"

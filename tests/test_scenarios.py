@@ -9,6 +9,7 @@ from mabench import registry
 from mabench.agents.baselines import Idle, LaneFollow
 from mabench.errors import MabenchError, UnknownNameError
 from mabench.scenarios import observation as O
+from mabench.scenarios.route import Route
 from mabench.testing import check_scenario, supported_agent_counts
 
 IDS = list(registry.scenario_specs())
@@ -473,3 +474,54 @@ def test_merge_traffic_reaches_the_merge_area_5_to_15_s_into_the_episode():
         arrivals += [(MERGE_AREA_X - v.position[0]) / v.speed for v in traffic]
     assert all(5.0 - 1e-9 <= t <= 15.0 + 1e-9 for t in arrivals), arrivals
     assert max(arrivals) - min(arrivals) > 3.0  # drawn across the window, not at one time
+
+
+def test_route_speed_limits_change_where_the_next_piece_begins():
+    first = np.stack([np.arange(11.0), np.zeros(11)], axis=1)  # x = 0 .. 10 m at 10 m/s
+    second = np.stack([np.arange(11.0, 31.0), np.zeros(20)], axis=1)  # x = 11 .. 30 m at 20 m/s
+    route = Route.from_pieces([first, second], speed_limits=[10.0, 20.0])
+    assert list(route.limit_at(np.array([0.0, 10.0, 10.5, 10.75, 11.0, 11.25, 29.0]))) == [10, 10, 10, 10, 20, 20, 20]
+    assert list(route.waypoints(9.0, count=4)[:, 3]) == [10.0, 10.0, 20.0, 20.0]  # at 9, 10, 11, 12 m
+
+
+def test_navigation_of_a_car_beside_a_route_whose_limit_rises_ahead():
+    """A hand-made route 1 m to the right of the ego, its limit 10 m/s for 12 m, then 30 m/s:
+    the lateral offset is +1 m (left > 0) and the limit 20 m ahead is the 30 m/s."""
+    env = mabench.make("intersection-easy", initial_vehicle_count=0, spawn_probability=0.0)
+    env.reset(seed=0)
+    ego = env.vehicles["ego"]
+    ego.speed = 0.0
+    h = ego.heading
+    forward, left = np.array([np.cos(h), np.sin(h)]), np.array([-np.sin(h), np.cos(h)])
+    start = ego.position - 1.0 * left
+    points = start + np.arange(80.0)[:, None] * forward
+    env.routes["ego"] = Route(points, speed_limits=np.where(np.arange(80) < 12, 10.0, 30.0))
+    obs, *_ = env.step({"ego": np.zeros(2)})
+    nav = obs["ego"]["navigation"]
+    assert nav[0] == pytest.approx(1.0 / 4.0, abs=1e-3) and nav[8] == pytest.approx(1.0)
+    assert list(obs["ego"]["route"][[0, 11, 12, 40], 3]) == [10.0, 10.0, 30.0, 30.0]
+
+
+def test_reward_terms_on_hand_set_states():
+    """Each shaping term against SPEC's formula, with its numbers written out: 0.2 + 1.5 min(v /
+    15, 1.5) - 2 (1 - 2 d)^2 [d < 0.5] - 0.3 |delta a| / 5 + 0.3 max(1 - |lateral| / 2, -1)."""
+    env = mabench.make("intersection-easy", initial_vehicle_count=0, spawn_probability=0.0)
+    env.reset(seed=0)
+    cases = [  # speed [m/s], nearest [m], lateral [m], a, previous a
+        (30.0, 100.0, 0.0, 0.0, 0.0),  # speed term capped at 1.5 x v_max / v_max
+        (15.0, 6.0, 1.0, 2.0, -1.0),  # proximity at d = 0.2, smoothness |3| / 5, centring 0.5
+        (7.5, 20.0, 7.0, 1.0, 1.0),  # d >= 0.5: no proximity; centring floored at -1
+    ]
+    for v, nearest, lateral, a, prev in cases:
+        env.vehicles["ego"].speed = v
+        env._progress["ego"] = (0.5, lateral, nearest)
+        env._prev_acc["ego"] = prev
+        d = nearest / 30.0
+        expected = (
+            0.2
+            + 1.5 * min(v / 15.0, 1.5)
+            + (-2.0 * (1.0 - 2.0 * d) ** 2 if d < 0.5 else 0.0)
+            - 0.3 * abs(a - prev) / 5.0
+            + 0.3 * max(1.0 - abs(lateral) / 2.0, -1.0)
+        )
+        assert env._reward("ego", None, a) == pytest.approx(expected, abs=1e-12), (v, nearest, lateral)

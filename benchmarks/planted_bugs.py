@@ -1,0 +1,226 @@
+"""Planted bugs: each one is put into a copy of the package, the tests meant to catch it run there,
+and the script reports whether they did (a hand-made mutation audit; the list is the bugs that
+once got past the suite, each now with a test of its own).
+
+    python benchmarks/planted_bugs.py           # all, about 3 minutes on 2 cores
+    python benchmarks/planted_bugs.py P5 W1     # some, by name
+
+The repository is never edited: ``mabench/`` and ``tests/`` are copied to a temporary directory,
+which comes first on ``PYTHONPATH`` for the test run. Exit status 1 when a bug is not caught.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+#: (name, file, text, replacement, tests that must fail)
+BUGS = (
+    (
+        "P5",
+        "mabench/agents/mpc/published.py",
+        "np.where(c[0], c[2], np.iinfo",
+        "np.where(c[0], c[3], np.iinfo",
+        "tests/test_collision_rules.py",
+    ),
+    (
+        "P7",
+        "mabench/agents/mpc/published.py",
+        "STOP_MARGIN, A_MAX) if self.active",
+        "0.0, A_MAX) if self.active",
+        "tests/test_collision_rules.py",
+    ),
+    (
+        "P8",
+        "mabench/agents/mpc/published.py",
+        "s = s_end + float(np.hypot(*(point - xy[-1])))",
+        "s = s_end",
+        "tests/test_collision_rules.py",
+    ),
+    (
+        "P12",
+        "mabench/agents/mpc/published.py",
+        "                    done = True\n                    break\n",
+        "",
+        "tests/test_collision_rules.py",
+    ),
+    (
+        "P13",
+        "mabench/agents/mpc/published.py",
+        "W_V_ACTIVE = 100.0",
+        "W_V_ACTIVE = 10.0",
+        "tests/test_collision_rules.py",
+    ),
+    (
+        "R6",
+        "mabench/agents/mpc/agent.py",
+        'v = max(float(np.asarray(observation["state"], dtype=float)[3]), float(limits[0]))',
+        'v = float(np.asarray(observation["state"], dtype=float)[3])',
+        "tests/test_collision_rules.py",
+    ),
+    ("X1", "mabench/agents/mpc/plus.py", "(p >= previous or", "(p > previous or", "tests/test_collision_rules.py"),
+    (
+        "X2",
+        "mabench/agents/mpc/plus.py",
+        "rate = self.accel if target > v0 else self.decel",
+        "rate = self.decel if target > v0 else self.accel",
+        "tests/test_collision_rules.py",
+    ),
+    (
+        "X3",
+        "mabench/agents/mpc/plus.py",
+        "rx * np.cos(tangent_heading) + ry * np.sin(tangent_heading) < 0.0",
+        "rx * np.cos(tangent_heading) + ry * np.sin(tangent_heading) < 5.0",
+        "tests/test_collision_rules.py",
+    ),
+    (
+        "X5",
+        "mabench/agents/mpc/plus.py",
+        "best = int(np.argmax(t_move))",
+        "best = int(np.argmin(t_move))",
+        "tests/test_collision_rules.py",
+    ),
+    (
+        "X6",
+        "mabench/agents/mpc/plus.py",
+        "s1 = 0.5 * (v0 + target) * t1",
+        "s1 = v0 * t1",
+        "tests/test_collision_rules.py",
+    ),
+    (
+        "O3",
+        "mabench/scenarios/intersection.py",
+        "EXIT_DISTANCE = 25.0",
+        "EXIT_DISTANCE = 12.5",
+        "tests/test_outcomes.py",
+    ),
+    ("O5", "mabench/scenarios/merge.py", "SUCCESS_X = 370.0", "SUCCESS_X = 360.0", "tests/test_outcomes.py"),
+    (
+        "R1",
+        "mabench/scenarios/route.py",
+        'i = np.clip(np.searchsorted(self.s, s, side="right") - 1',
+        'i = np.clip(np.searchsorted(self.s, s, side="left") - 1',
+        "tests/test_scenarios.py -k route_speed_limits_change",
+    ),
+    (
+        "R2",
+        "mabench/scenarios/route.py",
+        'limits[np.clip(np.searchsorted(s, self.s, side="right") - 1,',
+        'limits[np.clip(np.searchsorted(s, self.s, side="right"),',
+        "tests/test_scenarios.py -k route_speed_limits_change",
+    ),
+    (
+        "N3",
+        "mabench/scenarios/base.py",
+        "pts, limit = waypoints[ahead, :2], waypoints[ahead[-1], 3]",
+        "pts, limit = waypoints[ahead, :2], waypoints[ahead[0], 3]",
+        "tests/test_scenarios.py -k navigation_of_a_car",
+    ),
+    (
+        "N5",
+        "mabench/scenarios/route.py",
+        "lateral = -dx * np.sin(h) + dy * np.cos(h)",
+        "lateral = dx * np.sin(h) - dy * np.cos(h)",
+        "tests/test_scenarios.py -k navigation_of_a_car",
+    ),
+    (
+        "W1",
+        "mabench/scenarios/base.py",
+        "min(v / self.config.v_max, 1.5)",
+        "min(v / self.config.v_max, 1.0)",
+        "tests/test_scenarios.py -k reward_terms",
+    ),
+    (
+        "W2",
+        "mabench/scenarios/base.py",
+        "(1.0 - 2.0 * d) ** 2 if d < 0.5",
+        "(1.0 - d) ** 2 if d < 0.5",
+        "tests/test_scenarios.py -k reward_terms",
+    ),
+    (
+        "W3",
+        "mabench/scenarios/base.py",
+        "abs(acceleration - self._prev_acc[agent])",
+        "abs(acceleration)",
+        "tests/test_scenarios.py -k reward_terms",
+    ),
+    (
+        "W4",
+        "mabench/scenarios/base.py",
+        "(LANE_WIDTH / 2), -1.0)",
+        "(LANE_WIDTH / 2), 0.0)",
+        "tests/test_scenarios.py -k reward_terms",
+    ),
+    (
+        "C1",
+        "mabench/agents/mpc/problem.py",
+        "Q_PERP, Q_PAR, Q_THETA = 4.0, 2.0, 0.5",
+        "Q_PERP, Q_PAR, Q_THETA = 2.0, 4.0, 0.5",
+        "tests/test_mpc.py -k cost_is_eq",
+    ),
+    ("C2", "mabench/agents/mpc/problem.py", "Q_TERM_V = 20.0", "Q_TERM_V = 2.0", "tests/test_mpc.py -k cost_is_eq"),
+    (
+        "C6",
+        "mabench/agents/mpc/problem.py",
+        "R_U, R_DU = 0.01, 0.01",
+        "R_U, R_DU = 0.01, 0.1",
+        "tests/test_mpc.py -k cost_is_eq",
+    ),
+    (
+        "S4",
+        "mabench/evaluation/leaderboard.py",
+        '        row["p_holm"] = adj\n',
+        '        row["p_holm"] = row["p"]\n',
+        "tests/test_leaderboard.py -k ablation_rows",
+    ),
+)
+
+
+def plant(name: str, path: str, old: str, new: str, tests: str) -> str:
+    """``caught`` / ``NOT caught`` for one bug, or why it could not be planted."""
+    with tempfile.TemporaryDirectory() as tmp:
+        for sub in ("mabench", "tests"):
+            shutil.copytree(ROOT / sub, Path(tmp) / sub, ignore=shutil.ignore_patterns("__pycache__"))
+        target = Path(tmp) / path
+        text = target.read_text()
+        if text.count(old) != 1:
+            return f"not planted: the text occurs {text.count(old)} times in {path}"
+        target.write_text(text.replace(old, new))
+        env = {**os.environ, "PYTHONPATH": tmp + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        run = subprocess.run(
+            [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:warnings", "-p", "no:cacheprovider", *tests.split()],
+            cwd=tmp,
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+        return (
+            "caught"
+            if run.returncode == 1
+            else ("NOT caught" if run.returncode == 0 else f"pytest exit {run.returncode}")
+        )
+
+
+def main(argv: list[str]) -> int:
+    chosen = [b for b in BUGS if not argv or b[0] in argv]
+    unknown = sorted(set(argv) - {b[0] for b in BUGS})
+    if unknown:
+        print(f"unknown bug name(s) {', '.join(unknown)}; known: {', '.join(b[0] for b in BUGS)}", file=sys.stderr)
+        return 2
+    missed = 0
+    for name, path, old, new, tests in chosen:
+        verdict = plant(name, path, old, new, tests)
+        missed += verdict != "caught"
+        print(f"{name:4s} {path}: {verdict}", flush=True)
+    print(f"{len(chosen) - missed} of {len(chosen)} planted bugs caught")
+    return 1 if missed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
