@@ -1,9 +1,10 @@
 """Planted bugs: each one is put into a copy of the package, the tests meant to catch it run there,
-and the script reports whether they did (a hand-made mutation audit; the list is the bugs that
+and the script reports whether they did (two hand-made mutation audits; the list is the bugs that
 once got past the suite, each now with a test of its own).
 
-    python benchmarks/planted_bugs.py           # all, about 3 minutes on 2 cores
+    python benchmarks/planted_bugs.py           # all 48, about 30 minutes on 2 cores
     python benchmarks/planted_bugs.py P5 W1     # some, by name
+    python benchmarks/planted_bugs.py --control # first check each test selection passes unchanged
 
 The repository is never edited: ``mabench/`` and ``tests/`` are copied to a temporary directory,
 which comes first on ``PYTHONPATH`` for the test run. Exit status 1 when a bug is not caught.
@@ -179,6 +180,167 @@ BUGS = (
         '        row["p_holm"] = row["p"]\n',
         "tests/test_leaderboard.py -k ablation_rows",
     ),
+    (
+        "A1",
+        "mabench/training.py",
+        '"gae_lambda": 0.95,',
+        '"gae_lambda": 0.9,',
+        "tests/test_training.py -k hyper_parameters_reach",
+    ),
+    (
+        "A2",
+        "mabench/training.py",
+        '"vf": hp["net_arch"]}',
+        '"vf": hp["net_arch"][:1]}',
+        "tests/test_training.py -k hyper_parameters_reach",
+    ),
+    (
+        "A5",
+        "mabench/training.py",
+        "venv.seed(cfg.seed + int(model.num_timesteps))",
+        "venv.seed(cfg.seed)",
+        "tests/test_training.py -k resume_checks_the_seed",
+    ),
+    (
+        "A6",
+        "mabench/training.py",
+        '("agent", "scenario", "seed", "controlled_vehicles"',
+        '("agent", "scenario", "controlled_vehicles"',
+        "tests/test_training.py -k resume_checks_the_seed",
+    ),
+    (
+        "A7",
+        "mabench/training.py",
+        "        self._last_obs = obs\n        return self._policy_obs(obs), rewards",
+        "        return self._policy_obs(obs), rewards",
+        "tests/test_training.py -k physical_units",
+    ),
+    (
+        "A8",
+        "mabench/training.py",
+        "            return u * ACTION_HIGH\n        obs = self._last_obs[agent]",
+        "            return u\n        obs = self._last_obs[agent]",
+        "tests/test_training.py -k physical_units",
+    ),
+    (
+        "B2",
+        "mabench/agents/learned.py",
+        "return float(route[0, 3])",
+        "return float(route[-1, 3])",
+        "tests/test_training.py -k physical_units",
+    ),
+    (
+        "B3",
+        "mabench/agents/checkpoint.py",
+        '            or not np.allclose(stored["low"], expected["low"])\n',
+        "",
+        "tests/test_checkpoint.py -k other_bounds",
+    ),
+    (
+        "B5",
+        "mabench/agents/learned.py",
+        "[int(seed), zlib.crc32(agent_id.encode()), 0x76726566]",
+        "[int(seed), 0x76726566]",
+        "tests/test_quality.py -k random_reference_differs",
+    ),
+    (
+        "M1",
+        "mabench/evaluation/marl.py",
+        "STOPPED_SPEED = 1.0",
+        "STOPPED_SPEED = 0.5",
+        "tests/test_marl.py -k deadlock_is",
+    ),
+    (
+        "M4",
+        "mabench/evaluation/marl.py",
+        '"deadlock": stopped >= 2,',
+        '"deadlock": stopped >= len(cars),',
+        "tests/test_marl.py -k deadlock_is",
+    ),
+    (
+        "R7",
+        "mabench/evaluation/runner.py",
+        'successes = [r["steps"] for r in records if r["outcome"] == "success"]',
+        'successes = [r["steps"] for r in records]',
+        "tests/test_runner.py -k summary_rates",
+    ),
+    (
+        "R8",
+        "mabench/evaluation/runner.py",
+        '"rate": counts[o] / n if n',
+        '"rate": counts[o] / spec.episodes if n',
+        "tests/test_runner.py -k summary_rates",
+    ),
+    (
+        "R9",
+        "mabench/evaluation/episode.py",
+        '                    if agent_id == "ego":\n                        times.append',
+        "                    if True:\n                        times.append",
+        "tests/test_runner.py -k traffic_agents_get",
+    ),
+    (
+        "R10",
+        "mabench/evaluation/episode.py",
+        "spec.traffic_options if spec.traffic_agent else spec.agent_options",
+        "spec.agent_options if spec.traffic_agent else spec.traffic_options",
+        "tests/test_runner.py -k traffic_agents_get",
+    ),
+    (
+        "F1",
+        "mabench/scenarios/observation.py",
+        "CONFLICT_RANGE = 45.0",
+        "CONFLICT_RANGE = 30.0",
+        "tests/test_scenarios.py -k conflict_distance",
+    ),
+    (
+        "F2",
+        "mabench/scenarios/observation.py",
+        "(POSITION_RANGE, POSITION_RANGE, np.pi, VELOCITY_RANGE)",
+        "(POSITION_RANGE, POSITION_RANGE, VELOCITY_RANGE, np.pi)",
+        "tests/test_scenarios.py -k perception_noise",
+    ),
+    (
+        "F4",
+        "mabench/scenarios/observation.py",
+        "nb[present, 1:] += rng.normal(0.0, sigma, (int(present.sum()), 5)) * scale",
+        "nb[:, 1:] += rng.normal(0.0, sigma, (len(nb), 5)) * scale",
+        "tests/test_scenarios.py -k perception_noise",
+    ),
+    (
+        "I1",
+        "mabench/scenarios/intersection.py",
+        "origin = i % 4",
+        "origin = (i + 1) % 4",
+        "tests/test_scenarios.py -k extra_controlled",
+    ),
+    (
+        "I3",
+        "mabench/scenarios/intersection.py",
+        "np.linalg.norm(v.position - vehicle.position) >= 15.0",
+        "np.linalg.norm(v.position - vehicle.position) >= 1.0",
+        "tests/test_scenarios.py -k extra_controlled",
+    ),
+    (
+        "I4",
+        "mabench/scenarios/intersection.py",
+        'self._destinations[f"agent_{i}"] = destination',
+        'self._destinations[f"agent_{i}"] = self.EGO_DESTINATION',
+        "tests/test_scenarios.py -k extra_controlled",
+    ),
+    (
+        "L1",
+        "mabench/cli/train.py",
+        "value is not None and value < 1:",
+        "value is not None and value < 0:",
+        "tests/test_training.py -k refuse_mistakes",
+    ),
+    (
+        "F3",
+        "mabench/scenarios/base.py",
+        "[int(seed), 0x6E6F6973]",
+        "[0, 0x6E6F6973]",
+        "tests/test_scenarios.py -k perception_noise",
+    ),
 )
 
 
@@ -208,11 +370,20 @@ def plant(name: str, path: str, old: str, new: str, tests: str) -> str:
 
 
 def main(argv: list[str]) -> int:
+    control = "--control" in argv
+    argv = [a for a in argv if a != "--control"]
     chosen = [b for b in BUGS if not argv or b[0] in argv]
     unknown = sorted(set(argv) - {b[0] for b in BUGS})
     if unknown:
         print(f"unknown bug name(s) {', '.join(unknown)}; known: {', '.join(b[0] for b in BUGS)}", file=sys.stderr)
         return 2
+    if control:  # each test selection passes on the unchanged copy, so "caught" is the bug's doing
+        _, path, old, _, _ = chosen[0]
+        for tests in dict.fromkeys(b[4] for b in chosen):
+            if plant("control", path, old, old, tests) != "NOT caught":
+                print(f"control: {tests} fails without a bug", file=sys.stderr)
+                return 2
+        print("control: every test selection passes without a bug", flush=True)
     missed = 0
     for name, path, old, new, tests in chosen:
         verdict = plant(name, path, old, new, tests)

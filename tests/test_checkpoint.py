@@ -291,3 +291,14 @@ def test_actor_is_the_plain_mlp_in_a_fixed_order():
     np.testing.assert_allclose(out, expected, rtol=0, atol=1e-12)
     assert np.array_equal(np.stack([actor(row) for row in x]), out)  # a batch is its rows, bit for bit
     assert (np.abs(out) <= 1.0).all() and (np.abs(expected) == 1.0).any()
+
+
+@pytest.mark.parametrize("bound", ["low", "high"])
+def test_a_checkpoint_trained_on_other_bounds_is_refused(tmp_path, bound):
+    path, _ = _export(tmp_path)
+    meta_path = path if path.endswith(".json") else path + ".json"
+    meta = json.loads(open(meta_path).read())
+    meta["observation_space"][bound] = [0.5 * v for v in meta["observation_space"][bound]]  # same shape
+    open(meta_path, "w").write(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="bounds"):
+        load_actor(path, _obs_space()["features"], PPO_ACTION_SPACE)

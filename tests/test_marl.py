@@ -210,3 +210,15 @@ def test_agents_subset_refuses_to_overwrite_and_resume_keeps_other_rows(tmp_path
 def test_controlled_vehicles_is_not_a_cell_option():
     with pytest.raises(MabenchError, match="@<k>"):
         parse_cell("merge-hard[controlled_vehicles=3]")
+
+
+def test_a_deadlock_is_two_or_more_cars_timed_out_below_1_m_s():
+    def flags(*cars):
+        return joint_stats(
+            [{"seed": 0, "outcome": "timeout", "agents": {f"agent_{i}": c for i, c in enumerate(cars)}}],
+            RESULT_OUTCOMES,
+        )["deadlock"]["count"]
+
+    assert flags(car("timeout", 130, 0.7), car("timeout", 130, 0.0)) == 1  # both below 1 m/s
+    assert flags(car("timeout", 130, 1.2), car("timeout", 130, 0.0)) == 0  # one still rolls
+    assert flags(car("timeout", 130, 0.0), car("timeout", 130, 0.0), car("success", 90)) == 1  # two of three

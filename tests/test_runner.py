@@ -469,3 +469,35 @@ def test_no_more_worker_processes_than_episodes(monkeypatch):
     monkeypatch.setattr(runner, "process_context", no_pool)
     records, interrupted = run_episodes(RunSpec("idle", "merge-easy", episodes=1), workers=64, progress=False)
     assert len(records) == 1 and not interrupted
+
+
+def test_summary_rates_are_over_the_episodes_that_finished_and_steps_over_successes():
+    spec = RunSpec(agent="idle", scenario="intersection-easy", episodes=10)
+    records = [
+        {"seed": 0, "outcome": "success", "steps": 80, "return": 1.0},
+        {"seed": 1, "outcome": "timeout", "steps": 130, "return": 0.0},
+        {"seed": 2, "outcome": "timeout", "steps": 130, "return": 0.0},
+        {"seed": 3, "outcome": "collision", "steps": 20, "return": -50.0},
+    ]
+    s = summarise(spec, records, interrupted=True)
+    assert s["episodes"] == 4 and s["episodes_requested"] == 10
+    assert s["rates"]["success"]["rate"] == pytest.approx(0.25) and s["rates"]["timeout"]["rate"] == pytest.approx(0.5)
+    assert s["mean_steps_to_success"] == pytest.approx(80.0)
+
+
+def test_traffic_agents_get_their_own_options_and_only_the_ego_is_timed():
+    from mabench.evaluation.episode import EpisodeRunner
+
+    spec = RunSpec(
+        agent="mpc",
+        scenario="intersection-easy",
+        controlled_vehicles=2,
+        traffic_agent="lane_follow",
+        agent_options={"avoidance": "none"},  # an option lane_follow does not take
+        scenario_options={"initial_vehicle_count": 0, "spawn_probability": 0.0},
+    )
+    runner = EpisodeRunner(spec)
+    assert runner.agents["ego"].avoidance == "none" and type(runner.agents["agent_1"]).__name__ == "LaneFollow"
+    record = runner.episode(0)
+    ego_steps = record["agents"]["ego"]["steps"] if "agents" in record else record["steps"]
+    assert len(record["_times"]) == ego_steps  # one act time per ego step, none of the other car's

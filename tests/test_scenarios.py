@@ -525,3 +525,50 @@ def test_reward_terms_on_hand_set_states():
             + 0.3 * max(1.0 - abs(lateral) / 2.0, -1.0)
         )
         assert env._reward("ego", None, a) == pytest.approx(expected, abs=1e-12), (v, nearest, lateral)
+
+
+def test_conflict_distance_feature_is_over_45_m():
+    f = O.features(np.zeros(5), np.zeros((9, 6)), 0.0, 0.0, np.inf, conflict=30.0, time_remaining=1.0, v_max=15.0)
+    assert f[83] == pytest.approx(30.0 / 45.0)
+
+
+def test_perception_noise_per_field_scale_seed_and_absent_rows():
+    """sigma in normalised units: state x, y x 100 m, heading x pi, speed x 20 m/s; seeded by the
+    episode; absent neighbour rows stay zero."""
+    env = mabench.make("intersection-easy")
+    clean, _ = env.reset(seed=4)
+    space = env.observation_space("ego")
+    rng = np.random.default_rng(0)
+    d = np.array([O.add_noise(clean["ego"], 0.05, rng, space)["state"] - clean["ego"]["state"] for _ in range(2000)])
+    assert np.std(d[:, :3], axis=0) == pytest.approx([5.0, 5.0, 0.05 * np.pi], rel=0.1)
+    noisy = O.add_noise(clean["ego"], 0.05, rng, space)
+    absent = clean["ego"]["neighbours"][:, 0] == 0
+    assert absent.any() and np.all(noisy["neighbours"][absent] == 0.0)
+    with_speed = dict(clean["ego"], state=clean["ego"]["state"] + [0, 0, 0, 30.0])  # away from the 0 floor
+    dv = [O.add_noise(with_speed, 0.05, rng, space)["state"][3] - with_speed["state"][3] for _ in range(2000)]
+    assert np.std(dv) == pytest.approx(1.0, rel=0.1)
+    noisy_env = mabench.make("intersection-easy", observation_noise=0.05)
+    offsets = []
+    for seed in (4, 5, 4):
+        obs, _ = noisy_env.reset(seed=seed)
+        clean, _ = env.reset(seed=seed)
+        offsets.append(obs["ego"]["state"] - clean["ego"]["state"])
+    assert not np.allclose(offsets[0], offsets[1]) and np.array_equal(offsets[0], offsets[2])
+
+
+def test_extra_controlled_cars_start_on_their_own_approaches_clear_of_traffic_with_their_own_exits():
+    env = mabench.make("intersection-hard", controlled_vehicles=4)
+    for seed in range(5):
+        env.reset(seed=seed)
+        cars = {a: env.vehicles[a] for a in env.agents}
+        for i in range(1, 4):
+            car = cars[f"agent_{i}"]
+            assert car.lane_index[:2] == (f"o{i}", f"ir{i}")  # one car per approach
+            d = env._destinations[f"agent_{i}"]
+            assert d != i
+            exit_lane = env.world.road.network.get_lane((f"il{d}", f"o{d}", 0))
+            end = env.routes[f"agent_{i}"].xy[-1]
+            assert abs(exit_lane.local_coordinates(end)[1]) < 0.1  # its route ends on its own exit lane
+            for v in env.world.road.vehicles:
+                if v not in cars.values():
+                    assert np.linalg.norm(v.position - car.position) >= 15.0

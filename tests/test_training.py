@@ -350,6 +350,10 @@ def test_train_and_plot_refuse_mistakes_before_any_process_starts(tmp_path, caps
     assert "Did you mean 'features'" in capsys.readouterr().err and not (tmp_path / "r2").exists()
     assert main([*argv, str(tmp_path / "r3"), "--seed", "-1"]) == 2
     assert "--seed" in capsys.readouterr().err
+    base = ["train", "--agent", "ppo", "--scenario", "merge-easy", "--out", str(tmp_path / "r4")]
+    for flags in (["--envs", "0", "--steps", "10"], ["--steps", "0"]):
+        assert main([*base, *flags]) == 2
+        assert f"{flags[0]} must be positive, got 0" in capsys.readouterr().err and not (tmp_path / "r4").exists()
     for out in ("curves", str(tmp_path / "nodir" / "c.png")):
         assert main(["plot", "training", str(run), "--out", out]) == 2
         assert "--out" in capsys.readouterr().err
@@ -370,3 +374,98 @@ def test_option_values_read_alike_everywhere():
         parse_key_values(["a=1", "a=2"], "--agent-option")
     with pytest.raises(MabenchError, match="part of the scenario id"):
         mabench.make("intersection-easy", density="hard")
+
+
+def test_the_papers_ppo_hyper_parameters_reach_the_model():
+    """SPEC's Table III values, written out, in the model that training builds (the tests train
+    with tiny budgets, so only this test sees them)."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from mabench.training import PAPER_HYPERPARAMETERS, PolicyActionEnv, TrainConfig, _build_model
+
+    assert PAPER_HYPERPARAMETERS == {
+        "n_steps_total": 4096,
+        "batch_size": 64,
+        "n_epochs": 10,
+        "learning_rate": 1e-4,
+        "gamma": 0.99,
+        "gae_lambda": 0.95,
+        "clip_range": 0.2,
+        "max_grad_norm": 0.5,
+        "ent_coef": 0.0,
+        "net_arch": [512, 256],
+    }
+    import gymnasium
+
+    from mabench.agents.learned import PPO_ACTION_SPACE
+
+    space = PolicyActionEnv(mabench.make("intersection-easy"), "ppo").observation_space("ego")
+
+    class Dummy(gymnasium.Env):
+        observation_space, action_space = space, PPO_ACTION_SPACE
+
+    model = _build_model(TrainConfig(agent="ppo", envs=1), DummyVecEnv([Dummy]))
+    assert (model.n_steps, model.batch_size, model.n_epochs, model.gamma, model.gae_lambda) == (
+        4096,
+        64,
+        10,
+        0.99,
+        0.95,
+    )
+    assert model.clip_range(1.0) == 0.2 and model.learning_rate == 1e-4 and model.max_grad_norm == 0.5
+    for net in (model.policy.mlp_extractor.policy_net, model.policy.mlp_extractor.value_net):
+        assert [m.out_features for m in net if hasattr(m, "out_features")] == [512, 256]
+
+
+def test_policy_actions_in_physical_units_and_the_mpc_reads_the_latest_observation():
+    from mabench.agents.learned import route_speed_limit
+    from mabench.training import PolicyActionEnv
+
+    ppo = PolicyActionEnv(mabench.make("intersection-easy"), "ppo")
+    assert ppo.physical_action("ego", [1.0, -1.0]) == pytest.approx([5.0, -np.pi / 3])
+    env = PolicyActionEnv(mabench.make("intersection-easy"), "mpc_rl")
+    env.reset(seed=0)
+    states = []
+    for _ in range(2):
+        env.step({"ego": np.array([1.0])})
+        states.append(env._last_obs["ego"]["state"].copy())
+    assert not np.array_equal(states[0], states[1])  # each step's observation, not the reset's
+    route = np.zeros((50, 4))
+    route[:20, 3], route[20:, 3] = 10.0, 20.0  # the limit where the car is, not farther on
+    assert route_speed_limit({"route": route}) == 10.0
+
+
+def test_resume_checks_the_seed_and_seeds_new_episodes_with_the_steps_done(tmp_path, monkeypatch):
+    import dataclasses
+
+    from mabench import training
+
+    cfg = TrainConfig(
+        agent="ppo",
+        scenario="intersection-easy",
+        steps=64,
+        seed=3,
+        envs=1,
+        out=str(tmp_path / "r"),
+        hyperparameters=TINY,
+    )
+    train(cfg)
+    with pytest.raises(mabench.MabenchError, match="the run has seed 3, not 4"):
+        train(dataclasses.replace(cfg, seed=4, steps=128), resume=True)
+    seeds = []
+    make = training.make_vec_env
+
+    def spying(c):
+        venv = make(c)
+        seed = venv.seed
+
+        def record(value=None):
+            seeds.append(value)
+            return seed(value)
+
+        venv.seed = record
+        return venv
+
+    monkeypatch.setattr(training, "make_vec_env", spying)
+    train(dataclasses.replace(cfg, steps=128), resume=True)
+    assert seeds[-1] == 3 + 64  # (SB3 seeds the model's envs with the run's seed first)
