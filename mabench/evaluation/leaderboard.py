@@ -958,6 +958,17 @@ def reproduction(
     }
 
 
+def _reproduction_of(board: dict[str, Any]) -> dict[str, Any]:
+    """``board["reproduction"]``, or a clear error for a board without one."""
+    rep = board.get("reproduction")
+    if not rep:
+        raise MabenchError(
+            f"leaderboard {board.get('suite', {}).get('name')!r} has no reproduction table "
+            "(it needs the paper's methods and cells)"
+        )
+    return rep
+
+
 def reproduction_summary_markdown(board: dict[str, Any]) -> str:
     """The reproduction table of a board in brief: one row per cell of ours (the paper's three
     merge rows share ``merge-paper``), one column per paper method, ``paper -> ours`` success /
@@ -965,12 +976,7 @@ def reproduction_summary_markdown(board: dict[str, Any]) -> str:
     Wilson interval and ``*`` on ours when a stand-in row was measured. The README's
     reproduction table is this text (``tests/test_readme.py`` checks it against
     ``leaderboards/paper.json``); :func:`reproduction_markdown` has the intervals."""
-    rep = board.get("reproduction")
-    if not rep:
-        raise MabenchError(
-            f"leaderboard {board.get('suite', {}).get('name')!r} has no reproduction table "
-            "(it needs the paper's methods and cells)"
-        )
+    rep = _reproduction_of(board)
     metrics = ("success", "collision")
     methods = list(dict.fromkeys(r["agent"] for r in rep["rows"]))
     groups: dict[str, dict[str, list]] = {}  # our cell -> method -> its rows (one per paper cell)
@@ -1000,13 +1006,8 @@ def reproduction_markdown(
 ) -> str:
     """The reproduction table of a board (``board["reproduction"]``) as Markdown, with the list of
     protocol differences below it; ``heading`` (a Markdown heading line, or None for none) first.
-    The README's reproduction section is this text."""
-    rep = board.get("reproduction")
-    if not rep:
-        raise MabenchError(
-            f"leaderboard {board.get('suite', {}).get('name')!r} has no reproduction table "
-            "(it needs the paper's methods and cells)"
-        )
+    The board's page carries it; the README has :func:`reproduction_summary_markdown`."""
+    rep = _reproduction_of(board)
     n = sorted({r["episodes"] for r in rep["rows"] if r["episodes"]})
     out = [heading, ""] if heading else []
     out += [
