@@ -3,6 +3,7 @@ in its own directory and renamed into place, so a reader (or a killed run) never
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -96,3 +97,26 @@ def check_writable(path: str, flag: str = "--out") -> None:
     if not os.path.isdir(directory):
         raise MabenchError(f"{flag} {path!r}: directory {directory!r} does not exist")
     _probe(directory, f"{flag} {path!r}")
+
+
+@contextlib.contextmanager
+def exclusive(lock_path: str, busy: str, remove: bool = False):
+    """Hold the lock file ``lock_path`` while inside; if another process holds it, fail with
+    ``busy``. ``remove``: delete the lock file on the way out (while still holding it)."""
+    try:
+        import fcntl
+    except ImportError:  # not on this platform: no lock
+        yield
+        return
+    with open(lock_path, "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise MabenchError(busy) from None
+        try:
+            yield
+        finally:
+            if remove:
+                with contextlib.suppress(OSError):
+                    os.unlink(lock_path)
+            fcntl.flock(fh, fcntl.LOCK_UN)

@@ -34,7 +34,6 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import os
-import signal
 import traceback
 from collections.abc import Callable
 from multiprocessing.connection import wait as wait_connections
@@ -44,6 +43,7 @@ import numpy as np
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv
 
+from mabench._signals import worker_signals
 from mabench.errors import MabenchError
 
 __all__ = ["ProcVecEnv", "WorkerPPO", "policy_weights"]
@@ -191,7 +191,7 @@ def _worker(conn, make_slots: Callable[[], Any], stop, parent: int, inherited: l
 
     It ends when told to, when its pipe closes, or when the main process (``parent``) is gone
     (checked every step of a rollout and every second while idle)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    worker_signals()  # Ctrl-C and terminations are the main process's to handle
     for other in inherited:  # the main process's ends of the pipes (else no EOF when it dies)
         other.close()
     orphaned = _Orphaned(stop, parent)

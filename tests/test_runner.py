@@ -242,7 +242,7 @@ def test_an_interrupted_run_never_replaces_an_earlier_result(finished, monkeypat
     out = tmp_path / "r.json"
     out.write_text('{"earlier": true}')
     records = [{"seed": s, "outcome": "timeout", "steps": 5, "return": 0.0} for s in range(finished)]
-    monkeypatch.setattr(runner, "run_episodes", lambda spec, workers, progress: (records, True))
+    monkeypatch.setattr(runner, "run_episodes", lambda spec, workers, progress, **kw: (records, True))
     argv = ["run", "--agent", "idle", "--scenario", "merge-easy", "--episodes", "5", "--out", str(out), "--no-progress"]
     assert main(argv) == 130
     assert json.loads(out.read_text()) == {"earlier": True}
@@ -252,6 +252,59 @@ def test_an_interrupted_run_never_replaces_an_earlier_result(finished, monkeypat
         assert json.loads(partial.read_text())["episodes"] == finished
     else:
         assert "nothing written" in capsys.readouterr().out
+
+
+def _run_argv(out, episodes=4, *extra):
+    argv = ["run", "--agent", "idle", "--scenario", "merge-easy", "--episodes", str(episodes)]
+    return argv + ["--scenario-option", "episode_steps=5", "--out", str(out), "--no-progress", *extra]
+
+
+def test_a_killed_run_resumes_from_its_episodes_stream_to_the_same_result(tmp_path, capsys):
+    full, out = tmp_path / "full.json", tmp_path / "r.json"
+    assert main(_run_argv(full)) == 0
+    assert not (tmp_path / "full.episodes.jsonl").exists() and not (tmp_path / "full.json.lock").exists()
+    expected = json.loads(full.read_text())
+    # what a kill after two episodes leaves: the stream's header, two records and a line cut short
+    from mabench.evaluation import runner
+
+    header = runner.stream_header(RunSpec("idle", "merge-easy", scenario_options={"episode_steps": 5}))
+    kept = [dict(r, _times=[0.1] * r["steps"]) for r in expected["records"][1:3]]
+    stream = tmp_path / "r.episodes.jsonl"
+    stream.write_text("".join(json.dumps(x) + "\n" for x in [header, *kept]) + '{"seed": 3, "outc')
+    assert main(_run_argv(out)) == 2  # not without --resume: those episodes would be lost
+    assert "add --resume" in capsys.readouterr().err
+    assert main(_run_argv(out, 4, "--controlled-vehicles", "2", "--resume")) == 2  # another run's episodes
+    assert "holds episodes of another run (controlled_vehicles 1, not 2)" in capsys.readouterr().err
+    assert main(_run_argv(out, 4, "--resume")) == 0
+    err = capsys.readouterr().err
+    assert "2 of the 4 episodes were in" in err and "1 line(s) are not episode records" in err
+    got = json.loads(out.read_text())
+    assert got["records"] == expected["records"] and got["counts"] == expected["counts"]
+    assert got["step_time_ms"]["n"] == expected["step_time_ms"]["n"]  # the kept episodes' act times too
+    assert not stream.exists()  # complete: the result holds every episode
+    assert main(_run_argv(out, 4, "--resume")) == 2  # nothing left to continue
+    assert "no episodes stream" in capsys.readouterr().err
+
+
+def test_an_interrupted_run_keeps_its_stream_for_resume(monkeypatch, tmp_path, capsys):
+    calls = {"n": 0}
+    real = mabench.evaluation.runner._run_one
+
+    def interrupting(seed):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(seed)
+
+    monkeypatch.setattr(mabench.evaluation.runner, "_run_one", interrupting)
+    out = tmp_path / "r.json"
+    assert main(_run_argv(out, 5)) == 130
+    assert "--resume" in capsys.readouterr().out
+    lines = (tmp_path / "r.episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 3 and [json.loads(x)["seed"] for x in lines[1:]] == [0, 1]
+    monkeypatch.setattr(mabench.evaluation.runner, "_run_one", real)
+    assert main(_run_argv(out, 5, "--resume")) == 0
+    assert [r["seed"] for r in json.loads(out.read_text())["records"]] == [0, 1, 2, 3, 4]
 
 
 def test_the_default_result_path_names_the_controlled_cars():
@@ -435,8 +488,8 @@ def test_a_seeded_random_agent_gives_the_same_records_for_1_2_and_3_workers(cont
     assert len({r[3] for r in one}) > 1  # the episodes differ: the comparison has something to compare
 
 
-@pytest.mark.parametrize("workers", ["1", "2"])
-def test_a_real_ctrl_c_stops_the_run_and_keeps_what_finished(tmp_path, workers):
+@pytest.mark.parametrize("workers, stop", [("1", "SIGINT"), ("2", "SIGINT"), ("2", "SIGTERM")])
+def test_a_real_ctrl_c_stops_the_run_and_keeps_what_finished(tmp_path, workers, stop):
     import signal
     import time
 
@@ -452,7 +505,7 @@ def test_a_real_ctrl_c_stops_the_run_and_keeps_what_finished(tmp_path, workers):
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as in a terminal
     )
     time.sleep(10)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(getattr(signal, stop))  # Ctrl-C, or a kill / a scheduler's stop
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "Traceback" not in err, err
     result = json.loads(out.read_text())

@@ -99,6 +99,12 @@ def _parser() -> argparse.ArgumentParser:
         help="result JSON path (default: runs/<agent>_<scenario>.json, with @K for K controlled cars)",
     )
     r.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    r.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted or killed run with the same --out and options: keep the episodes in its "
+        "episodes stream (<out>.episodes.jsonl) and run only the missing seeds",
+    )
 
     v = sub.add_parser("render", help="write an animated GIF of one episode")
     common(v)
@@ -158,20 +164,59 @@ def default_run_path(spec) -> str:
 
 
 def cmd_run(args) -> int:
-    from mabench._io import check_writable, write_json_atomic
+    from mabench._io import check_writable, exclusive, make_out_dir
     from mabench.evaluation import runner
 
     spec = _spec(args, args.episodes, args.seed)
     spec.validate()  # unknown agent/scenario/options fail here, before any episode or directory
     out = args.out if args.out is not None else default_run_path(spec)
     if args.out is None:
-        os.makedirs("runs", exist_ok=True)
+        make_out_dir("runs", "--out (default runs/)")
     check_writable(out)
+    stream = runner.stream_path(out)
+    busy = f"another mabench run is writing {out!r}: wait for it to end, or give another --out"
+    with exclusive(out + ".lock", busy, remove=True):
+        return _run_locked(args, spec, out, stream)
+
+
+def _run_locked(args, spec, out: str, stream: str) -> int:
+    import json
+
+    from mabench._io import write_json_atomic, write_lines_atomic
+    from mabench.evaluation import runner
+
+    done: list[dict] = []
+    if args.resume:
+        if not os.path.exists(stream):
+            raise MabenchError(
+                f"--resume: no episodes stream {stream!r} to continue (a run writes it as it goes and removes it "
+                "when it completes); run without --resume"
+            )
+        done = runner.load_stream(stream, spec)
+    elif os.path.exists(stream) and os.path.getsize(stream) > 0:
+        raise MabenchError(
+            f"{stream!r} holds the episodes of an unfinished run: add --resume to keep them and run only the "
+            f"missing seeds, or delete it to start again"
+        )
+    # (re)write the stream: its header and the episodes kept, without a line a kill cut short
+    write_lines_atomic(stream, [runner.stream_header(spec), *done])
+    if done:
+        print(f"resume: {len(done)} of the {spec.episodes} episodes were in {stream}", file=sys.stderr)
     t0 = time.perf_counter()
-    records, interrupted = runner.run_episodes(spec, workers=args.workers, progress=not args.no_progress)
+    with open(stream, "a", encoding="utf-8") as fh:
+
+        def on_record(record):
+            fh.write(json.dumps(record) + "\n")
+            fh.flush()
+
+        records, interrupted = runner.run_episodes(
+            spec, workers=args.workers, progress=not args.no_progress, on_record=on_record, done=done
+        )
     result = runner.summarise(spec, records, interrupted, time.perf_counter() - t0, args.workers)
     print(runner.format_table(result))
+    resume_hint = f"; continue with the same command and --resume ({stream} keeps the episodes)"
     if interrupted and not records:
+        os.unlink(stream)
         print(
             f"interrupted before any episode finished: nothing written{f' ({out} is unchanged)' if os.path.exists(out) else ''}"
         )
@@ -181,9 +226,11 @@ def cmd_run(args) -> int:
         kept, out = out, f"{root}.interrupted{ext or '.json'}"
         print(f"{kept} is kept as it was")
     write_json_atomic(out, result)
-    print(f"wrote {out}" + (" (interrupted: partial results)" if interrupted else ""))
     if interrupted:
+        print(f"wrote {out} (interrupted: partial results){resume_hint}")
         return 130
+    os.unlink(stream)  # complete: the result holds every episode
+    print(f"wrote {out}")
     if result["counts"]["error"]:
         errors = [r for r in result["records"] if r["outcome"] == "error"]
         print(
@@ -205,6 +252,13 @@ def cmd_render(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mabench._signals import interrupt_on_termination
+
+    with interrupt_on_termination():  # kill / a closed terminal stop a command as Ctrl-C does
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
     try:
         parser = _parser()  # imports the training stack: Ctrl-C can come here too
         args, extras = parser.parse_known_args(argv)

@@ -20,12 +20,10 @@ comparison metrics ``all_success``, ``any_collision`` and ``deadlock``.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import json
 import os
 import shutil
-import signal
 import sys
 import textwrap
 import time
@@ -35,7 +33,15 @@ from typing import Any
 
 import numpy as np
 
-from mabench._io import save_figure_atomic, write_atomic, write_json_atomic, write_lines_atomic, write_text_atomic
+from mabench._io import (
+    exclusive,
+    save_figure_atomic,
+    write_atomic,
+    write_json_atomic,
+    write_lines_atomic,
+    write_text_atomic,
+)
+from mabench._signals import worker_signals
 from mabench.agents.checkpoint import describe
 from mabench.errors import MabenchError
 from mabench.evaluation import stats
@@ -233,7 +239,7 @@ def _init_pool_worker() -> None:
     """Pool worker set-up: as :func:`_init_local`, and Ctrl-C is left to the main process
     (which keeps the finished episodes and stops the pool): a terminal's SIGINT reaches the
     whole process group, and workers would otherwise each print a KeyboardInterrupt."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    worker_signals()
     _init_local()
 
 
@@ -435,26 +441,13 @@ def run_suite(
         return _run_suite(suite, out_dir, path, rows, workers, backend, address, resume, progress, overwrite)
 
 
-@contextlib.contextmanager
 def _exclusive(path: str):
     """Hold ``<path>.lock`` while inside: a second run on the same episodes file is refused (its
     appends would otherwise interleave with this run's, or go to a file this run replaces)."""
-    try:
-        import fcntl
-    except ImportError:  # not on this platform: no lock
-        yield
-        return
-    with open(path + ".lock", "a") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            raise MabenchError(
-                f"another mabench leaderboard run is writing {path!r}: wait for it to end, or give another --out"
-            ) from None
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+    return exclusive(
+        path + ".lock",
+        f"another mabench leaderboard run is writing {path!r}: wait for it to end, or give another --out",
+    )
 
 
 def _run_suite(suite, out_dir, path, rows, workers, backend, address, resume, progress, overwrite) -> dict[str, Any]:

@@ -6,14 +6,17 @@ identical for any ``workers``.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
-import signal
 import sys
 from typing import Any
 
 import numpy as np
 
+from mabench._signals import worker_signals
 from mabench.agents.checkpoint import describe
+from mabench.errors import MabenchError
 from mabench.evaluation.episode import EpisodeRunner, RunSpec
 from mabench.evaluation.marl import format_joint, joint_stats
 from mabench.evaluation.stats import timing_summary, wilson
@@ -39,8 +42,8 @@ def process_context():
 
 
 def _init_worker(spec: RunSpec) -> None:
-    """A pool worker: Ctrl-C is the main process's (it keeps the finished episodes)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    """A pool worker (``mabench._signals.worker_signals``)."""
+    worker_signals()
     _make_worker(spec)
 
 
@@ -60,21 +63,30 @@ def _run_one(seed: int) -> dict[str, Any]:
     return _WORKER.episode(seed)
 
 
-def run_episodes(spec: RunSpec, workers: int = 1, progress: bool = True, on_record=None) -> tuple[list[dict], bool]:
+def run_episodes(
+    spec: RunSpec, workers: int = 1, progress: bool = True, on_record=None, done: list[dict] | None = None
+) -> tuple[list[dict], bool]:
     """Run ``spec.episodes`` episodes; returns (records sorted by seed, interrupted).
 
-    ``on_record(record)`` is called as each episode finishes (e.g. to stream to a file). At most
-    one worker process per episode is started.
-    Ctrl-C stops the run and returns what finished.
+    ``done``: records of episodes of this run that already finished (a resumed run): their seeds
+    are not run again and their records are returned with the new ones. ``on_record(record)`` is
+    called as each new episode finishes (e.g. to stream to a file). At most one worker process
+    per episode is started. Ctrl-C stops the run and returns what finished.
     """
     from tqdm import tqdm
 
-    seeds = range(spec.seed, spec.seed + spec.episodes)
+    records: list[dict] = list(done or [])
+    finished = {r["seed"] for r in records}
+    seeds = [s for s in range(spec.seed, spec.seed + spec.episodes) if s not in finished]
     workers = min(workers, len(seeds))  # no process without an episode to run
-    records: list[dict] = []
     interrupted = False
     bar = tqdm(
-        total=len(seeds), desc=f"{spec.agent} on {spec.scenario}", unit="ep", disable=not progress, file=sys.stderr
+        total=spec.episodes,
+        initial=len(records),
+        desc=f"{spec.agent} on {spec.scenario}",
+        unit="ep",
+        disable=not progress,
+        file=sys.stderr,
     )
 
     def collect(record):
@@ -86,7 +98,9 @@ def run_episodes(spec: RunSpec, workers: int = 1, progress: bool = True, on_reco
         bar.update(1)
 
     try:
-        if workers <= 1:
+        if not seeds:
+            pass
+        elif workers <= 1:
             _make_worker(spec)  # in this process: Ctrl-C stays the caller's
             for seed in seeds:
                 collect(_run_one(seed))
@@ -104,6 +118,69 @@ def run_episodes(spec: RunSpec, workers: int = 1, progress: bool = True, on_reco
         bar.close()
     records.sort(key=lambda r: r["seed"])
     return records, interrupted
+
+
+# --- the episodes stream of a run (``mabench run --resume``) ----------------------------------------
+STREAM_FORMAT = "mabench.run-episodes/1"  #: first line of a run's episodes stream
+
+
+def stream_path(out: str) -> str:
+    """Where a run writing ``out`` streams its episodes while it goes: ``<out without .json>.episodes.jsonl``
+    (removed when the run completes; kept after an interruption or a kill, for ``--resume``)."""
+    root, ext = os.path.splitext(out)
+    return (root if ext == ".json" else out) + ".episodes.jsonl"
+
+
+def _identity(spec: RunSpec) -> dict[str, Any]:
+    """What must match for a resumed run to keep earlier episodes: everything but the seed range."""
+    fields = {k: v for k, v in dataclasses.asdict(spec).items() if k not in ("episodes", "seed")}
+    return json.loads(json.dumps(fields))  # tuples as lists, as read back from the file
+
+
+def stream_header(spec: RunSpec) -> dict[str, Any]:
+    return {"format": STREAM_FORMAT, "run": _identity(spec)}
+
+
+def load_stream(path: str, spec: RunSpec) -> list[dict]:
+    """The records in ``path`` (a run's episodes stream) of the seeds ``spec`` runs. The stream
+    must be of the same run (agent, scenario, options, controlled cars): else a
+    :class:`MabenchError` says what differs. A line a kill cut short is skipped with a warning."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            lines = [line for line in fh.read().split("\n") if line.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MabenchError(f"--resume: cannot read {path!r}: {exc}") from None
+    try:
+        header = json.loads(lines[0]) if lines else None
+    except json.JSONDecodeError:
+        header = None
+    if not isinstance(header, dict) or header.get("format") != STREAM_FORMAT:
+        raise MabenchError(
+            f"--resume: {path!r} is not a mabench run's episodes stream (its first line is not a {STREAM_FORMAT} header)"
+        )
+    saved, wanted = header.get("run") or {}, _identity(spec)
+    differ = [k for k in wanted if saved.get(k) != wanted[k]]
+    if differ:
+        detail = "; ".join(f"{k} {saved.get(k)!r}, not {wanted[k]!r}" for k in differ)
+        raise MabenchError(
+            f"--resume: {path!r} holds episodes of another run ({detail}): give that run's options, or another --out"
+        )
+    records, bad = {}, 0
+    for line in lines[1:]:
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            record = None
+        if not (isinstance(record, dict) and isinstance(record.get("seed"), int) and "outcome" in record):
+            bad += 1
+            continue
+        if spec.seed <= record["seed"] < spec.seed + spec.episodes:
+            records.setdefault(record["seed"], record)
+    if bad:
+        print(
+            f"warning: {path}: {bad} line(s) are not episode records (a kill cut one short): skipped", file=sys.stderr
+        )
+    return [records[s] for s in sorted(records)]
 
 
 def summarise(

@@ -1,0 +1,36 @@
+"""Signals: a termination (``kill``, a closed terminal, a scheduler's stop) ends a command the way
+Ctrl-C does, keeping what finished; worker processes leave both to the main process."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+
+#: signals the command line turns into an interruption (those this platform has)
+TERMINATIONS = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(f"stopped by {signal.Signals(signum).name}")
+
+
+@contextlib.contextmanager
+def interrupt_on_termination():
+    """While inside (the main process of a command): SIGTERM and SIGHUP raise KeyboardInterrupt,
+    so the command stops as on Ctrl-C (finished episodes written, training state saved). The
+    previous handlers are restored on the way out."""
+    previous = {sig: signal.signal(sig, _interrupt) for sig in TERMINATIONS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def worker_signals() -> None:
+    """In a worker process: Ctrl-C is the main process's (a terminal sends it to the whole process
+    group; the main process keeps what finished and stops the workers), and a termination ends
+    the worker at once, as it would without :func:`interrupt_on_termination` inherited."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for sig in TERMINATIONS:
+        signal.signal(sig, signal.SIG_DFL)
