@@ -542,11 +542,18 @@ def read_state(run_dir: str) -> dict[str, Any]:
             else ""
         )
         raise MabenchError(f"--resume {run_dir!r}: no resumable state {path!r}{hint}")
-    with open(path) as fh:
-        meta = json.load(fh)
-    if meta.get("format") != STATE_FORMAT:
-        raise MabenchError(f"{path!r}: expected format {STATE_FORMAT!r}, got {meta.get('format')!r}")
-    tensors = os.path.join(run_dir, STATE_DIR, meta["tensors"])
+    try:
+        with open(path, encoding="utf-8") as fh:
+            meta = json.load(fh)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MabenchError(f"--resume {run_dir!r}: {path!r} is damaged (not JSON: {exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != STATE_FORMAT:
+        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise MabenchError(f"{path!r}: expected format {STATE_FORMAT!r}, got {got!r}")
+    missing = [k for k in ("tensors", "sha256", "config") if k not in meta]
+    if missing:
+        raise MabenchError(f"--resume {run_dir!r}: {path!r} is damaged (it lacks {', '.join(missing)})")
+    tensors = os.path.join(run_dir, STATE_DIR, str(meta["tensors"]))
     if not os.path.exists(tensors) or sha256(tensors) != meta["sha256"]:
         raise MabenchError(f"{path!r}: its tensors file {tensors!r} is missing or does not match its sha256")
     return meta
@@ -761,9 +768,9 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
             file=sys.stderr,
         )
     progress = os.path.join(cfg.out, "progress.csv")
-    if learning and resume and os.path.exists(progress):
-        # SB3's CSV logger truncates its file: keep each segment (read_progress joins them).
-        os.replace(progress, os.path.join(cfg.out, f"progress.{start:010d}.csv"))
+    if learning and resume:
+        # SB3's CSV logger truncates its file: keep the curve so far (read_progress joins the parts)
+        keep_progress_until(cfg.out, start)
     segment = {
         "from_steps": start,
         "to_steps": cfg.steps,
@@ -842,14 +849,82 @@ def _agents(cfg: TrainConfig) -> list[str]:
     return ["ego"] + [f"agent_{i}" for i in range(1, cfg.controlled_vehicles)]
 
 
+STEPS_COLUMN = "time/total_timesteps"  #: the progress column of the steps done at each update
+
+
+def _progress_parts(run_dir: str) -> list[str]:
+    """A run's progress files in the order they were written: the resumed segments' parts
+    (``progress.<steps>.csv``), then ``progress.csv``."""
+    parts = sorted(glob.glob(os.path.join(run_dir, "progress.*.csv")))
+    path = os.path.join(run_dir, "progress.csv")
+    return parts + ([path] if os.path.exists(path) else [])
+
+
+def _number(value) -> float:
+    return float(value) if value not in (None, "") else np.nan
+
+
+def _progress_rows(run_dir: str) -> list[dict[str, float]]:
+    """Every row of a run's progress files, as numbers (NaN for a missing value). A row that is
+    not numbers (the last line of a file that a kill cut short) is skipped with a warning."""
+    rows, bad = [], []
+    for part in _progress_parts(run_dir):
+        try:
+            with open(part, encoding="utf-8", newline="") as fh:
+                text = fh.read()
+            lines = text.splitlines(keepends=True)
+            if lines and not lines[-1].endswith("\n") and len(lines) > 1:
+                bad.append(f"{os.path.basename(part)}:{len(lines)}")  # a kill cut the last row short
+                lines = lines[:-1]
+            raw = list(csv.DictReader(lines))
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise MabenchError(f"cannot read {part!r}: {exc}") from None
+        for number, r in enumerate(raw, 2):
+            try:
+                rows.append({k: _number(v) for k, v in r.items() if k is not None})
+            except (TypeError, ValueError):
+                bad.append(f"{os.path.basename(part)}:{number}")
+    if bad:
+        print(f"warning: {run_dir}: progress rows that are not numbers skipped ({', '.join(bad[:5])})", file=sys.stderr)
+    return rows
+
+
+def keep_progress_until(run_dir: str, steps: int) -> None:
+    """Before a resumed segment from ``steps``: the rows of every progress file up to ``steps``
+    (those past it came from updates after the last save, which the resumed run does again),
+    each update once, go into ``progress.<steps>.csv`` and the other parts are removed."""
+    parts = _progress_parts(run_dir)
+    if not parts:
+        return
+    rows, seen = [], set()
+    for r in _progress_rows(run_dir):
+        at = r.get(STEPS_COLUMN, np.nan)
+        if np.isfinite(at) and (at > steps or at in seen):
+            continue
+        seen.add(at)
+        rows.append(r)
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    target = os.path.join(run_dir, f"progress.{steps:010d}.csv")
+
+    def write(tmp):
+        with open(tmp, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=keys)
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: ("" if not np.isfinite(r.get(k, np.nan)) else repr(r[k])) for k in keys})
+
+    from mabench._io import write_atomic
+
+    write_atomic(target, write)
+    for part in parts:
+        if os.path.abspath(part) != os.path.abspath(target):
+            os.remove(part)
+
+
 def read_progress(run_dir: str) -> dict[str, np.ndarray]:
     """Columns of a run's ``progress.csv`` as float arrays (missing values are NaN)."""
-    path = os.path.join(run_dir, "progress.csv")
-    if not os.path.exists(path):
+    if not os.path.exists(os.path.join(run_dir, "progress.csv")) and not _progress_parts(run_dir):
         raise MabenchError(f"{run_dir!r} has no progress.csv (is it a `mabench train` run directory?)")
-    rows = []
-    for part in sorted(glob.glob(os.path.join(run_dir, "progress.*.csv"))) + [path]:  # resumed segments first
-        with open(part) as fh:
-            rows += list(csv.DictReader(fh))
+    rows = _progress_rows(run_dir)
     keys = list(dict.fromkeys(k for r in rows for k in r))
-    return {k: np.array([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows]) for k in keys}
+    return {k: np.array([r.get(k, np.nan) for r in rows]) for k in keys}

@@ -67,6 +67,17 @@ def test_other_spaces_are_refused(tmp_path):
         load_actor(path, spaces.Box(-1, 1, shape=(10,)), MPC_RL_ACTION_SPACE)
 
 
+def test_a_policy_of_the_other_kind_is_refused_by_name():
+    ppo = str(mabench.agents.checkpoint.default_checkpoint("ppo")) + ".json"
+    rl = str(mabench.agents.checkpoint.default_checkpoint("mpc_rl_plus")) + ".json"
+    space = _obs_space()
+    with pytest.raises(CheckpointError, match="is an end-to-end PPO policy, trained as 'ppo'.*use ppo"):
+        mabench.make_agent("mpc_rl", space, None, checkpoint=ppo)
+    with pytest.raises(CheckpointError, match="is an MPC-RL policy.*trained as 'mpc_rl_plus'.*use mpc_rl or mpc_rl_plus"):
+        mabench.make_agent("ppo", space, None, checkpoint=rl)
+    assert mabench.make_agent("mpc_rl", space, None, checkpoint=rl).mpc.avoidance == "plus"  # same kind: its rule
+
+
 def test_missing_checkpoint_says_how_to_get_one(tmp_path):
     with pytest.raises(CheckpointError, match="does not exist"):
         load_actor(str(tmp_path / "nothing"))

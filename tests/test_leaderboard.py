@@ -617,9 +617,19 @@ def test_a_board_with_episodes_is_never_overwritten_unasked(tmp_path, capsys):
     assert board["complete"] and board["episodes_run"] == 3
     assert "1 line(s) are not episode records (line 2)" in capsys.readouterr().err
     assert (tmp_path / "keep.episodes.jsonl.damaged").read_text().splitlines()[1] == lines[1][:15]
-    # a record of the wrong shape is skipped the same way, not a traceback
+    # a record of the wrong shape is skipped the same way, not a traceback, and so is a line that is not UTF-8
     path.write_text("\n".join([lines[0], "[1, 2, 3]", '{"scenario": "merge-easy"}', lines[2]]) + "\n")
     assert len(lb.load_jsonl(str(path))) == 2
+    path.write_bytes(b"\n".join([lines[0].encode(), b"\xff\xfe{", lines[2].encode()]) + b"\n")
+    assert len(lb.load_jsonl(str(path))) == 2
+    # a board that is not UTF-8, or a directory, is one line too
+    (tmp_path / "bad.json").write_bytes(b"\xff\xfe")
+    for bad, message in ((tmp_path / "bad.json", "is not valid JSON"), (tmp_path, "is a directory")):
+        with pytest.raises(MabenchError, match=message):
+            lb.read_board(str(bad))
+    # --check runs the whole suite afresh: the options of a run are refused, not ignored
+    assert main(["leaderboard", "--suite", "ci", "--check", "--agents", "mpc", "--resume"]) == 2
+    assert "it takes no --agents, --resume" in capsys.readouterr().err
     # the command line: an empty --agents list is refused, before the output directory is made
     assert main(["leaderboard", "--suite", "ci", "--agents", ",", "--out", str(tmp_path / "new")]) == 2
     assert "expected comma-separated row names" in capsys.readouterr().err and not (tmp_path / "new").exists()

@@ -176,6 +176,8 @@ def test_tuple_options_from_the_command_line():
     assert agent.collision.levels.tolist() == [1.0, 0.7, 0.4]
     with pytest.raises(ValueError, match="levels=1.0,0.7,0.4"):
         mabench.make_agent("mpc_plus", None, None, levels="fast")
+    # one level on the command line is a number, not a tuple: one profile
+    assert mabench.make_agent("mpc_plus", None, None, levels=0.5).collision.levels.tolist() == [0.5]
 
 
 def test_negative_seed_rejected(capsys):

@@ -251,12 +251,49 @@ def test_cli_resume_uses_the_runs_configuration(tmp_path, capsys):
     assert main(["train", "--resume", str(out), "--steps", "128"]) == 0
     meta = json.loads((out / "policy.json").read_text())
     assert meta["steps"] == 128 and meta["hyperparameters"] == TINY and meta["scenario"] == "intersection-easy"
-    assert "resume with" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "resume with" in printed and "trained 64 steps (the run is at 128)" in printed  # this segment's steps
     assert main(["train", "--resume", str(out), "--agent", "mpc_rl"]) == 2
     assert "is a run with agent 'ppo', not 'mpc_rl'" in capsys.readouterr().err
-    os.remove(out / "resume" / "state.json")
+    # the run's own fields, written out, are not a change; MPC options cannot change on a resume
+    assert main(["train", "--resume", str(out), "--steps", "128", "--observation-fields", "features,navigation"]) == 0
+    assert main(["train", "--resume", str(out), "--mpc-option", "max_iter=5"]) == 2
+    assert "a resumed run keeps them" in capsys.readouterr().err
+    state = out / "resume" / "state.json"
+    text = state.read_text()
+    for damaged, message in (
+        (text[: len(text) // 2], "is damaged (not JSON"),
+        ('{"format": "mabench.train-state/1"}', "is damaged (it lacks tensors, sha256, config)"),
+    ):
+        state.write_text(damaged)
+        assert main(["train", "--resume", str(out)]) == 2
+        assert message in capsys.readouterr().err
+    os.remove(state)
     assert main(["train", "--resume", str(out)]) == 2
     assert "no resumable state" in capsys.readouterr().err
+    # a run with no resumable state (killed before its first save) is not offered --resume
+    assert main(["train", "--agent", "ppo", "--scenario", "intersection-easy", "--out", str(out)]) == 2
+    assert "no resumable state (it stopped before its first save): --overwrite" in capsys.readouterr().err
+    assert main(["train", "--agent", "ppo", "--out", str(tmp_path / "p2"), "--mpc-option", "max_iter=5"]) == 2
+    assert "without an MPC" in capsys.readouterr().err
+
+
+def test_a_resume_keeps_the_curve_up_to_the_saved_state_once(tmp_path):
+    """A kill after updates past the last save leaves their rows in progress.csv; the resumed run
+    does those updates again, so the curve keeps each update once (and earlier parts survive a
+    second resume from the same save)."""
+    from mabench.training import keep_progress_until, read_progress
+
+    header = "time/total_timesteps,rollout/mean_return\n"
+    (tmp_path / "progress.csv").write_text(header + "4096,1\n8192,2\n12288,3\n")
+    keep_progress_until(str(tmp_path), 8192)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["progress.0000008192.csv"]
+    (tmp_path / "progress.csv").write_text(header + "12288,4\n16")  # killed again before a save, mid-line
+    keep_progress_until(str(tmp_path), 8192)
+    (tmp_path / "progress.csv").write_text(header + "12288,5\n16384,6\n")
+    got = read_progress(str(tmp_path))
+    assert got["time/total_timesteps"].tolist() == [4096, 8192, 12288, 16384]
+    assert got["rollout/mean_return"].tolist() == [1, 2, 5, 6]
 
 
 def test_cli_mpc_options_are_checked_before_training(tmp_path, capsys):

@@ -74,7 +74,28 @@ def _load(agent: str, checkpoint: str | None, observation_space, action_space):
             f"Train one with `mabench train --agent {agent} --scenario intersection-hard --out runs/{agent}`, "
             f"then pass --agent-option checkpoint=runs/{agent}/policy.json"
         )
+    trained = _trained_agent(path)
+    if trained is not None and (trained == "ppo") != (agent == "ppo"):
+        kind = "an end-to-end PPO policy" if trained == "ppo" else "an MPC-RL policy (it chooses v_ref)"
+        fits = "ppo" if trained == "ppo" else "mpc_rl or mpc_rl_plus"
+        raise CheckpointError(
+            f"checkpoint {path!r} is {kind}, trained as {trained!r}: agent {agent!r} cannot drive with it (use {fits})"
+        )
     return load_actor(path, observation_space, action_space)
+
+
+def _trained_agent(path: str) -> str | None:
+    """The ``agent`` a checkpoint's metadata says it was trained as (None if it cannot tell:
+    :func:`load_actor` then says what is wrong with the file)."""
+    import json
+
+    try:
+        with open(ckpt._base(str(path)) + ".json", encoding="utf-8") as fh:
+            meta = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    agent = meta.get("agent") if isinstance(meta, dict) else None
+    return agent if isinstance(agent, str) else None
 
 
 class PPOAgent:

@@ -54,6 +54,20 @@ def cmd_leaderboard(args) -> int:
     if args.workers < 1:
         raise MabenchError(f"--workers must be positive, got {args.workers}")
     if args.check:
+        given = [
+            f
+            for f, on in (
+                ("--agents", args.agents is not None),
+                ("--resume", args.resume),
+                ("--overwrite", args.overwrite),
+            )
+            if on
+        ]
+        if given:
+            raise MabenchError(
+                f"--check runs the whole suite afresh in a temporary directory and compares it with the committed "
+                f"board; it takes no {', '.join(given)}"
+            )
         committed = lb.read_board(os.path.join(args.out, f"{suite.name}.json"))
         with tempfile.TemporaryDirectory() as tmp:
             fresh = lb.run_suite(suite, tmp, args.workers, args.backend, args.address, progress=not args.no_progress)

@@ -115,10 +115,11 @@ def _check_new_run(cfg, overwrite: bool) -> None:
         n for n in ("resume", "policy.json", "progress.csv", "run.json") if os.path.exists(os.path.join(cfg.out, n))
     ]
     if held and not overwrite:
-        raise MabenchError(
-            f"--out {cfg.out!r} already holds a run ({', '.join(held)}): --resume {cfg.out} continues it, "
-            "--overwrite starts it again, or choose another --out"
-        )
+        if os.path.exists(os.path.join(cfg.out, "resume", "state.json")):
+            how = f"--resume {cfg.out} continues it, --overwrite starts it again"
+        else:  # e.g. killed before its first save
+            how = "it has no resumable state (it stopped before its first save): --overwrite starts it again"
+        raise MabenchError(f"--out {cfg.out!r} already holds a run ({', '.join(held)}): {how}, or choose another --out")
     env = mabench.make(cfg.scenario, controlled_vehicles=cfg.controlled_vehicles)
     try:
         valid = list(env.observation_space("ego").spaces)
@@ -154,7 +155,11 @@ def cmd_train(args) -> int:
             tensorboard=args.tensorboard or None,
             rollout=args.rollout,
         )
-        cfg.mpc_options = _mpc_options(args.mpc_option, cfg.mpc_options)
+        if args.mpc_option and _mpc_options(args.mpc_option, cfg.mpc_options) != cfg.mpc_options:
+            raise MabenchError(
+                f"--resume {args.resume!r}: the run's MPC options are {cfg.mpc_options}; a resumed run keeps them "
+                "(only --steps, --envs and --checkpoint-every may change)"
+            )
         given = {
             "agent": args.agent,
             "scenario": args.scenario,
@@ -163,11 +168,16 @@ def cmd_train(args) -> int:
             "observation_fields": fields,
         }
         for key, value in given.items():
-            if value is not None and value != getattr(cfg, key):
-                raise MabenchError(f"--resume {args.resume!r} is a run with {key} {getattr(cfg, key)!r}, not {value!r}")
+            have = cfg.fields() if key == "observation_fields" else getattr(cfg, key)  # (None: the agent's default)
+            if value is not None and value != have:
+                raise MabenchError(f"--resume {args.resume!r} is a run with {key} {have!r}, not {value!r}")
     else:
         d = TrainConfig()
         agent, scenario = args.agent or d.agent, args.scenario or d.scenario
+        if args.mpc_option and agent == "ppo":
+            raise MabenchError(
+                "--mpc-option: agent 'ppo' drives end to end, without an MPC (mpc_rl and mpc_rl_plus have one)"
+            )
         cfg = TrainConfig(
             agent=agent,
             scenario=scenario,
@@ -193,9 +203,10 @@ def cmd_train(args) -> int:
             f"again: {summary['policy']}; train on with: mabench train --resume {cfg.out} --steps N (N > {summary['steps']})"
         )
         return 0
+    total = f" (the run is at {summary['steps']})" if summary["steps_trained"] != summary["steps"] else ""
     print(
         ("interrupted: " if summary.get("interrupted") else "")
-        + f"trained {summary['steps']} steps in {summary['wall_time_s']:.0f} s ({rate}); policy: {summary['policy']}; "
-        f"resume with: mabench train --resume {cfg.out} --steps N"
+        + f"trained {summary['steps_trained']} steps{total} in {summary['wall_time_s']:.0f} s ({rate}); "
+        f"policy: {summary['policy']}; resume with: mabench train --resume {cfg.out} --steps N"
     )
     return 130 if summary.get("interrupted") else 0

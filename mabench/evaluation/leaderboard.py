@@ -360,8 +360,8 @@ def load_jsonl(path: str, damaged: list[int] | None = None) -> list[dict]:
     records, bad, seen, repeats = [], [], set(), 0
     if not os.path.exists(path):
         return records
-    with open(path) as fh:
-        lines = fh.read().split("\n")
+    with open(path, "rb") as fh:  # bytes: a damaged line need not be UTF-8, and costs only itself
+        lines = fh.read().decode("utf-8", errors="replace").split("\n")
     for number, line in enumerate(lines, 1):
         line = line.strip()
         if not line:
@@ -1056,12 +1056,16 @@ def validate(board: dict[str, Any], where: str = "leaderboard") -> None:
 
 def read_board(path: str) -> dict[str, Any]:
     try:
-        with open(path) as fh:
+        with open(path, encoding="utf-8") as fh:
             board = json.load(fh)
     except FileNotFoundError:
         raise MabenchError(f"leaderboard {path!r} does not exist") from None
-    except json.JSONDecodeError as exc:
+    except IsADirectoryError:
+        raise MabenchError(f"leaderboard {path!r} is a directory; expected the board's JSON file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise MabenchError(f"leaderboard {path!r} is not valid JSON: {exc}") from None
+    except OSError as exc:
+        raise MabenchError(f"leaderboard {path!r} cannot be read: {exc.strerror}") from None
     validate(board, path)
     return board
 

@@ -386,7 +386,7 @@ class PlusAvoidance:
         defer_decel: float = 0.0,
     ) -> None:
         try:
-            self.levels = np.asarray(levels, dtype=float)
+            self.levels = np.atleast_1d(np.asarray(levels, dtype=float))  # levels=0.5: one profile
         except (TypeError, ValueError):
             self.levels = np.zeros(0)
         if (
