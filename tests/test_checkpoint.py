@@ -73,7 +73,9 @@ def test_a_policy_of_the_other_kind_is_refused_by_name():
     space = _obs_space()
     with pytest.raises(CheckpointError, match="is an end-to-end PPO policy, trained as 'ppo'.*use ppo"):
         mabench.make_agent("mpc_rl", space, None, checkpoint=ppo)
-    with pytest.raises(CheckpointError, match="is an MPC-RL policy.*trained as 'mpc_rl_plus'.*use mpc_rl or mpc_rl_plus"):
+    with pytest.raises(
+        CheckpointError, match="is an MPC-RL policy.*trained as 'mpc_rl_plus'.*use mpc_rl or mpc_rl_plus"
+    ):
         mabench.make_agent("ppo", space, None, checkpoint=rl)
     assert mabench.make_agent("mpc_rl", space, None, checkpoint=rl).mpc.avoidance == "plus"  # same kind: its rule
 
