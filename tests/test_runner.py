@@ -125,7 +125,7 @@ def test_traffic_agents_are_recorded(tmp_path):
         (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "max_iter=0"], "> 0"),
         (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "max_iter=3000000000"], "2147483647"),
         (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "mpc_horizon=5000"], "at most 200"),
-        (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "v_ref=fast"], "finite speed"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "v_ref=fast"], "a speed in [0, 30] m/s"),
         (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "horizon=8"], "mpc_horizon"),
         (
             ["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "tol=1", "--agent-option", "tol=2"],
@@ -143,6 +143,8 @@ def test_traffic_agents_are_recorded(tmp_path):
         (["--agent", "mpc_plus", "--scenario", "merge-easy", "--agent-option", "defer_decel=-1"], "[0.0, 5.0]"),
         (["--agent", "mpc_plus", "--scenario", "merge-easy", "--agent-option", "dt=0"], "'dt' expects"),
         (["--agent", "mpc", "--scenario", "merge-easy", "--out", ""], "empty"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "v_ref=1e3"], "in [0, 30] m/s"),
+        (["--agent", "mpc", "--scenario", "merge-easy", "--agent-option", "v_ref=-1"], "in [0, 30] m/s"),
         (["--agent", "mpc", "--scenario", "merge-easy", "--episodes", "100000000"], "at most 10,000,000"),
         (["--agent", "mpc", "--scenario", "merge-easy", "--epsiodes", "3"], "did you mean --episodes?"),
     ],
@@ -556,3 +558,20 @@ def test_traffic_agents_get_their_own_options_and_only_the_ego_is_timed():
     record = runner.episode(0)
     ego_steps = record["agents"]["ego"]["steps"] if "agents" in record else record["steps"]
     assert len(record["_times"]) == ego_steps  # one act time per ego step, none of the other car's
+
+
+def test_traffic_options_from_the_command_line(capsys):
+    from mabench.cli.main import _parser, _spec
+    from mabench.evaluation.episode import EpisodeRunner
+
+    base = ["run", "--agent", "mpc", "--scenario", "intersection-easy", "--controlled-vehicles", "2"]
+    base += ["--scenario-option", "initial_vehicle_count=0", "--scenario-option", "spawn_probability=0"]
+    args = _parser().parse_args([*base, "--agent-option", "v_ref=7", "--traffic-option", "v_ref=4"])
+    runner = EpisodeRunner(_spec(args, 1, 0))
+    assert runner.agents["ego"].v_ref == 7 and runner.agents["agent_1"].v_ref == 4
+    args = _parser().parse_args([*base, "--agent-option", "v_ref=7"])  # none given: the ego's, same agent
+    assert EpisodeRunner(_spec(args, 1, 0)).agents["agent_1"].v_ref == 7
+    assert main(["run", "--agent", "mpc", "--scenario", "merge-easy", "--traffic-option", "v_ref=4"]) == 2
+    assert "--traffic-option is for the K-1 other controlled cars" in capsys.readouterr().err
+    assert main([*base, "--traffic-agent", "idle", "--traffic-option", "v_ref=4"]) == 2
+    assert "unknown option for agent 'idle'" in capsys.readouterr().err

@@ -87,6 +87,13 @@ def _parser() -> argparse.ArgumentParser:
             help="1 = ego only; K > 1: ego plus K-1 traffic agents",
         )
         q.add_argument("--traffic-agent", default=None, help="agent driving the K-1 traffic agents (default: --agent)")
+        q.add_argument(
+            "--traffic-option",
+            action="append",
+            metavar="KEY=VALUE",
+            help="option passed to the traffic agents' factory (repeatable; default: the --agent-option values "
+            "when the traffic agents are the --agent, none for another --traffic-agent)",
+        )
 
     r = sub.add_parser("run", help="evaluate an agent on a scenario")
     common(r)
@@ -151,7 +158,7 @@ def _spec(args, episodes: int, seed: int):
         controlled_vehicles=args.controlled_vehicles,
         traffic_agent=args.traffic_agent,
         agent_options=_parse_options(args.agent_option, "--agent-option"),
-        traffic_options={},
+        traffic_options=_parse_options(args.traffic_option, "--traffic-option"),
         scenario_options=_parse_options(args.scenario_option, "--scenario-option"),
     )
 

@@ -63,7 +63,8 @@ MAX_EPISODES = 10_000_000
 
 @dataclass(frozen=True)
 class RunSpec:
-    """What to run. ``traffic_agent`` drives agents other than the ego (default: ``agent``)."""
+    """What to run. ``traffic_agent`` drives agents other than the ego (default: ``agent``), with
+    ``traffic_options`` (default: ``agent_options`` when it is ``agent``, else none)."""
 
     agent: str
     scenario: str
@@ -106,6 +107,11 @@ class RunSpec:
                     f"--traffic-agent {self.traffic_agent!r} drives the K-1 other controlled cars, and with "
                     "--controlled-vehicles 1 there are none: add --controlled-vehicles K (K > 1)"
                 )
+        if self.traffic_options and self.controlled_vehicles == 1:
+            raise MabenchError(
+                "--traffic-option is for the K-1 other controlled cars, and with --controlled-vehicles 1 there are "
+                "none: add --controlled-vehicles K (K > 1)"
+            )
         EpisodeRunner(self)
 
 
@@ -124,7 +130,8 @@ class EpisodeRunner:
         obs_space, act_space = self.env.observation_space("ego"), self.env.action_space("ego")
         self.agents = {"ego": mabench.make_agent(spec.agent, obs_space, act_space, **spec.agent_options)}
         traffic_name = spec.traffic_agent or spec.agent
-        traffic_options = spec.traffic_options if spec.traffic_agent else spec.agent_options
+        # the traffic agents' own options; without any, those of the ego when they are the same agent
+        traffic_options = spec.traffic_options if (spec.traffic_agent or spec.traffic_options) else spec.agent_options
         for agent_id in self.env.possible_agents[1:]:
             self.agents[agent_id] = mabench.make_agent(
                 traffic_name, self.env.observation_space(agent_id), self.env.action_space(agent_id), **traffic_options

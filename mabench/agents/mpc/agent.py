@@ -17,7 +17,7 @@ from mabench.conflicts import arc_length
 
 from .collision import CollisionAvoidance
 from .controller import MPCController
-from .model import A_MAX, TS, N
+from .model import A_MAX, TS, V_MAX, N
 from .plus import OPTION_BOUNDS as PLUS_BOUNDS
 from .plus import POSITIVE as PLUS_POSITIVE
 from .plus import PREDICTIONS, PlusAvoidance
@@ -109,9 +109,12 @@ class MPCAgent:
         if isinstance(v_ref, str) and v_ref.lower() in ("none", "limit"):
             v_ref = None  # from the command line: the route's limit, as when v_ref is not given
         if v_ref is not None and (
-            isinstance(v_ref, bool) or not isinstance(v_ref, numbers.Real) or not (np.isfinite(v_ref) and v_ref >= 0)
+            isinstance(v_ref, bool) or not isinstance(v_ref, numbers.Real) or not (0 <= v_ref <= V_MAX)
         ):
-            raise ValueError(f"v_ref must be a finite speed >= 0 m/s (or none for the route's limit), got {v_ref!r}")
+            raise ValueError(
+                f"v_ref must be a speed in [0, {V_MAX:g}] m/s (the MPC's speed bound), or none for the route's limit; "
+                f"got {v_ref!r}"
+            )
         if avoidance not in AVOIDANCE_RULES:
             import difflib
 
