@@ -95,7 +95,8 @@ def test_traffic_agents_are_recorded(tmp_path):
     result = json.loads(out.read_text())
     for record in result["records"]:
         assert set(record["agents"]) == {"ego", "agent_1", "agent_2"}
-    assert result["traffic_agent"] == "idle"
+    assert result["traffic_agent"] == "idle" and result["traffic_options"] == {}
+    assert result["traffic_checkpoint"] is None  # idle has no policy file
 
 
 @pytest.mark.parametrize(
@@ -223,6 +224,32 @@ def test_an_agent_that_raises_is_recorded_as_error_and_the_run_goes_on(monkeypat
     assert result["counts"]["error"] == 2 and sum(result["counts"].values()) == 4
 
 
+class InterruptedInCompiledCode:
+    """As numba or a C extension reports a signal handler's KeyboardInterrupt raised while it ran."""
+
+    def reset(self, agent_id, seed=None):
+        self.seed = seed
+
+    def act(self, observation):
+        if self.seed == 1:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt as exc:
+                raise SystemError("<built-in function kernel> returned a result with an exception set") from exc
+        return np.zeros(2)
+
+
+def test_an_interruption_inside_compiled_code_stops_the_run_not_an_error(monkeypatch):
+    monkeypatch.setattr(
+        registry,
+        "agent_spec",
+        lambda name: type("S", (), {"load": lambda self: lambda o, a, **k: InterruptedInCompiledCode()})(),
+    )
+    spec = RunSpec(agent="x", scenario="merge-easy", episodes=4, seed=0, scenario_options={"episode_steps": 5})
+    records, interrupted = run_episodes(spec, workers=1, progress=False)
+    assert interrupted and [r["seed"] for r in records] == [0] and records[0]["outcome"] != "error"
+
+
 def test_ctrl_c_keeps_finished_episodes(monkeypatch):
     calls = {"n": 0}
     real = mabench.evaluation.runner._run_one
@@ -288,6 +315,12 @@ def test_a_killed_run_resumes_from_its_episodes_stream_to_the_same_result(tmp_pa
     assert not stream.exists()  # complete: the result holds every episode
     assert main(_run_argv(out, 4, "--resume")) == 2  # nothing left to continue
     assert "no episodes stream" in capsys.readouterr().err
+    # a resume over another seed range would lose the episodes outside it: refused
+    stream.write_text("".join(json.dumps(x) + "\n" for x in [header, *kept]))
+    assert main(_run_argv(out, 4, "--seed", "2", "--resume")) == 2
+    assert "holds episodes of seeds outside --seed 2 --episodes 4 (e.g. seed 1" in capsys.readouterr().err
+    assert main(_run_argv(out, 6, "--resume")) == 0  # a longer run over the same seeds keeps them
+    assert len(json.loads(out.read_text())["records"]) == 6
 
 
 def test_an_interrupted_run_keeps_its_stream_for_resume(monkeypatch, tmp_path, capsys):
@@ -446,7 +479,7 @@ def test_summary_counts_wrong_exit_and_prints_the_papers_any_exit_success():
         for i, o in enumerate(["success", "wrong_exit", "wrong_exit", "collision"])
     ]
     result = summarise(RunSpec("idle", "intersection-easy", 4), records)
-    assert result["schema"] == "mabench.run/3"
+    assert result["schema"] == "mabench.run/4"
     assert result["counts"]["wrong_exit"] == 2 and result["rates"]["wrong_exit"]["rate"] == 0.5
     text = format_table(result)
     assert "wrong_exit      2" in text and "any exit        3   75.0%" in text
@@ -571,6 +604,10 @@ def test_traffic_options_from_the_command_line(capsys):
     assert runner.agents["ego"].v_ref == 7 and runner.agents["agent_1"].v_ref == 4
     args = _parser().parse_args([*base, "--agent-option", "v_ref=7"])  # none given: the ego's, same agent
     assert EpisodeRunner(_spec(args, 1, 0)).agents["agent_1"].v_ref == 7
+    args = _parser().parse_args([*base, "--agent-option", "v_ref=7", "--traffic-agent", "mpc"])  # named, same agent
+    assert EpisodeRunner(_spec(args, 1, 0)).agents["agent_1"].v_ref == 7
+    args = _parser().parse_args([*base, "--agent-option", "v_ref=7", "--traffic-agent", "lane_follow"])
+    assert _spec(args, 1, 0).effective_traffic_options() == {}  # another agent: none of the ego's
     assert main(["run", "--agent", "mpc", "--scenario", "merge-easy", "--traffic-option", "v_ref=4"]) == 2
     assert "--traffic-option is for the K-1 other controlled cars" in capsys.readouterr().err
     assert main([*base, "--traffic-agent", "idle", "--traffic-option", "v_ref=4"]) == 2

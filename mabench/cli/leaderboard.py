@@ -29,7 +29,7 @@ def add_parser(sub, help_text: str) -> None:
         action="store_true",
         help="start over: discard the episodes already in <out>/<suite>.episodes.jsonl",
     )
-    p.add_argument("--out", default="leaderboards", help="output directory")
+    p.add_argument("--out", default="leaderboards", help="output directory (default: leaderboards)")
     p.add_argument(
         "--check",
         action="store_true",

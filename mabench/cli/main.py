@@ -110,7 +110,7 @@ def _parser() -> argparse.ArgumentParser:
         "--resume",
         action="store_true",
         help="continue an interrupted or killed run with the same --out and options: keep the episodes in its "
-        "episodes stream (<out>.episodes.jsonl) and run only the missing seeds",
+        "episodes stream (runs/x.episodes.jsonl for --out runs/x.json) and run only the missing seeds",
     )
 
     v = sub.add_parser("render", help="write an animated GIF of one episode")

@@ -76,6 +76,13 @@ class RunSpec:
     traffic_options: dict[str, Any] = field(default_factory=dict)
     scenario_options: dict[str, Any] = field(default_factory=dict)
 
+    def effective_traffic_options(self) -> dict[str, Any]:
+        """The traffic agents' options: ``traffic_options`` if any; else the ego's
+        ``agent_options`` when the traffic agents are the ego's agent; else none."""
+        if self.traffic_options:
+            return dict(self.traffic_options)
+        return dict(self.agent_options) if (self.traffic_agent or self.agent) == self.agent else {}
+
     def validate(self) -> None:
         """Check names and options by making the scenario and agents once (before any episode)."""
         if isinstance(self.episodes, bool) or not isinstance(self.episodes, int) or self.episodes < 1:
@@ -115,6 +122,18 @@ class RunSpec:
         EpisodeRunner(self)
 
 
+def _interruption_in(exc: BaseException) -> bool:
+    """``exc`` wraps a KeyboardInterrupt (e.g. numba's or a C extension's SystemError "returned a
+    result with an exception set" when a signal's handler raised while it ran)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 class EpisodeRunner:
     """One process's scenario and agents, built once and reused for every episode.
 
@@ -130,8 +149,7 @@ class EpisodeRunner:
         obs_space, act_space = self.env.observation_space("ego"), self.env.action_space("ego")
         self.agents = {"ego": mabench.make_agent(spec.agent, obs_space, act_space, **spec.agent_options)}
         traffic_name = spec.traffic_agent or spec.agent
-        # the traffic agents' own options; without any, those of the ego when they are the same agent
-        traffic_options = spec.traffic_options if (spec.traffic_agent or spec.traffic_options) else spec.agent_options
+        traffic_options = spec.effective_traffic_options()
         for agent_id in self.env.possible_agents[1:]:
             self.agents[agent_id] = mabench.make_agent(
                 traffic_name, self.env.observation_space(agent_id), self.env.action_space(agent_id), **traffic_options
@@ -181,6 +199,8 @@ class EpisodeRunner:
         except MabenchError as exc:  # e.g. an agent returned a NaN action
             record.update(outcome="error", error=str(exc), steps=env.t)
         except Exception as exc:  # noqa: BLE001 -- an agent's bug must not stop the run
+            if _interruption_in(exc):  # Ctrl-C / a kill inside compiled code comes back wrapped
+                raise KeyboardInterrupt(str(exc)) from exc
             record.update(outcome="error", error=f"{type(exc).__name__}: {exc}", steps=env.t)
             record["traceback"] = traceback.format_exc(limit=4)
         if record["outcome"] != "error" and record["outcome"] is None:

@@ -24,9 +24,8 @@ from mabench.provenance import provenance
 from mabench.scenarios.base import OUTCOMES
 
 RESULT_OUTCOMES = (*OUTCOMES, "error")  #: every outcome a record can have, in the scenario's decision order
-RUN_SCHEMA = (
-    "mabench.run/3"  #: /2: counts and rates carry ``wrong_exit``; /3: ``agents`` (per controlled car) and ``joint``
-)
+#: /2: counts and rates carry ``wrong_exit``; /3: ``agents`` (per controlled car) and ``joint``; /4: ``traffic_options``, ``traffic_checkpoint``
+RUN_SCHEMA = "mabench.run/4"
 
 
 _WORKER: EpisodeRunner | None = None
@@ -138,7 +137,7 @@ def _identity(spec: RunSpec) -> dict[str, Any]:
 
 
 def stream_header(spec: RunSpec) -> dict[str, Any]:
-    return {"format": STREAM_FORMAT, "run": _identity(spec)}
+    return {"format": STREAM_FORMAT, "run": _identity(spec), "seed": spec.seed, "episodes": spec.episodes}
 
 
 def load_stream(path: str, spec: RunSpec) -> list[dict]:
@@ -174,11 +173,17 @@ def load_stream(path: str, spec: RunSpec) -> list[dict]:
         if not (isinstance(record, dict) and isinstance(record.get("seed"), int) and "outcome" in record):
             bad += 1
             continue
-        if spec.seed <= record["seed"] < spec.seed + spec.episodes:
-            records.setdefault(record["seed"], record)
+        records.setdefault(record["seed"], record)
     if bad:
         print(
             f"warning: {path}: {bad} line(s) are not episode records (a kill cut one short): skipped", file=sys.stderr
+        )
+    outside = [s for s in records if not spec.seed <= s < spec.seed + spec.episodes]
+    if outside:  # they would be lost: the stream is rewritten with the run's seeds and removed at its end
+        raise MabenchError(
+            f"--resume: {path!r} holds episodes of seeds outside --seed {spec.seed} --episodes {spec.episodes} "
+            f"(e.g. seed {min(outside)}; its run was --seed {header.get('seed', '?')} --episodes "
+            f"{header.get('episodes', '?')}): resume with a seed range that covers them"
         )
     return [records[s] for s in sorted(records)]
 
@@ -204,6 +209,10 @@ def summarise(
         "seed": spec.seed,
         "controlled_vehicles": spec.controlled_vehicles,
         "traffic_agent": (spec.traffic_agent or spec.agent) if spec.controlled_vehicles > 1 else None,
+        "traffic_options": spec.effective_traffic_options() if spec.controlled_vehicles > 1 else None,
+        "traffic_checkpoint": describe(spec.traffic_agent or spec.agent, spec.effective_traffic_options())
+        if spec.controlled_vehicles > 1
+        else None,
         "agent_options": spec.agent_options,
         "checkpoint": describe(spec.agent, spec.agent_options),
         "scenario_options": spec.scenario_options,
