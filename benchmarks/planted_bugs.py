@@ -281,8 +281,8 @@ BUGS = (
     (
         "R10",
         "mabench/evaluation/episode.py",
-        "spec.traffic_options if spec.traffic_agent else spec.agent_options",
-        "spec.agent_options if spec.traffic_agent else spec.traffic_options",
+        "dict(self.agent_options) if (self.traffic_agent or self.agent) == self.agent else {}",
+        "dict(self.agent_options)",
         "tests/test_runner.py -k traffic_agents_get",
     ),
     (
