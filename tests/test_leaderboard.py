@@ -141,6 +141,14 @@ def test_a_repeated_episode_counts_once_and_a_missing_one_keeps_the_board_incomp
     resumed = lb.run_suite(suite, str(tmp_path), workers=1, progress=False, resume=True)
     assert resumed["complete"] and resumed["episodes_run"] == 3 and counts(resumed) == counts(board)
     assert len(path.read_text().splitlines()) == 3
+    # an episode the suite no longer has (a seed past its count): kept in the file, named, left off the board
+    extra = {**json.loads(lines[0]), "seed": 7}
+    path.write_text(path.read_text() + json.dumps(extra) + "\n")
+    capsys.readouterr()
+    again = lb.run_suite(suite, str(tmp_path), workers=1, progress=False, resume=True)
+    err = capsys.readouterr().err
+    assert "1 record(s) in" in err and "seed 7): kept in the file, left off the board" in err
+    assert counts(again) == counts(board) and json.dumps(extra) in path.read_text()
 
 
 def test_a_rebuild_with_nothing_to_run_keeps_the_runs_provenance(tmp_path, monkeypatch):

@@ -462,6 +462,15 @@ def _run_suite(suite, out_dir, path, rows, workers, backend, address, resume, pr
     previous_wall = _previous_wall(out_dir, suite) if resume and done else 0.0
     if done:
         _warn_mixed_rows(out_dir, suite, done, rows)
+        expected = {(a.label, c, s) for a, c, s in suite.tasks()}
+        foreign = [r for r in done if episode_key(r) not in expected]
+        if foreign:
+            e = foreign[0]
+            print(
+                f"resume: {len(foreign)} record(s) in {path} are not episodes of suite {suite.name!r} as it is now "
+                f"(e.g. {e['agent']!r} on {e['scenario']!r}, seed {e['seed']}): kept in the file, left off the board",
+                file=sys.stderr,
+            )
 
     def is_stale(r):  # an episode of a policy that has changed since
         return r.get("agent") in ids and r.get("checkpoint") != ids[r["agent"]]
