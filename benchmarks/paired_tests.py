@@ -18,8 +18,6 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
-from scipy import stats as sps
-
 from mabench.evaluation import stats
 from mabench.evaluation.leaderboard import comparison_scopes, load_jsonl
 from mabench.evaluation.marl import EPISODE_METRICS, episode_flags
@@ -31,16 +29,6 @@ def indicator(record: dict, metric: str) -> bool:
     if metric in EPISODE_METRICS:
         return episode_flags(record)[metric]
     return record["outcome"] == metric
-
-
-def mcnemar(a: list[bool], b: list[bool]) -> tuple[float, int, int]:
-    """Exact two-sided McNemar p-value of paired binary outcomes, and the discordant counts
-    (a only, b only)."""
-    only_a = sum(x and not y for x, y in zip(a, b))
-    only_b = sum(y and not x for x, y in zip(a, b))
-    if only_a + only_b == 0:
-        return 1.0, 0, 0
-    return float(sps.binomtest(only_a, only_a + only_b, 0.5).pvalue), only_a, only_b
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -64,7 +52,7 @@ def main(argv: list[str] | None = None) -> None:
             for seed in sorted(ra.keys() & rb.keys()):
                 a.append(indicator(ra[seed], c["metric"]))
                 b.append(indicator(rb[seed], c["metric"]))
-        pm, only_a, only_b = mcnemar(a, b)
+        pm, only_a, only_b = stats.mcnemar(a, b)
         rows.append({**c, "pairs": len(a), "only_a": only_a, "only_b": only_b, "p_paired": pm})
     for row, adj in zip(rows, stats.holm([r["p_paired"] for r in rows])):
         row["p_paired_holm"] = adj

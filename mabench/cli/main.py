@@ -3,6 +3,7 @@
     mabench list
     mabench run --agent mpc --scenario intersection-hard --episodes 100 --workers 2 --out run.json
     mabench render --agent mpc --scenario intersection-hard --seed 3 --out episode.gif
+    mabench compare runs/mpc_intersection-hard.json runs/mpc_plus_intersection-hard.json
 
 A user mistake (unknown name, bad value, unwritable path) prints one line and exits with 2.
 """
@@ -120,6 +121,17 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument(
         "--fps", type=_int_range(1, 50), default=10, help="frames per second of the GIF (1-50; 10 is real time)"
     )
+
+    c = sub.add_parser(
+        "compare",
+        help="compare two runs of one scenario on the seeds both ran (paired McNemar tests)",
+        description="Compare two result files of `mabench run` of the same scenario, paired by seed: per outcome "
+        "the two rates with Wilson intervals, the exact McNemar test (Holm-corrected over the outcomes) and "
+        "Fisher's exact test.",
+    )
+    c.add_argument("a", help="run result A (.json of `mabench run`)")
+    c.add_argument("b", help="run result B (.json of `mabench run`, same scenario and seeds)")
+    c.add_argument("--out", default=None, help="also write the comparison as JSON to this path")
 
     from mabench.cli import leaderboard, plot, train
 
@@ -248,6 +260,20 @@ def _run_locked(args, spec, out: str, stream: str) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    from mabench._io import check_writable, write_json_atomic
+    from mabench.evaluation.compare import compare_runs, format_comparison, read_run
+
+    if args.out is not None:
+        check_writable(args.out)
+    result = compare_runs(read_run(args.a), read_run(args.b))
+    print(format_comparison(result))
+    if args.out is not None:
+        write_json_atomic(args.out, result)
+        print(f"wrote {args.out}")
+    return 0
+
+
 def cmd_render(args) -> int:
     from mabench.cli.render import render_episode
 
@@ -274,7 +300,7 @@ def _main(argv: list[str] | None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    handlers = {"list": cmd_list, "run": cmd_run, "render": cmd_render}
+    handlers = {"list": cmd_list, "run": cmd_run, "render": cmd_render, "compare": cmd_compare}
     handler = handlers.get(args.command) or getattr(args, "handler", None)
     try:
         return handler(args)

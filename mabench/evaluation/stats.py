@@ -2,6 +2,7 @@
 
 - :func:`wilson`: Wilson score 95% interval of a binomial proportion.
 - :func:`fisher`: two-sided Fisher's exact test on a 2x2 table (successes/failures of two agents).
+- :func:`mcnemar`: exact two-sided McNemar test of paired binary outcomes (two agents on the same seeds).
 - :func:`holm`: Holm-Bonferroni adjusted p-values.
 - :func:`relative_change`: the paper's relative differences ("+6.5% success").
 """
@@ -25,6 +26,16 @@ def wilson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
 def fisher(k1: int, n1: int, k2: int, n2: int) -> float:
     """Two-sided Fisher's exact p-value: does k1/n1 differ from k2/n2?"""
     return float(stats.fisher_exact([[k1, n1 - k1], [k2, n2 - k2]], alternative="two-sided").pvalue)
+
+
+def mcnemar(a: Sequence[bool], b: Sequence[bool]) -> tuple[float, int, int]:
+    """Exact two-sided McNemar p-value of paired binary outcomes (a two-sided binomial test on
+    the discordant pairs), and the discordant counts (a only, b only); p = 1 without any."""
+    only_a = sum(bool(x) and not y for x, y in zip(a, b, strict=True))
+    only_b = sum(bool(y) and not x for x, y in zip(a, b, strict=True))
+    if only_a + only_b == 0:
+        return 1.0, 0, 0
+    return float(stats.binomtest(only_a, only_a + only_b, 0.5).pvalue), only_a, only_b
 
 
 def holm(pvalues: Sequence[float]) -> list[float]:

@@ -1,0 +1,134 @@
+"""Compare two runs of ``mabench run`` on the same seeds: ``mabench compare A.json B.json``.
+
+Episode ``seed`` is the same traffic for every agent, so two runs of one scenario are paired by
+seed: for each outcome, the exact McNemar test (``stats.mcnemar``) asks whether the two agents
+differ on the seeds both ran, with Holm's correction over the outcomes; Fisher's exact test on
+the same counts is given beside it (it treats the episodes as independent, as the leaderboard's
+comparisons do). Runs of different scenarios, scenario options or controlled cars are not paired
+and are refused.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from mabench.errors import MabenchError
+from mabench.evaluation import stats
+from mabench.scenarios.base import OUTCOMES
+
+COMPARE_SCHEMA = "mabench.compare/1"
+#: what must match for two runs' episodes to be paired by seed
+PAIRING = ("scenario", "scenario_options", "controlled_vehicles")
+
+
+def read_run(path: str) -> dict[str, Any]:
+    """A run result written by ``mabench run`` (refused with what is wrong otherwise)."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            run = json.load(fh)
+    except FileNotFoundError:
+        raise MabenchError(f"run result {path!r} does not exist") from None
+    except IsADirectoryError:
+        raise MabenchError(f"{path!r} is a directory; expected a run result (.json) written by `mabench run`") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MabenchError(f"run result {path!r} cannot be read as JSON: {exc}") from None
+    if not (isinstance(run, dict) and str(run.get("schema", "")).startswith("mabench.run/")):
+        got = run.get("schema") if isinstance(run, dict) else type(run).__name__
+        raise MabenchError(
+            f"{path!r} is not a run result of `mabench run` (expected schema mabench.run/N, got {got!r})"
+        )
+    if not isinstance(run.get("records"), list):
+        raise MabenchError(f"run result {path!r} has no episode records")
+    return run
+
+
+def _label(run: dict[str, Any]) -> str:
+    options = run.get("agent_options") or {}
+    return run["agent"] + (" " + " ".join(f"{k}={v}" for k, v in sorted(options.items())) if options else "")
+
+
+def compare_runs(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    """Paired comparison of two run results (``read_run``) on the seeds both ran."""
+    differ = [k for k in PAIRING if a.get(k) != b.get(k)]
+    if differ:
+        detail = "; ".join(f"{k} {a.get(k)!r} against {b.get(k)!r}" for k in differ)
+        raise MabenchError(
+            f"the two runs are not of the same episodes ({detail}): only runs of one scenario pair by seed"
+        )
+    ra = {r["seed"]: r for r in a["records"]}
+    rb = {r["seed"]: r for r in b["records"]}
+    seeds = sorted(set(ra) & set(rb))
+    if not seeds:
+        raise MabenchError(
+            f"the two runs have no seed in common ({_seed_span(ra)} against {_seed_span(rb)}): "
+            "run them with the same --seed and --episodes"
+        )
+    rows = []
+    for outcome in (*OUTCOMES, "error"):
+        xa = [ra[s]["outcome"] == outcome for s in seeds]
+        xb = [rb[s]["outcome"] == outcome for s in seeds]
+        ka, kb, n = sum(xa), sum(xb), len(seeds)
+        p, only_a, only_b = stats.mcnemar(xa, xb)
+        rows.append(
+            {
+                "outcome": outcome,
+                "a": {"count": ka, "rate": ka / n, "ci95": list(stats.wilson(ka, n))},
+                "b": {"count": kb, "rate": kb / n, "ci95": list(stats.wilson(kb, n))},
+                "difference": (kb - ka) / n,
+                "only_a": only_a,
+                "only_b": only_b,
+                "mcnemar_p": p,
+                "fisher_p": stats.fisher(ka, n, kb, n),
+            }
+        )
+    tested = [r for r in rows if r["only_a"] + r["only_b"] > 0]
+    for r, adjusted in zip(tested, stats.holm([r["mcnemar_p"] for r in tested]), strict=True):
+        r["mcnemar_p_holm"] = adjusted
+    for r in rows:
+        r.setdefault("mcnemar_p_holm", 1.0)
+    return {
+        "schema": COMPARE_SCHEMA,
+        "scenario": a["scenario"],
+        "scenario_options": a.get("scenario_options") or {},
+        "controlled_vehicles": a.get("controlled_vehicles", 1),
+        "a": {"agent": _label(a), "episodes": len(ra), "interrupted": bool(a.get("interrupted"))},
+        "b": {"agent": _label(b), "episodes": len(rb), "interrupted": bool(b.get("interrupted"))},
+        "paired_seeds": len(seeds),
+        "seed_range": [seeds[0], seeds[-1]],
+        "outcomes": rows,
+    }
+
+
+def _seed_span(records: dict[int, Any]) -> str:
+    return f"seeds {min(records)}..{max(records)}" if records else "no episodes"
+
+
+def format_comparison(c: dict[str, Any]) -> str:
+    """A short table of :func:`compare_runs`'s result."""
+    a, b = c["a"]["agent"], c["b"]["agent"]
+    lines = [
+        f"{c['scenario']}: A = {a}, B = {b}; {c['paired_seeds']} paired seeds ({c['seed_range'][0]}..{c['seed_range'][1]})"
+    ]
+    for side in ("a", "b"):
+        if c[side]["episodes"] > c["paired_seeds"]:
+            lines.append(f"  ({side.upper()} ran {c[side]['episodes']} episodes; only the seeds both ran are compared)")
+    lines.append(
+        f"  {'outcome':<10} {'A':>16} {'B':>16} {'B - A':>7}  {'A only':>6} {'B only':>6}  McNemar p (Holm)  Fisher p"
+    )
+
+    def cell(x):
+        return f"{100 * x['rate']:5.1f}% [{100 * x['ci95'][0]:.0f}, {100 * x['ci95'][1]:.0f}]"
+
+    for r in c["outcomes"]:
+        if r["a"]["count"] == r["b"]["count"] == 0:
+            continue
+        p = f"{r['mcnemar_p']:.3g} ({r['mcnemar_p_holm']:.3g})"
+        lines.append(
+            f"  {r['outcome']:<10} {cell(r['a']):>16} {cell(r['b']):>16} {100 * r['difference']:+6.1f}  "
+            f"{r['only_a']:>6} {r['only_b']:>6}  {p:<16}  {r['fisher_p']:.3g}"
+        )
+    lines.append(
+        "  rates with Wilson 95% intervals; McNemar: exact, on the seeds where only one of the two had the outcome"
+    )
+    return "\n".join(lines)

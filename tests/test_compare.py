@@ -1,0 +1,72 @@
+"""``mabench compare``: two runs of one scenario, paired by seed."""
+
+import json
+
+import pytest
+from scipy import stats as sps
+
+from mabench.cli import main
+from mabench.errors import MabenchError
+from mabench.evaluation.compare import compare_runs, read_run
+from mabench.evaluation.stats import mcnemar
+
+
+def _run(outcomes, agent="a", scenario="intersection-hard", first_seed=0, **extra):
+    records = [{"seed": first_seed + i, "outcome": o} for i, o in enumerate(outcomes)]
+    return {"schema": "mabench.run/4", "agent": agent, "scenario": scenario, "scenario_options": {},
+            "controlled_vehicles": 1, "agent_options": {}, "records": records, **extra}  # fmt: skip
+
+
+def _row(result, outcome):
+    return next(r for r in result["outcomes"] if r["outcome"] == outcome)
+
+
+def test_mcnemar_is_the_exact_binomial_test_on_the_discordant_pairs():
+    a = [True] * 10 + [False] * 5
+    b = [True] * 4 + [False] * 6 + [True] * 2 + [False] * 3
+    p, only_a, only_b = mcnemar(a, b)
+    assert (only_a, only_b) == (6, 2) and p == pytest.approx(sps.binomtest(6, 8, 0.5).pvalue)
+    assert mcnemar([True, False], [True, False]) == (1.0, 0, 0)
+
+
+def test_two_runs_are_paired_on_the_seeds_both_ran():
+    a = _run(["success"] * 10 + ["collision"] * 2)  # seeds 0-11
+    b = _run(["success"] * 5 + ["collision"] * 5, agent="b", first_seed=2)  # seeds 2-11
+    c = compare_runs(a, b)
+    assert c["paired_seeds"] == 10 and c["seed_range"] == [2, 11]
+    s = _row(c, "success")
+    # seeds 2-9 A succeeds, 10-11 A collides; B succeeds on 2-6, collides on 7-11
+    assert (s["a"]["count"], s["b"]["count"], s["only_a"], s["only_b"]) == (8, 5, 3, 0)
+    assert s["mcnemar_p"] == pytest.approx(0.25) and s["difference"] == pytest.approx(-0.3)
+    assert s["fisher_p"] == pytest.approx(sps.fisher_exact([[8, 2], [5, 5]]).pvalue)
+    # Holm over the two outcomes that differ (success, collision: the same p here)
+    assert s["mcnemar_p_holm"] == pytest.approx(0.5) and _row(c, "collision")["mcnemar_p_holm"] == pytest.approx(0.5)
+    assert _row(c, "timeout")["mcnemar_p"] == 1.0 and _row(c, "timeout")["only_a"] == 0
+
+
+def test_runs_that_do_not_pair_are_refused(tmp_path):
+    a = _run(["success"] * 3)
+    with pytest.raises(MabenchError, match="scenario 'intersection-hard' against 'merge-hard'"):
+        compare_runs(a, _run(["success"], scenario="merge-hard"))
+    with pytest.raises(MabenchError, match="no seed in common"):
+        compare_runs(a, _run(["success"], first_seed=100))
+    (tmp_path / "x.json").write_text('{"schema": "mabench.leaderboard"}')
+    with pytest.raises(MabenchError, match="not a run result"):
+        read_run(str(tmp_path / "x.json"))
+    with pytest.raises(MabenchError, match="does not exist"):
+        read_run(str(tmp_path / "none.json"))
+
+
+def test_compare_from_the_command_line(tmp_path, capsys):
+    for agent in ("idle", "lane_follow"):
+        argv = ["run", "--agent", agent, "--scenario", "merge-easy", "--episodes", "3", "--no-progress"]
+        assert main([*argv, "--out", str(tmp_path / f"{agent}.json")]) == 0
+    capsys.readouterr()
+    out = tmp_path / "c.json"
+    assert main(["compare", str(tmp_path / "idle.json"), str(tmp_path / "lane_follow.json"), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "A = idle, B = lane_follow; 3 paired seeds (0..2)" in printed and "McNemar" in printed
+    result = json.loads(out.read_text())
+    assert result["schema"] == "mabench.compare/1" and sum(r["a"]["count"] for r in result["outcomes"]) == 3
+    assert main(["compare", str(tmp_path / "idle.json"), str(tmp_path / "nothing.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err
