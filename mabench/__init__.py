@@ -55,12 +55,44 @@ def make_agent(name: str, observation_space, action_space, **options: Any):
 
     factory = registry.agent_spec(name).load()
     try:
-        return factory(observation_space, action_space, **options)
+        agent = factory(observation_space, action_space, **options)
     except MabenchError:
         raise
     except (TypeError, ValueError) as exc:
         # A factory rejects bad options with TypeError/ValueError (its message names them).
         raise MabenchError(f"agent {name!r}: {exc}") from exc
+    _check_protocol(name, agent)
+    return agent
+
+
+#: the agent protocol (``mabench.agents.base``): each method and an example of the call the runner makes
+_PROTOCOL = {"reset": ("reset(agent_id, seed=None)", ("ego", 0)), "act": ("act(observation)", ({},))}
+
+
+def _check_protocol(name: str, agent: Any) -> None:
+    """The factory's product has ``reset`` and ``act`` callable the way the runner calls them
+    (checked once, before any episode, so a protocol mistake is one clear error)."""
+    import inspect
+
+    expected = " and ".join(call for call, _ in _PROTOCOL.values())
+    missing = [m for m in _PROTOCOL if not callable(getattr(agent, m, None))]
+    if missing:
+        raise MabenchError(
+            f"agent {name!r}: its factory returned {type(agent).__name__!r}, which has no "
+            f"{' and no '.join(m + '()' for m in missing)}; expected an object with {expected} (mabench.agents.base)"
+        )
+    for method, (call, example) in _PROTOCOL.items():
+        try:
+            signature = inspect.signature(getattr(agent, method))
+        except (TypeError, ValueError):  # not introspectable (e.g. a C extension): called as it is
+            continue
+        try:
+            signature.bind(*example)
+        except TypeError:
+            raise MabenchError(
+                f"agent {name!r}: its {method}{signature} cannot be called as {call}; expected an object with "
+                f"{expected} (mabench.agents.base)"
+            ) from None
 
 
 __all__ = ["make", "list_scenarios", "list_agents", "make_agent", "MabenchError", "UnknownNameError", "__version__"]

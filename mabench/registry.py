@@ -66,6 +66,17 @@ class AgentSpec:
         doc = (getattr(self.load(), "__doc__", None) or "").strip()
         return doc.splitlines()[0] if doc else ""
 
+    @property
+    def package(self) -> str:
+        """The distribution that registered it and its installed version, e.g. ``"my-agent 0.2.1"``
+        (recorded in run results, so runs of two versions of an agent can be told apart)."""
+        from importlib import metadata
+
+        try:
+            return f"{self.distribution} {metadata.version(self.distribution)}"
+        except (metadata.PackageNotFoundError, ValueError):
+            return self.distribution
+
 
 def _load(target: str, what: str, dist: str) -> Any:
     module_name, _, attr = target.partition(":")

@@ -72,7 +72,9 @@ def check_scenario(scenario_id: str, controlled_vehicles: int = 1, cycles: int =
 def check_agent(
     name: str, scenario_id: str = "intersection-easy", episodes: int = 2, seed: int = 0, **options: Any
 ) -> None:
-    """An agent follows the protocol, returns finite in-bound actions and is deterministic per seed."""
+    """An agent follows the protocol (``reset`` and ``act`` callable as the runner calls them: else a
+    :class:`mabench.MabenchError` from :func:`mabench.make_agent`), returns finite in-bound actions
+    and is deterministic per seed (else an ``AssertionError`` that says what was wrong)."""
     import mabench
 
     env = mabench.make(scenario_id)
@@ -84,7 +86,13 @@ def check_agent(
             obs, _ = env.reset(seed=seed + ep)
             agent.reset("ego", seed + ep)
             while env.agents:
-                action = np.asarray(agent.act(obs["ego"]), dtype=float)
+                raw = agent.act(obs["ego"])
+                try:
+                    action = np.asarray(raw, dtype=float)
+                except (TypeError, ValueError):
+                    raise AssertionError(
+                        f"act returned {raw!r}; expected 2 numbers [acceleration m/s^2, steering rad]"
+                    ) from None
                 _expect(action.shape == (2,), f"action shape {action.shape}, expected (2,)")
                 _expect(np.all(np.isfinite(action)), "non-finite action")
                 space = env.action_space("ego")

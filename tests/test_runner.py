@@ -214,7 +214,9 @@ class Flaky:
 
 def test_an_agent_that_raises_is_recorded_as_error_and_the_run_goes_on(monkeypatch):
     monkeypatch.setattr(
-        registry, "agent_spec", lambda name: type("S", (), {"load": lambda self: lambda o, a, **k: Flaky()})()
+        registry,
+        "agent_spec",
+        lambda name: type("S", (), {"load": lambda self: lambda o, a, **k: Flaky(), "package": "test"})(),
     )
     spec = RunSpec(agent="flaky", scenario="merge-easy", episodes=4, seed=0, scenario_options={"episode_steps": 10})
     records, interrupted = run_episodes(spec, workers=1, progress=False)
@@ -412,7 +414,9 @@ def test_third_party_agent_through_an_installed_distribution(tmp_path):
         env=env,
     )
     assert run.returncode == 0, run.stderr
-    assert json.loads(out.read_text())["counts"]["timeout"] == 2
+    result = json.loads(out.read_text())
+    assert result["counts"]["timeout"] == 2
+    assert result["agent_package"] == "mabench-brake 0.1"  # runs of two versions of an agent differ here
 
 
 def test_scenario_plugin_by_subclassing(tmp_path, monkeypatch):

@@ -212,7 +212,7 @@ def _run_locked(args, spec, out: str, stream: str) -> int:
                 "when it completes); run without --resume"
             )
         done = runner.load_stream(stream, spec)
-    elif os.path.exists(stream) and os.path.getsize(stream) > 0:
+    elif runner.stream_has_episodes(stream):  # a stream of no episode (a run that failed at once) is replaced
         raise MabenchError(
             f"{stream!r} holds the episodes of an unfinished run: add --resume to keep them and run only the "
             f"missing seeds, or delete it to start again"

@@ -92,8 +92,18 @@ def compare_runs(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
         "scenario": a["scenario"],
         "scenario_options": a.get("scenario_options") or {},
         "controlled_vehicles": a.get("controlled_vehicles", 1),
-        "a": {"agent": _label(a), "episodes": len(ra), "interrupted": bool(a.get("interrupted"))},
-        "b": {"agent": _label(b), "episodes": len(rb), "interrupted": bool(b.get("interrupted"))},
+        "a": {
+            "agent": _label(a),
+            "package": a.get("agent_package"),
+            "episodes": len(ra),
+            "interrupted": bool(a.get("interrupted")),
+        },
+        "b": {
+            "agent": _label(b),
+            "package": b.get("agent_package"),
+            "episodes": len(rb),
+            "interrupted": bool(b.get("interrupted")),
+        },
         "paired_seeds": len(seeds),
         "seed_range": [seeds[0], seeds[-1]],
         "outcomes": rows,
@@ -106,7 +116,12 @@ def _seed_span(records: dict[int, Any]) -> str:
 
 def format_comparison(c: dict[str, Any]) -> str:
     """A short table of :func:`compare_runs`'s result."""
-    a, b = c["a"]["agent"], c["b"]["agent"]
+
+    def name(side):  # a third-party agent with its package's version (runs of two versions differ there)
+        package = c[side].get("package") or ""
+        return c[side]["agent"] + (f" [{package}]" if package and not package.startswith("mabench ") else "")
+
+    a, b = name("a"), name("b")
     lines = [
         f"{c['scenario']}: A = {a}, B = {b}; {c['paired_seeds']} paired seeds ({c['seed_range'][0]}..{c['seed_range'][1]})"
     ]

@@ -122,6 +122,10 @@ class RunSpec:
         EpisodeRunner(self)
 
 
+class _ResetError(Exception):
+    """An agent's ``reset`` raised (the episode is recorded as ``error``, as for ``act``)."""
+
+
 def _interruption_in(exc: BaseException) -> bool:
     """``exc`` wraps a KeyboardInterrupt (e.g. numba's or a C extension's SystemError "returned a
     result with an exception set" when a signal's handler raised while it ran)."""
@@ -161,16 +165,19 @@ class EpisodeRunner:
         env, agents = self.env, self.agents
         failures0 = {a: getattr(ag, "solver_failures", 0) for a, ag in agents.items()}
         obs, infos = env.reset(seed=seed)
-        for agent_id, agent in agents.items():
-            agent.reset(agent_id, seed)
         times: list[float] = []
         record: dict[str, Any] = {"seed": seed, "outcome": None, "steps": 0, "return": 0.0}
         cars: dict[str, dict[str, Any]] = {}
         ego = env.vehicles["ego"]
         track = [(float(ego.speed), float(ego.heading), float(env._progress["ego"][2]))]  # the ego, per control step
-        if on_step is not None:
-            on_step(env, agents)
         try:
+            for agent_id, agent in agents.items():
+                try:
+                    agent.reset(agent_id, seed)
+                except Exception as exc:  # noqa: BLE001 -- recorded below, as a failing act is
+                    raise _ResetError(f"{agent_id!r}'s reset: {type(exc).__name__}: {exc}") from exc
+            if on_step is not None:
+                on_step(env, agents)
             while env.agents:
                 actions = {}
                 for agent_id in env.agents:
@@ -198,6 +205,11 @@ class EpisodeRunner:
                             cars[agent_id]["collided_with"] = info["collided_with"]
         except MabenchError as exc:  # e.g. an agent returned a NaN action
             record.update(outcome="error", error=str(exc), steps=env.t)
+        except _ResetError as exc:
+            if _interruption_in(exc):
+                raise KeyboardInterrupt(str(exc)) from exc
+            record.update(outcome="error", error=str(exc), steps=env.t)
+            record["traceback"] = "".join(traceback.format_exception(exc.__cause__, limit=4))
         except Exception as exc:  # noqa: BLE001 -- an agent's bug must not stop the run
             if _interruption_in(exc):  # Ctrl-C / a kill inside compiled code comes back wrapped
                 raise KeyboardInterrupt(str(exc)) from exc

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from mabench import registry
 from mabench._signals import worker_signals
 from mabench.agents.checkpoint import describe
 from mabench.errors import MabenchError
@@ -24,7 +25,8 @@ from mabench.provenance import provenance
 from mabench.scenarios.base import OUTCOMES
 
 RESULT_OUTCOMES = (*OUTCOMES, "error")  #: every outcome a record can have, in the scenario's decision order
-#: /2: counts and rates carry ``wrong_exit``; /3: ``agents`` (per controlled car) and ``joint``; /4: ``traffic_options``, ``traffic_checkpoint``
+#: /2: counts and rates carry ``wrong_exit``; /3: ``agents`` (per controlled car) and ``joint``;
+#: /4: ``traffic_options``, ``traffic_checkpoint``, ``agent_package`` and ``traffic_package`` (distribution and version)
 RUN_SCHEMA = "mabench.run/4"
 
 
@@ -136,6 +138,17 @@ def _identity(spec: RunSpec) -> dict[str, Any]:
     return json.loads(json.dumps(fields))  # tuples as lists, as read back from the file
 
 
+def stream_has_episodes(path: str) -> bool:
+    """``path`` exists and holds a line after its header (an episode, or what a kill left of one)."""
+    try:
+        with open(path, "rb") as fh:
+            return sum(1 for line in fh if line.strip()) > 1
+    except FileNotFoundError:
+        return False
+    except OSError:
+        return True  # cannot tell: keep it, --resume says what is wrong with it
+
+
 def stream_header(spec: RunSpec) -> dict[str, Any]:
     return {"format": STREAM_FORMAT, "run": _identity(spec), "seed": spec.seed, "episodes": spec.episodes}
 
@@ -215,6 +228,10 @@ def summarise(
         else None,
         "agent_options": spec.agent_options,
         "checkpoint": describe(spec.agent, spec.agent_options),
+        "agent_package": registry.agent_spec(spec.agent).package,
+        "traffic_package": registry.agent_spec(spec.traffic_agent or spec.agent).package
+        if spec.controlled_vehicles > 1
+        else None,
         "scenario_options": spec.scenario_options,
         "interrupted": interrupted,
         "counts": counts,
@@ -235,8 +252,6 @@ def summarise(
 
 
 def _control_period(spec: RunSpec) -> float:
-    from mabench import registry
-
     return 1.0 / registry.scenario_spec(spec.scenario).config(**spec.scenario_options).policy_frequency
 
 

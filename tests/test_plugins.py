@@ -1,0 +1,162 @@
+"""A third-party agent's protocol mistakes: one clear error before any episode, or an ``error``
+record per episode (the run goes on); the result names the agent's package."""
+
+import json
+import textwrap
+
+import pytest
+
+import mabench
+from mabench import registry
+from mabench.cli import main
+from mabench.errors import MabenchError
+from mabench.evaluation.runner import RunSpec, run_episodes
+
+AGENTS = '''
+import numpy as np
+
+
+class Good:
+    def reset(self, agent_id, seed=None):
+        pass
+
+    def act(self, observation):
+        return np.array([0.0, 0.0])
+
+
+class NoReset:
+    def act(self, observation):
+        return np.array([0.0, 0.0])
+
+
+class OldReset(Good):
+    def reset(self, agent_id):  # no seed
+        pass
+
+
+class ActTakesTwo(Good):
+    def act(self, observation, info):
+        return np.array([0.0, 0.0])
+
+
+class FailsAfterSeed0(Good):
+    def reset(self, agent_id, seed=None):
+        if seed:
+            raise RuntimeError("cannot load map cache")
+
+
+class Words(Good):
+    def act(self, observation):
+        return ["fast", "left"]
+
+
+def good(obs_space, act_space, **options):
+    """Does nothing."""
+    return Good()
+
+
+def none(obs_space, act_space, **options):
+    return None
+
+
+def no_reset(obs_space, act_space, **options):
+    return NoReset()
+
+
+def old_reset(obs_space, act_space, **options):
+    return OldReset()
+
+
+def act_takes_two(obs_space, act_space, **options):
+    return ActTakesTwo()
+
+
+def fails_after_seed0(obs_space, act_space, **options):
+    return FailsAfterSeed0()
+
+
+def words(obs_space, act_space, **options):
+    return Words()
+'''
+
+NAMES = ("good", "none", "no_reset", "old_reset", "act_takes_two", "fails_after_seed0", "words")
+
+
+@pytest.fixture
+def plugins(tmp_path, monkeypatch):
+    (tmp_path / "walk_agents.py").write_text(textwrap.dedent(AGENTS))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    builtin = registry.agent_specs()
+    extra = {f"walk_{n}": registry.AgentSpec(f"walk_{n}", f"walk_agents:{n}", "walk-agent") for n in NAMES}
+    monkeypatch.setattr(registry, "agent_specs", lambda: {**builtin, **extra})
+    return tmp_path
+
+
+def make(name):
+    env = mabench.make("merge-easy")
+    return mabench.make_agent(name, env.observation_space("ego"), env.action_space("ego"))
+
+
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("walk_none", "its factory returned 'NoneType', which has no reset() and no act()"),
+        ("walk_no_reset", "its factory returned 'NoReset', which has no reset();"),
+        ("walk_old_reset", "its reset(agent_id) cannot be called as reset(agent_id, seed=None)"),
+        ("walk_act_takes_two", "its act(observation, info) cannot be called as act(observation)"),
+    ],
+)
+def test_a_protocol_mistake_is_refused_when_the_agent_is_made(plugins, name, message):
+    with pytest.raises(MabenchError) as err:
+        make(name)
+    assert message in str(
+        err.value
+    ) and "expected an object with reset(agent_id, seed=None) and act(observation)" in str(err.value)
+    make("walk_good")  # the protocol as documented passes
+
+
+def test_a_protocol_mistake_stops_mabench_run_before_any_episode(plugins, capsys):
+    out = plugins / "r.json"
+    code = main(["run", "--agent", "walk_old_reset", "--scenario", "merge-easy", "--episodes", "2", "--out", str(out)])
+    assert code == 2 and not out.exists() and not (plugins / "r.episodes.jsonl").exists()
+    err = capsys.readouterr().err
+    assert "cannot be called as reset(agent_id, seed=None)" in err and "Traceback" not in err
+
+
+def test_a_raising_reset_is_an_error_record_and_the_run_goes_on(plugins, capsys):
+    spec = RunSpec(
+        agent="walk_fails_after_seed0", scenario="merge-easy", episodes=2, scenario_options={"episode_steps": 5}
+    )
+    records, interrupted = run_episodes(spec, workers=1, progress=False)
+    assert not interrupted and [r["outcome"] for r in records] == ["timeout", "error"]
+    assert records[1]["error"] == "'ego''s reset: RuntimeError: cannot load map cache"
+    assert "cannot load map cache" in records[1]["traceback"]
+    out = plugins / "r.json"
+    argv = ["run", "--agent", "walk_fails_after_seed0", "--scenario", "merge-easy", "--episodes", "2"]
+    argv += ["--scenario-option", "episode_steps=5", "--out", str(out), "--no-progress"]
+    assert main(argv) == 1
+    result = json.loads(out.read_text())
+    assert result["counts"]["error"] == 1 and result["counts"]["timeout"] == 1
+    assert result["agent_package"] == "walk-agent"  # not installed: its name without a version
+
+
+def test_check_agent_says_what_a_wrong_action_was(plugins):
+    from mabench.testing import check_agent
+
+    with pytest.raises(AssertionError, match=r"act returned \['fast', 'left'\]; expected 2 numbers"):
+        check_agent("walk_words", "merge-easy", episodes=1)
+
+
+def test_a_stream_without_episodes_does_not_block_the_next_run(plugins):
+    out = plugins / "r.json"
+    stream = plugins / "r.episodes.jsonl"
+    stream.write_text(json.dumps({"format": "mabench.run-episodes/1"}) + "\n")  # what a run that failed at once left
+    argv = ["run", "--agent", "walk_good", "--scenario", "merge-easy", "--episodes", "1"]
+    argv += ["--scenario-option", "episode_steps=3", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0 and out.exists() and not stream.exists()
+    stream.write_text(json.dumps({"format": "mabench.run-episodes/1"}) + '\n{"seed": 0}\n')
+    assert main(argv) == 2 and stream.exists()  # a stream with an episode is kept: --resume or delete it
+
+
+def test_builtin_agents_record_mabench_as_their_package():
+    assert registry.agent_spec("mpc").package == f"mabench {mabench.__version__}"
