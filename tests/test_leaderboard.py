@@ -655,3 +655,39 @@ def test_a_checkout_with_uncommitted_changes_is_marked_dirty(monkeypatch):
     assert provenance.short_commit(provenance.git_commit()) == "0123456789-dirty"
     answers[("rev-parse", "HEAD")] = None  # not a git checkout
     assert provenance.git_commit() is None
+
+
+def test_add_agent_puts_a_row_beside_a_suites_committed_rows(tmp_path, monkeypatch, capsys):
+    """`--add-agent` runs only the added row on the suite's cells and seeds; with the suite's episodes
+    file and --resume the board holds both, and the same agent and options as a row is refused."""
+    from mabench.cli import main
+    from mabench.evaluation import suites
+
+    suite = Suite("addto", (SuiteAgent("idle", "Idle"),), ("merge-easy",), 2, base_seed=0)
+    monkeypatch.setitem(suites.SUITES, "addto", suite)
+    out = str(tmp_path)
+    assert main(["leaderboard", "--suite", "addto", "--out", out, "--no-progress"]) == 0
+    committed = (tmp_path / "addto.episodes.jsonl").read_text()
+    argv = ["leaderboard", "--suite", "addto", "--out", out, "--no-progress", "--resume"]
+    argv += ["--add-agent", "lane_follow", "--add-agent-option", "speed=5"]
+    assert main(argv) == 0
+    board = json.loads((tmp_path / "addto.json").read_text())
+    assert board["complete"] and board["episodes_run"] == 4
+    assert [a["label"] for a in board["suite"]["agents"]] == ["Idle", "lane_follow (speed=5)"]
+    assert (
+        board["suite"]["agents"][1]["package"].startswith("mabench ") and "package" not in board["suite"]["agents"][0]
+    )
+    assert (tmp_path / "addto.episodes.jsonl").read_text().startswith(committed)  # the suite's rows kept, not re-run
+    assert {c["agent"] for c in board["cells"]} == {"Idle", "lane_follow (speed=5)"}
+    capsys.readouterr()
+    for extra, message in (
+        (["--add-agent", "idle"], "already has that agent with these options, as row 'Idle'"),
+        (["--add-agent", "lane_folow"], "Did you mean 'lane_follow'?"),
+        (["--add-agent-option", "speed=5"], "--add-agent-option is for one --add-agent, and 0 were given"),
+    ):
+        assert main(["leaderboard", "--suite", "addto", "--out", out, "--resume", *extra]) == 2
+        assert message in capsys.readouterr().err
+    assert main(["leaderboard", "--suite", "addto", "--add-agent", "lane_follow"]) == 2
+    assert "give --out DIR" in capsys.readouterr().err
+    assert main(["leaderboard", "--suite", "ablation", "--add-agent", "idle", "--out", out]) == 2
+    assert "an added agent has none: add it to another suite" in capsys.readouterr().err

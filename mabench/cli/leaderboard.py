@@ -29,7 +29,7 @@ def add_parser(sub, help_text: str) -> None:
         action="store_true",
         help="start over: discard the episodes already in <out>/<suite>.episodes.jsonl",
     )
-    p.add_argument("--out", default="leaderboards", help="output directory (default: leaderboards)")
+    p.add_argument("--out", default=None, help="output directory (default: leaderboards)")
     p.add_argument(
         "--check",
         action="store_true",
@@ -41,18 +41,67 @@ def add_parser(sub, help_text: str) -> None:
         help="comma-separated rows to run (agent names, e.g. mpc,mpc_plus; default all); "
         "the board covers the whole suite and is complete once every row has run (--resume adds rows)",
     )
+    p.add_argument(
+        "--add-agent",
+        action="append",
+        metavar="NAME",
+        help="a registered agent that is not a row of the suite (e.g. your plugin's), added as one more row on the "
+        "suite's cells and seeds (repeatable; needs --out; only the added rows run unless --agents says otherwise: "
+        "copy leaderboards/<suite>.json and <suite>.episodes.jsonl into --out and add --resume to have the suite's "
+        "rows beside it)",
+    )
+    p.add_argument(
+        "--add-agent-option",
+        action="append",
+        metavar="KEY=VALUE",
+        help="option of the --add-agent agent (repeatable; with one --add-agent)",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(handler=cmd_leaderboard)
+
+
+def _added_rows(args) -> list:
+    """The rows of ``--add-agent`` (with ``--add-agent-option``)."""
+    from mabench.errors import MabenchError
+    from mabench.evaluation.suites import added_agent
+    from mabench.options import parse_key_values
+
+    names = args.add_agent or []
+    options = parse_key_values(args.add_agent_option, "--add-agent-option")
+    if options and len(names) != 1:
+        raise MabenchError(
+            f"--add-agent-option is for one --add-agent, and {len(names)} were given"
+            + ("" if names else ": add --add-agent NAME")
+        )
+    return [added_agent(name, options) for name in names]
+
+
+def _check_added(rows, suite) -> None:
+    """Each added row's agent and options can be made on the suite's first cell (before any episode)."""
+    from mabench.evaluation.episode import RunSpec
+    from mabench.evaluation.suites import parse_cell
+
+    scenario, k, scenario_options = parse_cell(suite.cells[0])
+    for row in rows:
+        RunSpec(
+            agent=row.name,
+            scenario=scenario,
+            episodes=1,
+            controlled_vehicles=k,
+            agent_options=dict(row.options),
+            scenario_options=scenario_options,
+        ).validate()
 
 
 def cmd_leaderboard(args) -> int:
     from mabench.errors import MabenchError
     from mabench.evaluation import leaderboard as lb
-    from mabench.evaluation.suites import get_suite
+    from mabench.evaluation.suites import get_suite, with_added_agents
 
     suite = get_suite(args.suite)
     if args.workers < 1:
         raise MabenchError(f"--workers must be positive, got {args.workers}")
+    added = _added_rows(args)
     if args.check:
         given = [
             f
@@ -60,6 +109,7 @@ def cmd_leaderboard(args) -> int:
                 ("--agents", args.agents is not None),
                 ("--resume", args.resume),
                 ("--overwrite", args.overwrite),
+                ("--add-agent", bool(added)),
             )
             if on
         ]
@@ -68,6 +118,14 @@ def cmd_leaderboard(args) -> int:
                 f"--check runs the whole suite afresh in a temporary directory and compares it with the committed "
                 f"board; it takes no {', '.join(given)}"
             )
+    if args.out is None:
+        if added:
+            raise MabenchError(
+                "--add-agent writes a board that is not the suite's own: give --out DIR (to have the suite's rows "
+                f"beside yours, copy leaderboards/{suite.name}.json and {suite.name}.episodes.jsonl into it and add --resume)"
+            )
+        args.out = "leaderboards"
+    if args.check:
         committed = lb.read_board(os.path.join(args.out, f"{suite.name}.json"))
         with tempfile.TemporaryDirectory() as tmp:
             fresh = lb.run_suite(suite, tmp, args.workers, args.backend, args.address, progress=not args.no_progress)
@@ -86,7 +144,10 @@ def cmd_leaderboard(args) -> int:
         raise MabenchError("--resume keeps the episodes already run and --overwrite discards them: give one")
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise MabenchError(f"--out {args.out!r} is a file; expected a directory for the board's files")
-    agents = None
+    if added:
+        suite = with_added_agents(suite, added)
+        _check_added(added, suite)  # an agent that cannot be made fails before any episode
+    agents = [a.label for a in added] or None  # with --add-agent: only the added rows, unless --agents
     if args.agents is not None:
         agents = [a.strip() for a in args.agents.split(",") if a.strip()]
         if not agents:

@@ -51,7 +51,7 @@ from mabench.evaluation.runner import RESULT_OUTCOMES, process_context
 from mabench.evaluation.suites import REPRODUCTION_CELLS, Suite, SuiteAgent, is_plain, parse_cell
 from mabench.provenance import git_commit, platform_info, short_commit, versions
 
-SCHEMA_VERSION = "2.2"
+SCHEMA_VERSION = "2.3"
 SCHEMA_PATH = os.path.join(os.path.dirname(os.path.dirname(__file__)), "schemas", "leaderboard.schema.json")
 
 #: the paper's Tables IV and V: success / collision [%]

@@ -20,7 +20,7 @@ A cell is a scenario id, or ``<scenario id>@<k>`` for the scenario with ``contro
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from mabench.errors import MabenchError, UnknownNameError
@@ -105,10 +105,15 @@ class SuiteAgent:
     #: (paper method, cells): in the reproduction table this row stands for that method on those
     #: cells (the published code ran a different configuration of it there); None: no such role
     reproduces: tuple[str, tuple[str, ...]] | None = None
+    #: a row added by ``mabench leaderboard --add-agent``: the distribution and version that
+    #: registered its agent (None: a row of the suite as mabench defines it)
+    package: str | None = None
 
 
 def _agent_json(agent: SuiteAgent) -> dict[str, Any]:
     d = asdict(agent)
+    if d["package"] is None:  # absent unless set: the suite's own rows stay as they were
+        del d["package"]
     if d["reproduces"] is None:  # absent unless set: boards of rows without one stay as they were
         del d["reproduces"]
     else:
@@ -294,3 +299,43 @@ def get_suite(name: str) -> Suite:
     if name not in SUITES:
         raise UnknownNameError("suite", name, SUITES)
     return SUITES[name]
+
+
+def added_agent(name: str, options: dict[str, Any] | None = None) -> SuiteAgent:
+    """A row for a registered agent that is not one of a suite's (``mabench leaderboard --add-agent``):
+    labelled by its name, its options and, for a third-party agent, its package and version (so a
+    resumed board never mixes two versions' episodes in one row)."""
+    from mabench import registry
+
+    options = dict(options or {})
+    package = registry.agent_spec(name).package  # an unknown name fails here, with close matches
+    label = name + (" (" + ", ".join(f"{k}={v}" for k, v in sorted(options.items())) + ")" if options else "")
+    if not package.startswith("mabench "):
+        label += f" [{package}]"
+    return SuiteAgent(name, label, options, package=package)
+
+
+def with_added_agents(suite: Suite, added: list[SuiteAgent]) -> Suite:
+    """``suite`` with ``added`` rows after its own, on its cells and seeds (refused where a label is
+    already a row's, or in a suite whose rows are tested against reference rows)."""
+    if not added:
+        return suite
+    if suite.reference:
+        raise MabenchError(
+            f"--add-agent: suite {suite.name!r} tests each row against a reference row of the same agent "
+            f"({', '.join(suite.reference)}), and an added agent has none: add it to another suite (e.g. paper)"
+        )
+    rows = {a.label: a for a in suite.agents}
+    for agent in added:
+        same = (
+            agent.label
+            if agent.label in rows
+            else next((a.label for a in rows.values() if (a.name, a.options) == (agent.name, agent.options)), None)
+        )
+        if same is not None:
+            raise MabenchError(
+                f"--add-agent {agent.label!r}: suite {suite.name!r} already has that agent with these options, as "
+                f"row {same!r} (run it with --agents {same!r})"
+            )
+        rows[agent.label] = agent
+    return replace(suite, agents=suite.agents + tuple(added))
