@@ -52,3 +52,12 @@ def test_results_table_is_the_committed_boards():
         for label, cell in zip(labels, cells.split(" | "), strict=True):
             shown = tuple(float(x) for x in cell.split(" / "))
             assert shown == rates[(label, scenario)], (label, scenario)
+
+
+def test_reference_gives_each_suites_seeds():
+    """docs/reference.md's list of suites and seeds is the suites' definition."""
+    from mabench.evaluation.suites import SUITES
+
+    text = (README.parent / "docs" / "reference.md").read_text(encoding="utf-8")
+    listed = dict(re.findall(r"`(\w+)`\s+(\d+-\d+)", text.split("Suites and their seeds", 1)[1].split("\n\n", 1)[0]))
+    assert listed == {n: f"{s.base_seed}-{s.base_seed + s.episodes - 1}" for n, s in SUITES.items()}
