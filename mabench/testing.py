@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -57,8 +58,10 @@ def check_scenario(scenario_id: str, controlled_vehicles: int = 1, cycles: int =
     def make():
         return mabench.make(scenario_id, controlled_vehicles=controlled_vehicles, **options)
 
-    parallel_api_test(make(), num_cycles=cycles)
-    parallel_seed_test(make, num_cycles=cycles)
+    with warnings.catch_warnings():  # PettingZoo's test passes reset options, which a scenario ignores (and says so)
+        warnings.filterwarnings("ignore", message=r"reset\(options=", category=UserWarning)
+        parallel_api_test(make(), num_cycles=cycles)
+        parallel_seed_test(make, num_cycles=cycles)
     env = make()
     obs, _ = env.reset(seed=1)
     for _t in range(cycles):

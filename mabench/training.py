@@ -232,10 +232,6 @@ class TrainConfig:
         return input_prefix(self.fields(), self.observation_shapes)
 
 
-def _truth(x) -> np.ndarray:
-    return np.asarray(x).astype(bool).reshape(-1)
-
-
 ROLLOUTS = ("workers", "supersuit")
 
 
@@ -264,52 +260,12 @@ def make_vec_env(cfg: TrainConfig):
         from mabench.rollout import ProcVecEnv
 
         return ProcVecEnv(partial(_agent_slots, cfg), cfg.envs)
-    import supersuit as ss
-    from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
-
     import mabench
-    from mabench.scenarios.views import vector_env
-
-    class SB3VecEnv(SB3VecEnvWrapper):
-        """SuperSuit's SB3 wrapper, with seeding and truncations SB3 understands.
-
-        - ``seed``: SuperSuit forwards it to a vector env that has none; kept for the next reset.
-        - ``step_wait``: every finished slot gets ``TimeLimit.truncated`` (truncated and not
-          terminated) and ``terminal_observation`` (SuperSuit sets the latter only when every
-          agent of the environment is done; otherwise the slot's returned observation is the
-          agent's final one, before the padding of :class:`~mabench.scenarios.views.PadFinished`).
-        """
-
-        _pending_seed = None
-
-        def seed(self, seed=None):
-            self._pending_seed = seed
-            return [None if seed is None else seed + i for i in range(self.num_envs)]
-
-        def reset(self, seed=None, options=None):
-            seed, self._pending_seed = (seed if seed is not None else self._pending_seed), None
-            observations, self.reset_infos = self.venv.reset(seed=seed)
-            return observations
-
-        def step_wait(self):
-            observations, rewards, terminations, truncations, infos = self.venv.step_wait()
-            terms, truncs = _truth(terminations), _truth(truncations)
-            dones = terms | truncs
-            marked = []
-            for i, info in enumerate(infos):
-                info = dict(info)  # SuperSuit may hand the same empty dict to several slots
-                if dones[i]:
-                    info["TimeLimit.truncated"] = bool(truncs[i] and not terms[i])
-                    if info.get("terminal_observation") is None:
-                        info["terminal_observation"] = np.array(observations[i], copy=True)
-                marked.append(info)
-            return observations, rewards, dones, marked
+    from mabench.scenarios.views import sb3_vector_env
 
     par = mabench.make(cfg.scenario, controlled_vehicles=cfg.controlled_vehicles, **cfg.scenario_options)
     env = PolicyActionEnv(par, cfg.agent, cfg.fields(), mpc_options=cfg.mpc_options, prefix=cfg.prefix())
-    vec = vector_env(env)
-    num_cpus = cfg.envs if cfg.envs > 1 else 0
-    return SB3VecEnv(ss.concat_vec_envs_v1(vec, cfg.envs, num_cpus=num_cpus, base_class="gymnasium"))
+    return sb3_vector_env(env, cfg.envs, num_cpus=cfg.envs if cfg.envs > 1 else 0)
 
 
 class _Progress:

@@ -572,3 +572,31 @@ def test_extra_controlled_cars_start_on_their_own_approaches_clear_of_traffic_wi
             for v in env.world.road.vehicles:
                 if v not in cars.values():
                     assert np.linalg.norm(v.position - car.position) >= 15.0
+
+
+def test_api_mistakes_say_what_to_do():
+    env = mabench.make("merge-easy", controlled_vehicles=2)
+    with pytest.raises(MabenchError, match=r"step\(\) called before reset\(\)"):
+        env.step({"ego": [0.0, 0.0], "agent_1": [0.0, 0.0]})
+    with pytest.warns(UserWarning, match=r"is ignored: .*fixed when it is made.*make\('merge-easy', episode_steps=5\)"):
+        env.reset(seed=0, options={"episode_steps": 5})
+    assert env.config.episode_steps != 5
+    env.reset(seed=0)
+    env.vehicles["agent_1"].position = np.array([0.0, -60.0])  # on no lane: off-road
+    obs, rewards, terms, truncs, infos = env.step({"ego": [0.0, 0.0], "agent_1": [0.0, 0.0]})
+    assert infos["agent_1"]["outcome"] == "offroad" and env.agents == ["ego"]
+    with pytest.raises(MabenchError, match=r"actions for 'agent_1', which has finished \(offroad\).*\['ego'\]"):
+        env.step({"ego": [0.0, 0.0], "agent_1": [0.0, 0.0]})
+
+
+def test_the_last_infos_give_the_return_by_term():
+    from mabench.scenarios.base import REWARD_TERMS
+
+    env = mabench.make("merge-easy", episode_steps=30)
+    env.reset(seed=3)
+    infos = {}
+    while env.agents:
+        assert "reward_terms" not in infos.get("ego", {})  # only on the last step
+        obs, rewards, terms, truncs, infos = env.step({"ego": [1.0, 0.0]})
+    by_term = infos["ego"]["reward_terms"]
+    assert list(by_term) == list(REWARD_TERMS) and sum(by_term.values()) == pytest.approx(infos["ego"]["return"])

@@ -48,5 +48,23 @@ def test_a_finished_agent_is_padded_with_zeros_until_the_episode_ends():
     for _ in range(3):
         obs, rewards, terms, truncs, infos = env.step(act)
         assert all(not np.any(v) for v in obs["agent_1"].values())
-        assert rewards["agent_1"] == 0.0 and terms["agent_1"] and not truncs["agent_1"] and infos["agent_1"] == {}
+        assert rewards["agent_1"] == 0.0 and terms["agent_1"] and not truncs["agent_1"]
+        assert infos["agent_1"] == {"padded": True}
         assert np.any(obs["ego"]["features"]) and not terms["ego"]  # the other agent drives on
+
+
+def test_sb3_vector_env_trains_with_a_seed_reproducibly():
+    """SuperSuit 3.11's SB3 wrapper has no ``seed``: ``PPO(..., seed=0)`` fails on it; ours works
+    and two runs from one seed act the same."""
+    from stable_baselines3 import PPO
+
+    from mabench.scenarios.views import features_only, sb3_vector_env
+
+    def actions():
+        venv = sb3_vector_env(features_only(mabench.make("merge-easy", controlled_vehicles=2)))
+        model = PPO("MlpPolicy", venv, seed=0, n_steps=32, batch_size=32, n_epochs=1, device="cpu")
+        model.learn(64)
+        obs = venv.reset()
+        return model.predict(obs, deterministic=True)[0]
+
+    assert np.array_equal(actions(), actions())

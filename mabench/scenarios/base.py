@@ -44,6 +44,7 @@ from __future__ import annotations
 import numbers
 import pickle
 import types
+import warnings
 from typing import Any, ClassVar
 
 import numpy as np
@@ -232,6 +233,13 @@ class Scenario(ParallelEnv):
 
     # --- episode loop ---------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
+        if options:  # accepted, as PettingZoo's API asks (its tests pass some), but not silently ignored
+            warnings.warn(
+                f"reset(options={options!r}) is ignored: a scenario's options are fixed when it is made; make a new "
+                f"env with them, e.g. mabench.make({self.scenario_id!r}, "
+                f"{', '.join(f'{k}={v!r}' for k, v in options.items())})",
+                stacklevel=2,
+            )
         key = None
         if _reset_cache_size and seed is not None and self.render_mode is None:
             key = (type(self).__module__, type(self).__qualname__, self.scenario_id, repr(self.config), int(seed))
@@ -289,6 +297,8 @@ class Scenario(ParallelEnv):
 
     def step(self, actions: dict[str, Any]):
         if not self.agents:
+            if self.world is None:
+                raise MabenchError("step() called before reset(): call reset(seed=...) first")
             raise MabenchError("step() called on a finished episode: call reset() first")
         controls = self._check_actions(actions)
         for agent, (acc, steer) in controls.items():
@@ -334,6 +344,13 @@ class Scenario(ParallelEnv):
                 f"actions must be a dict {{agent_id: [acceleration, steering]}}, got {type(actions).__name__}"
             )
         unknown = [a for a in actions if a not in self.agents]
+        finished = [a for a in unknown if a in self.outcomes]
+        if finished:
+            a = finished[0]
+            raise MabenchError(
+                f"actions for {a!r}, which has finished ({self.outcomes[a]}): send actions only for the live agents, "
+                f"env.agents = {self.agents}"
+            )
         if unknown:
             raise UnknownNameError("live agent in actions", unknown[0], self.agents)
         missing = [a for a in self.agents if a not in actions]
@@ -502,6 +519,7 @@ class Scenario(ParallelEnv):
             info["outcome"] = outcome
             info["return"] = self.returns[agent]
             info["speed"] = float(self.vehicles[agent].speed)
+            info["reward_terms"] = {k: float(v) for k, v in zip(REWARD_TERMS, self.reward_sums[agent], strict=True)}
             if outcome == "collision":
                 info["collided_with"] = self.collided_with.get(agent, "unknown")
         return info

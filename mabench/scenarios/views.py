@@ -106,8 +106,10 @@ def features_only(env) -> FeaturesOnly:
 class PadFinished(BaseParallelWrapper):
     """Keep every agent in the step dicts until the episode ends (for vector envs).
 
-    A finished agent gets a zero observation, reward 0 and ``terminated=True`` on each later
-    step (one-step terminal transitions that carry no signal); the episode ends for all when
+    A finished agent gets a zero observation, reward 0, ``terminated=True`` and the info
+    ``{"padded": True}`` on each later step (one-step terminal transitions that carry no signal:
+    an episode counter such as SB3's ``VecMonitor`` counts each as an episode, so count episodes
+    from the infos with an ``outcome`` instead); the episode ends for all when
     the scenario has no live agent left. SuperSuit's ``black_death_v3`` does the same for Box
     observations only, and in 3.11 never ends an episode whose agents terminate without also
     truncating.
@@ -134,7 +136,7 @@ class PadFinished(BaseParallelWrapper):
                     0.0,
                     True,
                     False,
-                    {},
+                    {"padded": True},
                 )
         if not self.env.agents:
             self.agents = []
@@ -146,6 +148,57 @@ def vector_env(env):
     import supersuit as ss
 
     return ss.pettingzoo_env_to_vec_env_v1(PadFinished(env) if len(env.possible_agents) > 1 else env)
+
+
+def sb3_vector_env(env, copies: int = 1, num_cpus: int = 0):
+    """A ParallelEnv as a stable-baselines3 ``VecEnv``: :func:`vector_env` (one slot per agent),
+    ``copies`` copies by SuperSuit's ``concat_vec_envs_v1`` (``num_cpus`` processes; 0: in this
+    one), under SuperSuit's SB3 wrapper with what SB3 needs that it lacks: ``PPO(..., seed=s)``
+    works (copy i starts from seed s + i, so a run is reproducible), and every finished slot has
+    ``TimeLimit.truncated`` and ``terminal_observation``. ``mabench train --rollout supersuit``
+    trains through it."""
+    import supersuit as ss
+    from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
+
+    def truth(x) -> np.ndarray:
+        return np.asarray(x).astype(bool).reshape(-1)
+
+    class SB3VecEnv(SB3VecEnvWrapper):
+        """SuperSuit's SB3 wrapper, with seeding and truncations SB3 understands.
+
+        - ``seed``: SuperSuit forwards it to a vector env that has none; kept for the next reset.
+        - ``step_wait``: every finished slot gets ``TimeLimit.truncated`` (truncated and not
+          terminated) and ``terminal_observation`` (SuperSuit sets the latter only when every
+          agent of the environment is done; otherwise the slot's returned observation is the
+          agent's final one, before the padding of :class:`~mabench.scenarios.views.PadFinished`).
+        """
+
+        _pending_seed = None
+
+        def seed(self, seed=None):
+            self._pending_seed = seed
+            return [None if seed is None else seed + i for i in range(self.num_envs)]
+
+        def reset(self, seed=None, options=None):
+            seed, self._pending_seed = (seed if seed is not None else self._pending_seed), None
+            observations, self.reset_infos = self.venv.reset(seed=seed)
+            return observations
+
+        def step_wait(self):
+            observations, rewards, terminations, truncations, infos = self.venv.step_wait()
+            terms, truncs = truth(terminations), truth(truncations)
+            dones = terms | truncs
+            marked = []
+            for i, info in enumerate(infos):
+                info = dict(info)  # SuperSuit may hand the same empty dict to several slots
+                if dones[i]:
+                    info["TimeLimit.truncated"] = bool(truncs[i] and not terms[i])
+                    if info.get("terminal_observation") is None:
+                        info["terminal_observation"] = np.array(observations[i], copy=True)
+                marked.append(info)
+            return observations, rewards, dones, marked
+
+    return SB3VecEnv(ss.concat_vec_envs_v1(vector_env(env), copies, num_cpus=num_cpus, base_class="gymnasium"))
 
 
 class AgentSlots:
@@ -160,7 +213,7 @@ class AgentSlots:
       ``TimeLimit.truncated`` (truncated and not terminated: a timeout, so SB3 bootstraps its
       value) and ``terminal_observation`` (the agent's final observation);
     - an agent that finished while others drive on (``k > 1``) gets, until the episode ends, a
-      zero observation, reward 0 and ``terminated`` on every step (as :class:`PadFinished`);
+      zero observation, reward 0, ``terminated`` and ``padded`` on every step (as :class:`PadFinished`);
     - when no agent is left the episode resets itself (``reset(seed=None)``: the scenario's own
       generator goes on); the returned observations are then the new episode's and each info is
       the final step's updated with the reset's (as SuperSuit's ``MarkovVectorEnv``).
@@ -206,7 +259,7 @@ class AgentSlots:
                 terminated, truncated = bool(terms[agent]), bool(truncs[agent])
                 info = dict(infos.get(agent) or {})
             else:  # finished on an earlier step: padding, a one-step terminal transition
-                terminated, truncated, info = True, False, {}
+                terminated, truncated, info = True, False, {"padded": True}
             if terminated or truncated:
                 dones[j] = True
                 info["TimeLimit.truncated"] = truncated and not terminated
