@@ -613,7 +613,16 @@ def export(
         "train_segments": [
             {
                 k: s.get(k)
-                for k in ("from_steps", "to_steps", "steps_done", "envs", "wall_time_s", "steps_per_s", "git_commit")
+                for k in (
+                    "from_steps",
+                    "to_steps",
+                    "steps_done",
+                    "envs",
+                    "rollout",
+                    "wall_time_s",
+                    "steps_per_s",
+                    "git_commit",
+                )
             }
             for s in (segments or [])
         ],
@@ -731,6 +740,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         "from_steps": start,
         "to_steps": cfg.steps,
         "envs": cfg.envs,
+        "rollout": cfg.rollout,  # may change on resume (same steps either way), so recorded per segment
         "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "git_commit": provenance.git_commit(),  # the code this segment ran (None outside a git checkout)
     }

@@ -83,6 +83,9 @@ def test_a_policy_of_the_other_kind_is_refused_by_name():
 def test_missing_checkpoint_says_how_to_get_one(tmp_path):
     with pytest.raises(CheckpointError, match="does not exist"):
         load_actor(str(tmp_path / "nothing"))
+    (tmp_path / "run.json").write_text('{"agent": "ppo", "steps": 10}')  # a training run's run.json
+    with pytest.raises(CheckpointError, match="run.json' is not a policy file: expected format .*got None"):
+        load_actor(str(tmp_path / "run.json"))
 
 
 def _export_fields(tmp_path, fields, shapes=None, out=2, agent="ppo", **extra):

@@ -70,3 +70,13 @@ def test_compare_from_the_command_line(tmp_path, capsys):
     assert result["schema"] == "mabench.compare/1" and sum(r["a"]["count"] for r in result["outcomes"]) == 3
     assert main(["compare", str(tmp_path / "idle.json"), str(tmp_path / "nothing.json")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_two_policies_at_one_path_are_told_apart():
+    """Runs of two checkpoints written at one path in turn carry their hashes; the labels show them."""
+    options = {"agent_options": {"checkpoint": "mine/policy.json"}}
+    a = _run(["success"], agent="ppo", checkpoint={"sha256": "683bd4" + "0" * 58}, **options)
+    b = _run(["success"], agent="ppo", checkpoint={"sha256": "a1b2c3" + "0" * 58}, **options)
+    c = compare_runs(a, b)
+    assert c["a"]["agent"] == "ppo checkpoint=mine/policy.json (policy 683bd4000000)"
+    assert c["b"]["agent"].endswith("(policy a1b2c3000000)")

@@ -683,10 +683,23 @@ def test_add_agent_puts_a_row_beside_a_suites_committed_rows(tmp_path, monkeypat
     for extra, message in (
         (["--add-agent", "idle"], "already has that agent with these options, as row 'Idle'"),
         (["--add-agent", "lane_folow"], "Did you mean 'lane_follow'?"),
-        (["--add-agent-option", "speed=5"], "--add-agent-option is for one --add-agent, and 0 were given"),
+        (["--add-agent-option", "speed=5"], "give the --add-agent NAME it is for before it"),
     ):
         assert main(["leaderboard", "--suite", "addto", "--out", out, "--resume", *extra]) == 2
         assert message in capsys.readouterr().err
+    # a later run adds two more rows (each with its own options); the row added before stays, not re-run
+    argv = ["leaderboard", "--suite", "addto", "--out", out, "--no-progress", "--resume"]
+    argv += ["--add-agent", "lane_follow", "--add-agent-option", "speed=8", "--add-agent", "mpc"]
+    argv += ["--add-agent-option", "v_ref=6"]
+    before = (tmp_path / "addto.episodes.jsonl").read_text()
+    assert main(argv) == 0
+    board = json.loads((tmp_path / "addto.json").read_text())
+    labels = ["Idle", "lane_follow (speed=5)", "lane_follow (speed=8)", "mpc (v_ref=6)"]
+    assert [a["label"] for a in board["suite"]["agents"]] == labels and board["complete"]
+    assert board["episodes_run"] == 8 and (tmp_path / "addto.episodes.jsonl").read_text().startswith(before)
+    assert main(["leaderboard", "--suite", "addto", "--out", out, "--no-progress", "--resume"]) == 0  # a rebuild
+    assert [a["label"] for a in json.loads((tmp_path / "addto.json").read_text())["suite"]["agents"]] == labels
+    capsys.readouterr()
     assert main(["leaderboard", "--suite", "addto", "--add-agent", "lane_follow"]) == 2
     assert "give --out DIR" in capsys.readouterr().err
     assert main(["leaderboard", "--suite", "ablation", "--add-agent", "idle", "--out", out]) == 2

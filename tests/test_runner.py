@@ -616,3 +616,26 @@ def test_traffic_options_from_the_command_line(capsys):
     assert "--traffic-option is for the K-1 other controlled cars" in capsys.readouterr().err
     assert main([*base, "--traffic-agent", "idle", "--traffic-option", "v_ref=4"]) == 2
     assert "unknown option for agent 'idle'" in capsys.readouterr().err
+
+
+def test_resume_refuses_a_stream_of_another_policy_at_the_same_path(tmp_path):
+    """A checkpoint retrained at the same path is another run: its stream's episodes are not kept."""
+    import shutil
+
+    from mabench.agents.checkpoint import default_checkpoint
+    from mabench.errors import MabenchError
+    from mabench.evaluation import runner
+
+    base = default_checkpoint("ppo")
+    for ext in (".json", ".safetensors"):
+        shutil.copyfile(base + ext, tmp_path / f"policy{ext}")
+    spec = RunSpec("ppo", "merge-easy", agent_options={"checkpoint": str(tmp_path / "policy.json")})
+    stream = tmp_path / "r.episodes.jsonl"
+    stream.write_text(
+        json.dumps(runner.stream_header(spec)) + "\n" + json.dumps({"seed": 0, "outcome": "success"}) + "\n"
+    )
+    assert [r["seed"] for r in runner.load_stream(str(stream), spec)] == [0]
+    meta = json.loads((tmp_path / "policy.json").read_text())
+    (tmp_path / "policy.json").write_text(json.dumps({**meta, "sha256": "0" * 64}))  # retrained
+    with pytest.raises(MabenchError, match="ran with another policy .*the checkpoint has changed since"):
+        runner.load_stream(str(stream), spec)

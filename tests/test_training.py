@@ -385,6 +385,9 @@ def test_train_and_plot_refuse_mistakes_before_any_process_starts(tmp_path, caps
     assert "already holds a run" in capsys.readouterr().err  # --overwrite or --resume, never silently
     assert main([*argv, str(tmp_path / "r2"), "--observation-fields", "featurs"]) == 2
     assert "Did you mean 'features'" in capsys.readouterr().err and not (tmp_path / "r2").exists()
+    for fields, said in ((",", "got ','"), ("features,features", "(features twice)")):
+        assert main([*argv, str(tmp_path / "r2"), "--observation-fields", fields]) == 2
+        assert "each once" in (err := capsys.readouterr().err) and said in err and not (tmp_path / "r2").exists()
     assert main([*argv, str(tmp_path / "r3"), "--seed", "-1"]) == 2
     assert "--seed" in capsys.readouterr().err
     base = ["train", "--agent", "ppo", "--scenario", "merge-easy", "--out", str(tmp_path / "r4")]

@@ -259,17 +259,25 @@ def load_actor(path: str, observation_space=None, action_space=None) -> MLPActor
             f"checkpoint {path!r} is not a checkpoint file: expected its .json (e.g. policy.json in a "
             "`mabench train` run directory), its .safetensors, or their base name"
         )
-    for p in (meta_path, weights_path):
+
+    def require(p):
         if not os.path.exists(p):
             given = "" if p == path else f" (from the checkpoint {path!r} given)"
             raise CheckpointError(f"checkpoint file {p!r} does not exist{given}")
+
+    require(meta_path)
     try:
         with open(meta_path) as fh:
             meta = json.load(fh)
     except (OSError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"checkpoint metadata {meta_path!r} is not valid JSON: {exc}") from None
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{meta_path!r}: expected format {FORMAT!r}, got {meta.get('format')!r}")
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise CheckpointError(
+            f"{meta_path!r} is not a policy file: expected format {FORMAT!r} (the policy.json that `mabench train` "
+            f"exports), got {got!r}"
+        )
+    require(weights_path)
     actual = sha256(weights_path)
     if actual != meta.get("sha256"):
         raise CheckpointError(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import tempfile
@@ -43,37 +44,50 @@ def add_parser(sub, help_text: str) -> None:
     )
     p.add_argument(
         "--add-agent",
-        action="append",
+        action=_AddAgent,
+        dest="added",
         metavar="NAME",
-        help="a registered agent that is not a row of the suite (e.g. your plugin's), added as one more row on the "
-        "suite's cells and seeds (repeatable; needs --out; only the added rows run unless --agents says otherwise: "
-        "copy leaderboards/<suite>.json and <suite>.episodes.jsonl into --out and add --resume to have the suite's "
-        "rows beside it)",
+        help="a registered agent that is not a row of the suite (e.g. your plugin's, or a checkpoint of yours), added "
+        "as one more row on the suite's cells and seeds (repeatable; needs --out; only the added rows run unless "
+        "--agents says otherwise; rows added by earlier runs stay with --resume: copy leaderboards/<suite>.json and "
+        "<suite>.episodes.jsonl into --out and add --resume to have the suite's rows beside them)",
     )
     p.add_argument(
         "--add-agent-option",
-        action="append",
+        action=_AddAgentOption,
+        dest="added",
         metavar="KEY=VALUE",
-        help="option of the --add-agent agent (repeatable; with one --add-agent)",
+        help="option of the --add-agent given before it (repeatable)",
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(handler=cmd_leaderboard)
 
 
+class _AddAgent(argparse.Action):
+    """``--add-agent NAME``: a new row, which the ``--add-agent-option`` values after it configure."""
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        namespace.added = [*(namespace.added or []), (value, [])]
+
+
+class _AddAgentOption(argparse.Action):
+    def __call__(self, parser, namespace, value, option_string=None):
+        if not namespace.added:  # refused by _added_rows, in one line
+            namespace.added = [(None, [])]
+        namespace.added[-1][1].append(value)
+
+
 def _added_rows(args) -> list:
-    """The rows of ``--add-agent`` (with ``--add-agent-option``)."""
+    """The rows of ``--add-agent`` (each with the ``--add-agent-option`` values given after it)."""
     from mabench.errors import MabenchError
     from mabench.evaluation.suites import added_agent
     from mabench.options import parse_key_values
 
-    names = args.add_agent or []
-    options = parse_key_values(args.add_agent_option, "--add-agent-option")
-    if options and len(names) != 1:
-        raise MabenchError(
-            f"--add-agent-option is for one --add-agent, and {len(names)} were given"
-            + ("" if names else ": add --add-agent NAME")
-        )
-    return [added_agent(name, options) for name in names]
+    for name, pairs in args.added or []:
+        if name is None:
+            raise MabenchError(f"--add-agent-option {pairs[0]}: give the --add-agent NAME it is for before it")
+
+    return [added_agent(name, parse_key_values(pairs, "--add-agent-option")) for name, pairs in (args.added or [])]
 
 
 def _check_added(rows, suite) -> None:
@@ -96,7 +110,7 @@ def _check_added(rows, suite) -> None:
 def cmd_leaderboard(args) -> int:
     from mabench.errors import MabenchError
     from mabench.evaluation import leaderboard as lb
-    from mabench.evaluation.suites import get_suite, with_added_agents
+    from mabench.evaluation.suites import added_rows_of, get_suite, with_added_agents
 
     suite = get_suite(args.suite)
     if args.workers < 1:
@@ -144,10 +158,17 @@ def cmd_leaderboard(args) -> int:
         raise MabenchError("--resume keeps the episodes already run and --overwrite discards them: give one")
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise MabenchError(f"--out {args.out!r} is a file; expected a directory for the board's files")
-    if added:
-        suite = with_added_agents(suite, added)
+    kept = []  # rows that earlier --add-agent runs put on the board a --resume continues: they stay on it
+    if args.resume:
+        kept = [
+            r for r in added_rows_of(lb._previous_board(args.out, suite)) if r.label not in {a.label for a in added}
+        ]
+    if added or kept:
+        suite = with_added_agents(suite, kept + added)
         _check_added(added, suite)  # an agent that cannot be made fails before any episode
-    agents = [a.label for a in added] or None  # with --add-agent: only the added rows, unless --agents
+    # with --add-agent: only the added rows, unless --agents; rows kept from earlier runs are not run again
+    # (their agent may be another version by now): give --add-agent again, or name them in --agents
+    agents = [a.label for a in added] or ([a.label for a in suite.agents if a not in kept] if kept else None)
     if args.agents is not None:
         agents = [a.strip() for a in args.agents.split(",") if a.strip()]
         if not agents:

@@ -18,7 +18,7 @@ def add_parser(sub, help_text: str) -> None:
     p = sub.add_parser("plot", help=help_text)
     p.add_argument("what", choices=["training"], help="what to plot")
     p.add_argument("runs", nargs="+", help="run directories written by `mabench train`")
-    p.add_argument("--out", default="training.png", help="figure path: .png, .pdf or .svg")
+    p.add_argument("--out", default="training.png", help="figure path: .png, .pdf or .svg (default: training.png)")
     p.set_defaults(handler=cmd_plot)
 
 

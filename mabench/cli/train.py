@@ -17,7 +17,8 @@ def add_parser(sub, help_text: str) -> None:
             "run.json, the resumable state resume/ (safetensors + JSON, no pickle; saved every "
             "--checkpoint-every steps and at the end) and the exported policy.json + policy.safetensors. "
             "--resume DIR continues a run with its own configuration (agent, scenario, seed, hyper-parameters); "
-            "only --steps, --envs and --checkpoint-every may change."
+            "only --steps, --envs, --checkpoint-every, --rollout and --tensorboard may change (each segment's envs and "
+            "rollout are recorded in run.json)."
         ),
     )
     d = TrainConfig()
@@ -139,7 +140,15 @@ def cmd_train(args) -> int:
         value = getattr(args, name)
         if value is not None and value < 1:
             raise MabenchError(f"--{name.replace('_', '-')} must be positive, got {value}")
-    fields = [f.strip() for f in args.observation_fields.split(",") if f.strip()] if args.observation_fields else None
+    fields = None
+    if args.observation_fields is not None:
+        fields = [f.strip() for f in args.observation_fields.split(",") if f.strip()]
+        twice = sorted({f for f in fields if fields.count(f) > 1})
+        if not fields or twice:
+            raise MabenchError(
+                f"--observation-fields: expected comma-separated field names, each once (e.g. features,navigation), "
+                f"got {args.observation_fields!r}" + (f" ({', '.join(twice)} twice)" if twice else "")
+            )
     if args.seed is not None and not 0 <= args.seed < 2**32:
         raise MabenchError(f"--seed must be an integer in [0, 2**32), got {args.seed}")
     if args.resume and args.overwrite:
@@ -158,7 +167,7 @@ def cmd_train(args) -> int:
         if args.mpc_option and _mpc_options(args.mpc_option, cfg.mpc_options) != cfg.mpc_options:
             raise MabenchError(
                 f"--resume {args.resume!r}: the run's MPC options are {cfg.mpc_options}; a resumed run keeps them "
-                "(only --steps, --envs and --checkpoint-every may change)"
+                "(only --steps, --envs, --checkpoint-every, --rollout and --tensorboard may change)"
             )
         given = {
             "agent": args.agent,

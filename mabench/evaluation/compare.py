@@ -44,8 +44,15 @@ def read_run(path: str) -> dict[str, Any]:
 
 
 def _label(run: dict[str, Any]) -> str:
+    """The agent, its options and, for a learned one, its policy's hash (two checkpoints written at
+    one path in turn are two policies)."""
     options = run.get("agent_options") or {}
-    return run["agent"] + (" " + " ".join(f"{k}={v}" for k, v in sorted(options.items())) if options else "")
+    sha = (run.get("checkpoint") or {}).get("sha256")
+    return (
+        run["agent"]
+        + (" " + " ".join(f"{k}={v}" for k, v in sorted(options.items())) if options else "")
+        + (f" (policy {sha[:12]})" if sha else "")
+    )
 
 
 def compare_runs(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:

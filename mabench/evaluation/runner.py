@@ -133,9 +133,18 @@ def stream_path(out: str) -> str:
 
 
 def _identity(spec: RunSpec) -> dict[str, Any]:
-    """What must match for a resumed run to keep earlier episodes: everything but the seed range."""
+    """What must match for a resumed run to keep earlier episodes: everything but the seed range,
+    and the policies the agents act from (a checkpoint retrained at the same path is another run)."""
     fields = {k: v for k, v in dataclasses.asdict(spec).items() if k not in ("episodes", "seed")}
+    fields["policy"] = _policy_hash(spec.agent, spec.agent_options)
+    if spec.controlled_vehicles > 1:
+        fields["traffic_policy"] = _policy_hash(spec.traffic_agent or spec.agent, spec.effective_traffic_options())
     return json.loads(json.dumps(fields))  # tuples as lists, as read back from the file
+
+
+def _policy_hash(agent: str, options: dict[str, Any]) -> str | None:
+    info = describe(agent, options)
+    return (info or {}).get("sha256")
 
 
 def stream_has_episodes(path: str) -> bool:
@@ -172,6 +181,14 @@ def load_stream(path: str, spec: RunSpec) -> list[dict]:
         )
     saved, wanted = header.get("run") or {}, _identity(spec)
     differ = [k for k in wanted if saved.get(k) != wanted[k]]
+    changed = [k for k in ("policy", "traffic_policy") if k in differ]
+    if changed and changed == differ:
+        k = changed[0]
+        raise MabenchError(
+            f"--resume: the episodes in {path!r} ran with another {'traffic ' if k == 'traffic_policy' else ''}policy "
+            f"(checkpoint sha256 {str(saved.get(k))[:16]}, now {str(wanted[k])[:16]}): the checkpoint has changed since; "
+            "delete the stream to run every episode with the new one, or give another --out"
+        )
     if differ:
         detail = "; ".join(f"{k} {saved.get(k)!r}, not {wanted[k]!r}" for k in differ)
         raise MabenchError(

@@ -306,13 +306,24 @@ def added_agent(name: str, options: dict[str, Any] | None = None) -> SuiteAgent:
     labelled by its name, its options and, for a third-party agent, its package and version (so a
     resumed board never mixes two versions' episodes in one row)."""
     from mabench import registry
+    from mabench.agents.checkpoint import describe
 
     options = dict(options or {})
     package = registry.agent_spec(name).package  # an unknown name fails here, with close matches
     label = name + (" (" + ", ".join(f"{k}={v}" for k, v in sorted(options.items())) + ")" if options else "")
     if not package.startswith("mabench "):
         label += f" [{package}]"
-    return SuiteAgent(name, label, options, package=package)
+    trained_on = (describe(name, options) or {}).get("scenario")  # a learned agent: its checkpoint's scenario
+    return SuiteAgent(name, label, options, trained_on=trained_on, package=package)
+
+
+def added_rows_of(board: dict[str, Any]) -> list[SuiteAgent]:
+    """The rows a board's earlier ``--add-agent`` runs added (those with a ``package``), as rows."""
+    return [
+        SuiteAgent(a["name"], a["label"], dict(a["options"]), a.get("trained_on"), package=a["package"])
+        for a in (board.get("suite") or {}).get("agents", [])
+        if a.get("package")
+    ]
 
 
 def with_added_agents(suite: Suite, added: list[SuiteAgent]) -> Suite:
