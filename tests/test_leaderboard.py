@@ -699,8 +699,52 @@ def test_add_agent_puts_a_row_beside_a_suites_committed_rows(tmp_path, monkeypat
     assert board["episodes_run"] == 8 and (tmp_path / "addto.episodes.jsonl").read_text().startswith(before)
     assert main(["leaderboard", "--suite", "addto", "--out", out, "--no-progress", "--resume"]) == 0  # a rebuild
     assert [a["label"] for a in json.loads((tmp_path / "addto.json").read_text())["suite"]["agents"]] == labels
+    # a new version of an added agent (same agent and options, another label) replaces its row: the old
+    # row's episodes stay in the file, off the board
+    path, board_path = tmp_path / "addto.episodes.jsonl", tmp_path / "addto.json"
+    old_label = "lane_follow (speed=8) [old-dist 0.1]"
+    path.write_text(path.read_text().replace('"lane_follow (speed=8)"', json.dumps(old_label)))
+    board_path.write_text(board_path.read_text().replace('"lane_follow (speed=8)"', json.dumps(old_label)))
+    argv = ["leaderboard", "--suite", "addto", "--out", out, "--no-progress", "--resume"]
+    assert main([*argv, "--add-agent", "lane_follow", "--add-agent-option", "speed=8"]) == 0
+    rows = [a["label"] for a in json.loads(board_path.read_text())["suite"]["agents"]]
+    assert rows == ["Idle", "lane_follow (speed=5)", "mpc (v_ref=6)", "lane_follow (speed=8)"]
+    assert old_label in path.read_text()
     capsys.readouterr()
     assert main(["leaderboard", "--suite", "addto", "--add-agent", "lane_follow"]) == 2
     assert "give --out DIR" in capsys.readouterr().err
     assert main(["leaderboard", "--suite", "ablation", "--add-agent", "idle", "--out", out]) == 2
     assert "an added agent has none: add it to another suite" in capsys.readouterr().err
+
+
+def test_stale_episodes_of_a_row_not_run_stay_in_the_file(tmp_path, capsys):
+    """A row whose checkpoint changed since is re-run when this run runs it; a row it does not run
+    keeps its episodes in the file (off the board) instead of losing them."""
+    import shutil
+
+    base = default_checkpoint("ppo")
+    for ext in (".json", ".safetensors"):
+        shutil.copyfile(base + ext, tmp_path / f"policy{ext}")
+    suite = Suite(
+        "stale",
+        (SuiteAgent("idle", "Idle"), SuiteAgent("ppo", "Mine", {"checkpoint": str(tmp_path / "policy.json")})),
+        ("merge-easy",),
+        1,
+        base_seed=0,
+    )
+    out = tmp_path / "b"
+    lb.run_suite(suite, str(out), progress=False)
+    meta = json.loads((tmp_path / "policy.json").read_text())
+    (tmp_path / "policy.json").write_text(json.dumps({**meta, "sha256": "0" * 64}))  # retrained since
+    capsys.readouterr()
+    board = lb.run_suite(suite, str(out), progress=False, resume=True, agents=["Idle"])
+    assert "kept in the file, left off the board" in capsys.readouterr().err
+    assert counts(board)[("Mine", "merge-easy")] == {k: 0 for k in counts(board)[("Mine", "merge-easy")]}
+    assert sum(json.loads(line)["agent"] == "Mine" for line in (out / "stale.episodes.jsonl").open()) == 1
+
+
+def test_describe_ignores_a_json_that_is_not_a_checkpoint(tmp_path):
+    from mabench.agents.checkpoint import describe
+
+    (tmp_path / "list.json").write_text("[1, 2]")
+    assert describe("ppo", {"checkpoint": str(tmp_path / "list.json")}) is None

@@ -639,3 +639,7 @@ def test_resume_refuses_a_stream_of_another_policy_at_the_same_path(tmp_path):
     (tmp_path / "policy.json").write_text(json.dumps({**meta, "sha256": "0" * 64}))  # retrained
     with pytest.raises(MabenchError, match="ran with another policy .*the checkpoint has changed since"):
         runner.load_stream(str(stream), spec)
+    old = runner.stream_header(spec)
+    del old["run"]["policy"]  # a stream written before the policies were recorded: not compared
+    stream.write_text(json.dumps(old) + "\n" + json.dumps({"seed": 0, "outcome": "success"}) + "\n")
+    assert [r["seed"] for r in runner.load_stream(str(stream), spec)] == [0]

@@ -360,7 +360,9 @@ def describe(agent: str, options: dict[str, Any] | None = None) -> dict[str, Any
     try:
         with open(base + ".json") as fh:
             meta = json.load(fh)
-    except (OSError, json.JSONDecodeError):
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(meta, dict):  # not a checkpoint's metadata (the agent says so when it loads)
         return None
     return {
         "file": os.path.basename(base + ".json"),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
@@ -160,8 +161,13 @@ def cmd_leaderboard(args) -> int:
         raise MabenchError(f"--out {args.out!r} is a file; expected a directory for the board's files")
     kept = []  # rows that earlier --add-agent runs put on the board a --resume continues: they stay on it
     if args.resume:
+        # an added row replaces a kept one of the same agent and options (e.g. a plugin's new version): the
+        # old row's episodes stay in the file, off the board
+        new = {a.label for a in added} | {(a.name, json.dumps(a.options, sort_keys=True)) for a in added}
         kept = [
-            r for r in added_rows_of(lb._previous_board(args.out, suite)) if r.label not in {a.label for a in added}
+            r
+            for r in added_rows_of(lb._previous_board(args.out, suite))
+            if r.label not in new and (r.name, json.dumps(r.options, sort_keys=True)) not in new
         ]
     if added or kept:
         suite = with_added_agents(suite, kept + added)

@@ -475,18 +475,26 @@ def _run_suite(suite, out_dir, path, rows, workers, backend, address, resume, pr
     def is_stale(r):  # an episode of a policy that has changed since
         return r.get("agent") in ids and r.get("checkpoint") != ids[r["agent"]]
 
-    stale = [r for r in done if is_stale(r)]
+    stale = [r for r in done if is_stale(r) and r["agent"] in rows]
     if stale:
-        # Episodes of another policy (a checkpoint shipped since): re-run them, and keep the
-        # JSONL honest by rewriting it without them (atomically).
+        # Episodes of another policy (a checkpoint shipped since) in a row this run runs: re-run
+        # them, and keep the JSONL honest by rewriting it without them (atomically).
         labels = sorted({r["agent"] for r in stale})
         print(
-            f"resume: {len(stale)} episode(s) of {', '.join(labels)} were run with another checkpoint: removed, and run "
-            "again for the rows this run runs",
+            f"resume: {len(stale)} episode(s) of {', '.join(labels)} were run with another checkpoint: removed, and "
+            "run again",
             file=sys.stderr,
         )
-        done = [r for r in done if not is_stale(r)]
+        done = [r for r in done if not (is_stale(r) and r["agent"] in rows)]
         # previous_wall stays: it over-counts (it includes the discarded episodes), never under-counts
+    idle = [r for r in done if is_stale(r)]  # of rows this run does not run: kept in the file, off the board
+    if idle:
+        labels = sorted({r["agent"] for r in idle})
+        print(
+            f"resume: {len(idle)} episode(s) of {', '.join(labels)} were run with another checkpoint (or one not found "
+            "now): kept in the file, left off the board; run those rows (--agents) to run them again",
+            file=sys.stderr,
+        )
     if resume:
         if damaged:  # keep the file as it was, damaged lines included, beside the rewritten one
             write_atomic(path + ".damaged", lambda tmp: shutil.copyfile(path, tmp))
@@ -517,7 +525,14 @@ def _run_suite(suite, out_dir, path, rows, workers, backend, address, resume, pr
     wall = previous_wall + (time.perf_counter() - t0 if tasks else 0.0)
     _save_wall(out_dir, suite, wall)
     known = previous_row_commits(out_dir, suite) if resume else {}
-    board = build(suite, done, wall_time=wall, workers=workers, backend=backend, known_commits=known)
+    board = build(
+        suite,
+        [r for r in done if not is_stale(r)],
+        wall_time=wall,
+        workers=workers,
+        backend=backend,
+        known_commits=known,
+    )
     if resume and not tasks:
         # a rebuild (nothing left to run) keeps the provenance of the run that made the episodes
         previous = _previous_board(out_dir, suite)

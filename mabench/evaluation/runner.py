@@ -180,7 +180,8 @@ def load_stream(path: str, spec: RunSpec) -> list[dict]:
             f"--resume: {path!r} is not a mabench run's episodes stream (its first line is not a {STREAM_FORMAT} header)"
         )
     saved, wanted = header.get("run") or {}, _identity(spec)
-    differ = [k for k in wanted if saved.get(k) != wanted[k]]
+    # (a header written before the policies were recorded has no policy keys: those are not compared)
+    differ = [k for k in wanted if saved.get(k) != wanted[k] and (k in saved or k not in ("policy", "traffic_policy"))]
     changed = [k for k in ("policy", "traffic_policy") if k in differ]
     if changed and changed == differ:
         k = changed[0]
