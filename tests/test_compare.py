@@ -80,3 +80,16 @@ def test_two_policies_at_one_path_are_told_apart():
     c = compare_runs(a, b)
     assert c["a"]["agent"] == "ppo checkpoint=mine/policy.json (policy 683bd4000000)"
     assert c["b"]["agent"].endswith("(policy a1b2c3000000)")
+
+
+def test_multi_agent_runs_name_their_traffic_agents_and_the_cell():
+    from mabench.evaluation.compare import format_comparison
+
+    extra = {"controlled_vehicles": 4, "scenario_options": {"observation_noise": 0.02}}
+    a = _run(["success"], agent="mpc", traffic_agent="mpc", traffic_options={}, **extra)
+    b = _run(["collision"], agent="mpc", traffic_agent="mpc_plus", traffic_options={"patience": 3}, **extra)
+    text = format_comparison(compare_runs(a, b))
+    assert text.startswith(
+        "intersection-hard[observation_noise=0.02]@4: A = mpc, traffic mpc, B = mpc, traffic mpc_plus patience=3"
+    )
+    assert "the ego's outcomes" in text.splitlines()[0]

@@ -643,3 +643,14 @@ def test_resume_refuses_a_stream_of_another_policy_at_the_same_path(tmp_path):
     del old["run"]["policy"]  # a stream written before the policies were recorded: not compared
     stream.write_text(json.dumps(old) + "\n" + json.dumps({"seed": 0, "outcome": "success"}) + "\n")
     assert [r["seed"] for r in runner.load_stream(str(stream), spec)] == [0]
+
+
+def test_a_bad_traffic_option_names_the_traffic_agent_and_the_flag():
+    from mabench.errors import MabenchError
+
+    spec = RunSpec("ppo", "intersection-easy", controlled_vehicles=2, traffic_agent="mpc_plus",
+                   traffic_options={"patiense": 3})  # fmt: skip
+    with pytest.raises(
+        MabenchError, match=r"traffic agent 'mpc_plus' \(with --traffic-option\): .*did you mean 'patience'"
+    ):
+        spec.validate()

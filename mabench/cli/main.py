@@ -279,8 +279,11 @@ def cmd_render(args) -> int:
 
     spec = _spec(args, 1, args.seed)
     spec.validate()
-    render_episode(spec, args.out, fps=args.fps)
-    print(f"wrote {args.out}")
+    record: dict = {}
+    render_episode(spec, args.out, fps=args.fps, record=record)
+    cars = record.get("agents") or {}
+    others = "".join(f", {a} {c['outcome']}" for a, c in cars.items() if a != "ego")
+    print(f"wrote {args.out}: seed {spec.seed}, ego {record['outcome']} after {record['steps']} steps{others}")
     return 0
 
 

@@ -7,8 +7,9 @@ import numpy as np
 from mabench.errors import MabenchError
 
 
-def render_episode(spec, out: str, fps: int = 10) -> list[np.ndarray]:
-    """Run episode ``spec.seed`` of ``spec`` and write a GIF to ``out``; returns the frames.
+def render_episode(spec, out: str, fps: int = 10, record: dict | None = None) -> list[np.ndarray]:
+    """Run episode ``spec.seed`` of ``spec`` and write a GIF to ``out``; returns the frames
+    (``record``, if given, is updated with the episode's record: outcome, steps, return...).
 
     The planned trajectory is drawn for every agent that exposes ``last_plan``
     ((n, >=2) positions [m], e.g. the MPC's predicted states, as in the paper's Fig. 4).
@@ -28,9 +29,11 @@ def render_episode(spec, out: str, fps: int = 10) -> list[np.ndarray]:
         plans = {a: getattr(agents[a], "last_plan", None) for a in env.agents} if frames else None
         frames.append(render_frame(env, plans))
 
-    record = EpisodeRunner(spec).episode(spec.seed, on_step=draw)
-    if record["outcome"] == "error":
-        raise MabenchError(f"episode {spec.seed} ended with an agent error: {record.get('error')}")
+    result = EpisodeRunner(spec).episode(spec.seed, on_step=draw)
+    if record is not None:
+        record.update(result)
+    if result["outcome"] == "error":
+        raise MabenchError(f"episode {spec.seed} ended with an agent error: {result.get('error')}")
     write_atomic(
         out, lambda tmp: imageio.mimsave(tmp, frames, duration=1000 / fps, loop=0, format="GIF"), suffix=".gif"
     )

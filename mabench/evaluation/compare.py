@@ -46,13 +46,19 @@ def read_run(path: str) -> dict[str, Any]:
 def _label(run: dict[str, Any]) -> str:
     """The agent, its options and, for a learned one, its policy's hash (two checkpoints written at
     one path in turn are two policies)."""
-    options = run.get("agent_options") or {}
-    sha = (run.get("checkpoint") or {}).get("sha256")
-    return (
-        run["agent"]
-        + (" " + " ".join(f"{k}={v}" for k, v in sorted(options.items())) if options else "")
-        + (f" (policy {sha[:12]})" if sha else "")
-    )
+
+    def one(agent, options, checkpoint):
+        sha = (checkpoint or {}).get("sha256")
+        return (
+            agent
+            + (" " + " ".join(f"{k}={v}" for k, v in sorted((options or {}).items())) if options else "")
+            + (f" (policy {sha[:12]})" if sha else "")
+        )
+
+    label = one(run["agent"], run.get("agent_options"), run.get("checkpoint"))
+    if (run.get("controlled_vehicles") or 1) > 1 and run.get("traffic_agent"):  # the other controlled cars' agent
+        label += ", traffic " + one(run["traffic_agent"], run.get("traffic_options"), run.get("traffic_checkpoint"))
+    return label
 
 
 def compare_runs(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
@@ -129,8 +135,11 @@ def format_comparison(c: dict[str, Any]) -> str:
         return c[side]["agent"] + (f" [{package}]" if package and not package.startswith("mabench ") else "")
 
     a, b = name("a"), name("b")
+    from mabench.evaluation.runner import cell_label
+
     lines = [
-        f"{c['scenario']}: A = {a}, B = {b}; {c['paired_seeds']} paired seeds ({c['seed_range'][0]}..{c['seed_range'][1]})"
+        f"{cell_label(c)}: A = {a}, B = {b}; {c['paired_seeds']} paired seeds ({c['seed_range'][0]}..{c['seed_range'][1]})"
+        + ("; the ego's outcomes" if c.get("controlled_vehicles", 1) > 1 else "")
     ]
     for side in ("a", "b"):
         if c[side]["episodes"] > c["paired_seeds"]:

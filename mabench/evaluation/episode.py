@@ -102,8 +102,8 @@ class RunSpec:
             raise MabenchError(f"controlled_vehicles must be a positive integer, got {self.controlled_vehicles!r}")
         if "controlled_vehicles" in self.scenario_options:
             raise MabenchError(
-                "controlled_vehicles is set by --controlled-vehicles K (RunSpec.controlled_vehicles), "
-                f"not as a scenario option (got controlled_vehicles={self.scenario_options['controlled_vehicles']!r})"
+                "controlled_vehicles is set by --controlled-vehicles K, not as a scenario option "
+                f"(got controlled_vehicles={self.scenario_options['controlled_vehicles']!r})."
             )
         if self.traffic_agent is not None:
             from mabench import registry
@@ -155,9 +155,16 @@ class EpisodeRunner:
         traffic_name = spec.traffic_agent or spec.agent
         traffic_options = spec.effective_traffic_options()
         for agent_id in self.env.possible_agents[1:]:
-            self.agents[agent_id] = mabench.make_agent(
-                traffic_name, self.env.observation_space(agent_id), self.env.action_space(agent_id), **traffic_options
-            )
+            try:
+                self.agents[agent_id] = mabench.make_agent(
+                    traffic_name,
+                    self.env.observation_space(agent_id),
+                    self.env.action_space(agent_id),
+                    **traffic_options,
+                )
+            except MabenchError as exc:
+                given = "--traffic-option" if spec.traffic_options else "the --agent-option values"
+                raise MabenchError(f"traffic agent {traffic_name!r} (with {given}): {exc}") from None
 
     def episode(self, seed: int, on_step=None) -> dict[str, Any]:
         """Run episode ``seed``; ``on_step(env, agents)`` (if given) is called after the reset

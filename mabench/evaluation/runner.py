@@ -286,10 +286,21 @@ def _seed_label(result: dict[str, Any]) -> str:
     return f"{len(seeds)} of seeds {first}..{last}"
 
 
+def cell_label(result: dict[str, Any]) -> str:
+    """The scenario of a run as a leaderboard cell id: ``<scenario>[key=value,...]@<k>``."""
+    options = result.get("scenario_options") or {}
+    k = result.get("controlled_vehicles") or 1
+    return (
+        result["scenario"]
+        + ("[" + ",".join(f"{key}={value}" for key, value in sorted(options.items())) + "]" if options else "")
+        + (f"@{k}" if k > 1 else "")
+    )
+
+
 def format_table(result: dict[str, Any]) -> str:
     """A short human-readable summary of a run."""
     n = result["episodes"]
-    lines = [f"{result['agent']} on {result['scenario']}: {n} episodes ({_seed_label(result)})"]
+    lines = [f"{result['agent']} on {cell_label(result)}: {n} episodes ({_seed_label(result)})"]
     lines.append(f"  {'outcome':<10} {'count':>6} {'rate':>7}   95% CI (Wilson)")
     for o in RESULT_OUTCOMES:
         c = result["counts"][o]
