@@ -222,3 +222,14 @@ def test_a_deadlock_is_two_or_more_cars_timed_out_below_1_m_s():
     assert flags(car("timeout", 130, 0.7), car("timeout", 130, 0.0)) == 1  # both below 1 m/s
     assert flags(car("timeout", 130, 1.2), car("timeout", 130, 0.0)) == 0  # one still rolls
     assert flags(car("timeout", 130, 0.0), car("timeout", 130, 0.0), car("success", 90)) == 1  # two of three
+
+
+def test_a_crash_by_impact_into_the_ramp_obstacle_names_the_obstacle():
+    """At 40 m/s agent_1 reaches the end-of-ramp obstacle within one physics frame: highway-env marks
+    only the car (its *impact*), and the partner was recorded as "unknown" (marl board: 34 such
+    collisions, all "obstacle" when replayed)."""
+    from mabench.evaluation.episode import EpisodeRunner, RunSpec
+
+    record = EpisodeRunner(RunSpec("ppo", "merge-hard", controlled_vehicles=3)).episode(20027)
+    assert record["agents"]["agent_1"]["outcome"] == "collision"
+    assert record["agents"]["agent_1"]["collided_with"] == "obstacle"

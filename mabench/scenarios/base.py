@@ -78,6 +78,8 @@ REWARD_CENTER = 0.3  # x (1 - |lateral offset| / (lane width / 2)), floored at -
 #: the reward's terms, in the order of ``Scenario.reward_sums`` (``terminal``: the outcome's value)
 REWARD_TERMS = ("alive", "speed", "proximity", "smoothness", "centring", "terminal")
 LANE_WIDTH = 4.0  # [m] highway-env's default lane width
+#: [m] centre to centre: how far an impact's partner (a collision highway-env predicted within a frame) can be
+IMPACT_REACH = 8.0
 AGENT_COLORS = [(220, 40, 40), (240, 150, 0), (170, 60, 200), (0, 170, 120), (230, 90, 160), (120, 120, 0)]
 
 # --- reset cache ------------------------------------------------------------------------------------
@@ -397,20 +399,28 @@ class Scenario(ParallelEnv):
         ``hit`` on objects) and records no partner, so the partner is the nearest marked party,
         centre to centre, at the end of the physics frame in which the crash happened; a crash
         takes overlapping footprints, so the nearest marked party is the one hit unless two
-        crashes happen within a few metres in the same frame. ``"unknown"`` if nothing else is
-        marked (does not happen with highway-env's collision handling).
+        crashes happen within a few metres in the same frame. A car fast enough to reach an
+        obstacle within one frame crashes by highway-env's *impact* instead: it is marked and moved
+        against the obstacle, which is not marked; then the partner is the nearest road object or
+        car within ``IMPACT_REACH`` m. ``"unknown"`` if there is none either.
         """
         vehicle, road = self.vehicles[agent], self.world.road
         owner = {id(v): a for a, v in self.vehicles.items()}
-        best, best_d = "unknown", np.inf
-        for obj in (*road.vehicles, *road.objects):
-            if obj is vehicle or not (getattr(obj, "crashed", False) or getattr(obj, "hit", False)):
-                continue
-            d = float(np.hypot(*(np.asarray(obj.position) - vehicle.position)))
-            if d < best_d:
-                kind = owner.get(id(obj)) or ("traffic" if isinstance(obj, Vehicle) else "obstacle")
-                best, best_d = kind, d
-        return best
+
+        def nearest(marked_only: bool, reach: float) -> str:
+            best, best_d = "unknown", reach
+            for obj in (*road.vehicles, *road.objects):
+                if obj is vehicle or (
+                    marked_only and not (getattr(obj, "crashed", False) or getattr(obj, "hit", False))
+                ):
+                    continue
+                d = float(np.hypot(*(np.asarray(obj.position) - vehicle.position)))
+                if d < best_d:
+                    best, best_d = owner.get(id(obj)) or ("traffic" if isinstance(obj, Vehicle) else "obstacle"), d
+            return best
+
+        best = nearest(True, np.inf)
+        return best if best != "unknown" else nearest(False, IMPACT_REACH)
 
     def _is_offroad(self, vehicle: Vehicle) -> bool:
         """Off every lane (highway-env's ``on_road`` only checks the closest lane)."""
