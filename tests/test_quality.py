@@ -201,3 +201,10 @@ def test_each_ablation_row_changes_what_it_names_and_nothing_else():
             u = const.act(obs["ego"])
             assert np.array_equal(u, mpc.act(obs["ego"])), rl_name
             obs, *_ = env.step({"ego": u})
+
+
+def test_records_count_the_traffic_the_reset_placed():
+    # merge-hard places 4 highway cars; with 3 controlled cars on seed 20011 only 3 fit (docs/reference.md)
+    one = EpisodeRunner(RunSpec("lane_follow", "merge-hard", 1)).episode(20011)
+    three = EpisodeRunner(RunSpec("lane_follow", "merge-hard", 1, controlled_vehicles=3)).episode(20011)
+    assert (one["traffic_at_start"], three["traffic_at_start"]) == (4, 3)

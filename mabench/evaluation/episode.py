@@ -174,6 +174,8 @@ class EpisodeRunner:
         obs, infos = env.reset(seed=seed)
         times: list[float] = []
         record: dict[str, Any] = {"seed": seed, "outcome": None, "steps": 0, "return": 0.0}
+        # the uncontrolled cars the reset placed (merge: fewer fit as K grows; intersection: more spawn later)
+        record["traffic_at_start"] = len(env.world.road.vehicles) - len(env.vehicles)
         cars: dict[str, dict[str, Any]] = {}
         ego = env.vehicles["ego"]
         track = [(float(ego.speed), float(ego.heading), float(env._progress["ego"][2]))]  # the ego, per control step

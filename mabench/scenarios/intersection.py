@@ -7,8 +7,11 @@ agents         ``ego`` (south approach o0, left turn to exit o1, paper Fig. 4);
                ``agent_i`` for i < ``controlled_vehicles``: approach o(i mod 4),
                a random other exit
 traffic        highway-env IDM vehicles from all four approaches, random routes;
-               ``initial_vehicle_count`` at reset, then a spawn attempt each step with
-               ``spawn_probability``; they do not avoid agents deliberately
+               at reset highway-env's ``_make_vehicles(initial_vehicle_count)``: n - 1
+               placement attempts kept with probability 0.6, 15 m apart, plus one car
+               going straight, minus those within 20 m of the ego (hard: 4.6 cars on
+               average, ``benchmarks/traffic_counts.py``); then a spawn attempt each
+               step with ``spawn_probability``; they do not avoid agents deliberately
 timing         10 Hz control, 30 Hz physics, 130 control steps (13 s)
 success        on the agent's own exit lane, at least 25 m past its start
                (highway-env's ``has_arrived`` accepts any exit: not used)
@@ -66,7 +69,9 @@ class FastIntersectionWorld(FastWorld, IntersectionWorld):
 @dataclass(frozen=True)
 class IntersectionConfig(ScenarioConfig):
     episode_steps: int = param(130, "episode limit [control steps] (13 s)", 1, 100_000)
-    initial_vehicle_count: int = param(10, "traffic vehicles placed at reset", 0, 50)
+    initial_vehicle_count: int = param(
+        10, "highway-env's n: n - 1 placement attempts at reset (probability 0.6, 15 m apart) plus one car", 0, 50
+    )
     spawn_probability: float = param(0.6, "probability of a new traffic vehicle each control step", 0.0, 1.0)
 
 
