@@ -314,6 +314,11 @@ def test_render_rgb_array():
     gold = (frame[..., 0] > 240) & (frame[..., 1] > 200) & (frame[..., 2] < 30)
     assert red.sum() > 20 and gold.sum() > 50
     assert mabench.make("merge-easy").render() is None
+    # the label box (white, top-left) is drawn only with labels
+    from mabench.scenarios.render import render_frame
+
+    white = lambda f: (f[:40, :200] > 245).all(axis=-1).sum()  # noqa: E731
+    assert white(frame) > 500 and white(render_frame(env, labels=False)) < 50
 
 
 @pytest.mark.parametrize("sid", ["intersection-hard", "merge-hard"])

@@ -21,12 +21,18 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 SIZE = (600, 600)  #: [px]
 ROUTE_COLOR = (255, 215, 0)
 PLAN_COLOR = (255, 60, 200)
+TEXT_COLOR = (20, 20, 20)
+TEXT_BACKGROUND = (255, 255, 255)
 
 
-def render_frame(env, plans: dict[str, np.ndarray] | None = None, size: tuple[int, int] = SIZE) -> np.ndarray:
+def render_frame(
+    env, plans: dict[str, np.ndarray] | None = None, size: tuple[int, int] = SIZE, labels: bool = True
+) -> np.ndarray:
     """An RGB frame (H, W, 3) uint8 centred on the ego: road, traffic, routes, plans.
 
     :param plans: optional ``{agent_id: (n, >=2) planned positions [m]}`` drawn as dots.
+    :param labels: write the scenario, the time and the ego's speed in the top-left corner, each
+        controlled car's id beside it, and each finished agent's outcome.
     """
     import pygame
     from highway_env.road.graphics import RoadGraphics, WorldSurface
@@ -54,7 +60,37 @@ def render_frame(env, plans: dict[str, np.ndarray] | None = None, size: tuple[in
             continue
         for p in np.asarray(plan)[:, :2]:
             pygame.draw.circle(surface, PLAN_COLOR, surface.vec2pix(p), 2)
+    if labels:
+        _draw_labels(env, surface)
     return np.ascontiguousarray(np.moveaxis(pygame.surfarray.array3d(surface), 0, 1), dtype=np.uint8)
+
+
+def _draw_labels(env, surface) -> None:
+    import pygame
+
+    if not pygame.font.get_init():
+        pygame.font.init()
+    font = pygame.font.Font(None, 20)
+    vehicles = getattr(env, "vehicles", {})
+    outcomes = getattr(env, "outcomes", {})
+    frequency = env.config.policy_frequency if hasattr(env, "config") else 1
+    ego = vehicles.get("ego")
+    lines = [f"{getattr(env, 'scenario_id', '')}  t = {getattr(env, 't', 0) / frequency:.1f} s"]
+    if ego is not None:
+        lines.append(f"ego {ego.speed:.1f} m/s" + (f"  {outcomes['ego']}" if "ego" in outcomes else ""))
+    lines += [f"{a}: {o}" for a, o in outcomes.items() if a != "ego"]
+    y = 4
+    for line in lines:
+        text = font.render(line, True, TEXT_COLOR, TEXT_BACKGROUND)
+        surface.blit(text, (4, y))
+        y += text.get_height() + 2
+    if len(vehicles) > 1:  # which car is which agent
+        small = pygame.font.Font(None, 16)
+        on_road = {id(v) for v in env.world.road.vehicles}
+        for agent, vehicle in vehicles.items():
+            if id(vehicle) in on_road:  # a finished car has left the road
+                x, y = surface.vec2pix(vehicle.position)
+                surface.blit(small.render(agent, True, TEXT_COLOR, TEXT_BACKGROUND), (x + 8, y - 14))
 
 
 class Window:
