@@ -160,3 +160,10 @@ def test_a_stream_without_episodes_does_not_block_the_next_run(plugins):
 
 def test_builtin_agents_record_mabench_as_their_package():
     assert registry.agent_spec("mpc").package == f"mabench {mabench.__version__}"
+
+
+def test_a_plugin_module_that_raises_on_import_is_reported_not_raised(tmp_path, monkeypatch):
+    (tmp_path / "walk_broken.py").write_text("import numpy\nnumpy.no_such_thing\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(MabenchError, match="module 'walk_broken' raised AttributeError"):
+        registry._load("walk_broken:Scenario", "scenario family 'broken'", "walk-broken")
