@@ -89,8 +89,7 @@ def _load(target: str, what: str, dist: str) -> Any:
         ) from exc
     except Exception as exc:  # noqa: BLE001 -- a plugin module that fails while importing (not a user's mistake here)
         raise MabenchError(
-            f"{what} (from {dist}) could not be imported: its module {module_name!r} raised "
-            f"{type(exc).__name__}: {exc}"
+            f"{what} (from {dist}) could not be imported: its module {module_name!r} raised {type(exc).__name__}: {exc}"
         ) from exc
     try:
         return functools.reduce(getattr, attr.split("."), module)

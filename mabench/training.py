@@ -1,4 +1,4 @@
-"""Training PPO and MPC-RL policies with stable-baselines3 (paper Table III).
+"""Training PPO and MPC-RL policies with stable-baselines3 (the paper's hyper-parameter table).
 
 Agents (``mabench train --agent ...``):
 
@@ -81,7 +81,7 @@ from mabench.errors import MabenchError
 from mabench.scenarios.base import ACTION_HIGH
 from mabench.scenarios.observation import NAVIGATION_V2_DIM
 
-#: SB3 PPO hyper-parameters of the paper (Table III)
+#: SB3 PPO hyper-parameters of the paper (its hyper-parameter table; SPEC's Table III)
 PAPER_HYPERPARAMETERS = {
     "n_steps_total": 4096,  # rollout steps per update, over all envs and agents
     "batch_size": 64,

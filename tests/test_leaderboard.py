@@ -172,6 +172,7 @@ def test_a_second_run_on_the_same_episodes_file_is_refused(tmp_path):
         with pytest.raises(MabenchError, match="another mabench leaderboard run is writing"):
             lb.run_suite(suite, str(tmp_path), workers=1, progress=False)
     assert lb.run_suite(suite, str(tmp_path), workers=1, progress=False)["complete"]  # free again
+    assert not (tmp_path / "lock.episodes.jsonl.lock").exists()  # and no lock file left behind
 
 
 def test_resume_says_when_a_row_mixes_definitions_or_commits(tmp_path, capsys):
@@ -529,6 +530,32 @@ def test_claims_verdicts_follow_direction_and_holm_p():
     }
     assert verdicts == {"success": "not significant", "collision": "supported"}
     assert lb.claims([]) == []
+
+
+def test_claims_of_no_difference_and_of_pairs_the_board_orders_the_other_way():
+    def row(a, b, scope, metric, a_rate, b_rate, p_holm):
+        return {"a": a, "b": b, "scope": scope, "metric": metric, "a_rate": a_rate, "b_rate": b_rate,
+                "relative_change": None, "p": p_holm, "p_holm": p_holm}  # fmt: skip
+
+    pooled = "intersection (pooled)"
+    rows = [  # the board compares Pure PPO with Pure MPC; the paper, Pure MPC with Pure PPO
+        row("Pure PPO", "Pure MPC", pooled, "success", 0.70, 0.80, 0.001),
+        row("Pure PPO", "Pure MPC", pooled, "collision", 0.20, 0.25, 0.3),
+        row("MPC-RL", "Pure MPC", "intersection-hard", "collision", 0.2, 0.4, 0.001),
+        row(lb.MERGE_MPC, "MPC-RL", "merge-paper", "success", 0.9, 1.0, 0.001),
+    ]
+    got = {(c["paper_scope"], c["metric"], c["a"]): c for c in lb.claims(rows)}
+    mpc_ppo = got[(pooled, "success", "Pure MPC")]
+    assert (mpc_ppo["a_rate"], mpc_ppo["b_rate"], mpc_ppo["verdict"]) == (0.80, 0.70, "supported")
+    assert mpc_ppo["relative_change"] == pytest.approx(0.8 / 0.7 - 1) and mpc_ppo["paper_change"] == "+9.1% (p < 0.001)"
+    # the paper found no significant collision difference between them (p = 0.146); neither do we here
+    assert got[(pooled, "collision", "Pure MPC")]["verdict"] == "supported"
+    # ... nor between MPC-RL and Pure MPC on hard (p = 0.053); a significant one contradicts it
+    assert got[("intersection-hard", "collision", "MPC-RL")]["verdict"] == "contradicted"
+    # the paper's merge-hard: its Pure MPC (the published merge MPC) higher success than MPC-RL
+    merge = {k[0]: c for k, c in got.items() if c["scope"] == "merge-paper"}
+    assert merge["merge-hard"]["verdict"] == "contradicted" and merge["merge-easy"]["verdict"] == "contradicted"
+    assert merge["merge-hard"]["claim"] == "Pure MPC* higher success than MPC-RL"
 
 
 def test_the_published_merge_mpc_row_stands_in_for_pure_mpc_on_merge_paper():

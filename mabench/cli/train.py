@@ -13,7 +13,7 @@ def add_parser(sub, help_text: str) -> None:
         "train",
         help=help_text,
         description=(
-            "Train a PPO or MPC-RL policy (SB3 PPO, paper Table III). The run directory gets progress.csv, "
+            "Train a PPO or MPC-RL policy (SB3 PPO, the paper's hyper-parameters). The run directory gets progress.csv, "
             "run.json, the resumable state resume/ (safetensors + JSON, no pickle; saved every "
             "--checkpoint-every steps and at the end) and the exported policy.json + policy.safetensors. "
             "--resume DIR continues a run with its own configuration (agent, scenario, seed, hyper-parameters); "

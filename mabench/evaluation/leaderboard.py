@@ -48,13 +48,13 @@ from mabench.evaluation import stats
 from mabench.evaluation.episode import EpisodeRunner, RunSpec
 from mabench.evaluation.marl import EPISODE_METRICS, joint_stats
 from mabench.evaluation.runner import RESULT_OUTCOMES, process_context
-from mabench.evaluation.suites import REPRODUCTION_CELLS, Suite, SuiteAgent, is_plain, parse_cell
+from mabench.evaluation.suites import PUBLISHED_MERGE_MPC, REPRODUCTION_CELLS, Suite, SuiteAgent, is_plain, parse_cell
 from mabench.provenance import git_commit, platform_info, short_commit, versions
 
-SCHEMA_VERSION = "2.3"
+SCHEMA_VERSION = "2.4"
 SCHEMA_PATH = os.path.join(os.path.dirname(os.path.dirname(__file__)), "schemas", "leaderboard.schema.json")
 
-#: the paper's Tables IV and V: success / collision [%]
+#: the paper's intersection and merge results tables (SPEC's Tables IV and V): success / collision [%]
 PAPER_RESULTS = {
     "intersection-easy": {"MPC-RL": (94.8, 5.2), "Pure MPC": (89.4, 10.5), "Pure PPO": (83.4, 5.9)},
     "intersection-moderate": {"MPC-RL": (82.6, 17.2), "Pure MPC": (77.6, 22.3), "Pure PPO": (73.8, 26.1)},
@@ -76,13 +76,30 @@ REPRODUCTION_CELL_MAP = (
 PAPER_METHODS = ("MPC-RL", "Pure MPC", "Pure PPO")  #: suite labels of the paper's methods, in its tables' order
 PAPER_SUCCESS_OUTCOMES = ("success", "wrong_exit")  #: the paper's success: arrival at any exit
 OUTSIDE_MARK = "\u2020"  #: marks a paper value outside our Wilson 95% interval
-PAPER_TRAINING_STEPS = 4_000_000  #: the paper's PPO budget (Table III)
-#: the paper's comparative claims (Section V, Tables IV-V): (A, B, scope, metric, direction A vs B, the paper's change)
+PAPER_EPISODES = 1000  #: the paper's episodes per method and cell
+PAPER_TRAINING_STEPS = 4_000_000  #: the paper's PPO budget (its hyper-parameter table)
+MERGE_MPC = PUBLISHED_MERGE_MPC.label  #: the paper's "Pure MPC" of its merge table (SPEC section 4)
+#: every comparative claim of the paper's Section V (its intersection and merge results tables and their text):
+#: (A, B, the paper's cell, our cell, metric, direction of A vs B: +1 higher, -1 lower, 0 no significant difference,
+#: the paper's significance). The paper's change is computed from :data:`PAPER_RESULTS`; the merge rows compare
+#: on merge-paper, which all three of the paper's merge rows come from.
 PAPER_CLAIMS = (
-    ("MPC-RL", "Pure MPC", "intersection (pooled)", "success", +1, "+6.5%"),
-    ("MPC-RL", "Pure MPC", "intersection (pooled)", "collision", -1, "-21.2%"),
-    ("MPC-RL", "Pure PPO", "intersection (pooled)", "success", +1, "+16.2%"),
-    ("MPC-RL", "Pure PPO", "intersection (pooled)", "collision", -1, "-26.3%"),
+    ("MPC-RL", "Pure MPC", "intersection (pooled)", "intersection (pooled)", "success", +1, "p < 0.001"),
+    ("MPC-RL", "Pure MPC", "intersection (pooled)", "intersection (pooled)", "collision", -1, "p < 0.001"),
+    ("MPC-RL", "Pure PPO", "intersection (pooled)", "intersection (pooled)", "success", +1, "p < 0.001"),
+    ("MPC-RL", "Pure PPO", "intersection (pooled)", "intersection (pooled)", "collision", -1, "p < 0.001"),
+    ("Pure MPC", "Pure PPO", "intersection (pooled)", "intersection (pooled)", "success", +1, "p < 0.001"),
+    ("Pure MPC", "Pure PPO", "intersection (pooled)", "intersection (pooled)", "collision", 0, "p = 0.146"),
+    ("MPC-RL", "Pure MPC", "intersection-easy", "intersection-easy", "success", +1, "p < 0.001"),
+    ("MPC-RL", "Pure MPC", "intersection-easy", "intersection-easy", "collision", -1, "p < 0.001"),
+    ("MPC-RL", "Pure MPC", "intersection-moderate", "intersection-moderate", "success", +1, "p < 0.01"),
+    ("MPC-RL", "Pure MPC", "intersection-moderate", "intersection-moderate", "collision", -1, "p < 0.01"),
+    ("MPC-RL", "Pure MPC", "intersection-hard", "intersection-hard", "success", +1, "p = 0.039"),
+    ("MPC-RL", "Pure MPC", "intersection-hard", "intersection-hard", "collision", 0, "p = 0.053"),
+    ("MPC-RL", MERGE_MPC, "merge-easy", "merge-paper", "success", 0, "identical outcomes"),
+    ("MPC-RL", MERGE_MPC, "merge-moderate", "merge-paper", "success", 0, "identical outcomes"),
+    (MERGE_MPC, "MPC-RL", "merge-hard", "merge-paper", "success", +1, "p < 0.01"),
+    (MERGE_MPC, "MPC-RL", "merge-hard", "merge-paper", "collision", -1, "p < 0.01"),
 )
 CLAIM_ALPHA = 0.05  #: a claim is supported when its Holm-corrected Fisher p is below this, in its direction
 
@@ -447,6 +464,7 @@ def _exclusive(path: str):
     return exclusive(
         path + ".lock",
         f"another mabench leaderboard run is writing {path!r}: wait for it to end, or give another --out",
+        remove=True,
     )
 
 
@@ -807,7 +825,7 @@ def build(
     }
 
 
-# --- the reproduction table (the paper's Tables IV and V) -------------------------------------------------------
+# --- the reproduction table (the paper's results tables) -------------------------------------------------------------
 def paper_scored(counts: dict[str, int], episodes: int) -> dict[str, dict[str, Any]]:
     """Success and collision under the paper's scoring (success = any exit), each with its count,
     rate and Wilson 95% interval (rate None when ``episodes`` is 0)."""
@@ -870,31 +888,50 @@ def protocol_differences(suite: Suite, checkpoints: dict[str, Any] | None = None
 
 def claims(comparisons: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The paper's comparative claims (:data:`PAPER_CLAIMS`) tested on this board's pairwise
-    comparisons: ``supported`` (the paper's direction, Holm-corrected p < :data:`CLAIM_ALPHA`),
-    ``contradicted`` (the opposite direction, significant) or ``not significant``. Claims whose
-    rows or scope the suite lacks are left out."""
+    comparisons (of either order). A claim of a difference is ``supported`` (the paper's direction,
+    Holm-corrected p < :data:`CLAIM_ALPHA`), ``contradicted`` (the opposite direction, significant)
+    or ``not significant``; a claim of no significant difference is ``supported`` when ours is not
+    significant either and ``contradicted`` when it is. Claims whose rows or cell the suite lacks
+    are left out."""
     index = {(r["a"], r["b"], r["scope"], r["metric"]): r for r in comparisons}
     out = []
-    for a, b, scope, metric, direction, paper in PAPER_CLAIMS:
+    for a, b, paper_cell, scope, metric, direction, paper_sig in PAPER_CLAIMS:
         row = index.get((a, b, scope, metric))
-        if row is None:
+        a_rate = b_rate = None
+        if row is not None:
+            a_rate, b_rate = row["a_rate"], row["b_rate"]
+        elif (b, a, scope, metric) in index:
+            row = index[(b, a, scope, metric)]
+            a_rate, b_rate = row["b_rate"], row["a_rate"]
+        else:
             continue
-        sign = np.sign(row["a_rate"] - row["b_rate"])
-        significant = row["p_holm"] < CLAIM_ALPHA
-        verdict = (
-            ("supported" if sign == direction else "contradicted") if significant and sign != 0 else "not significant"
+        sign = np.sign(a_rate - b_rate)
+        significant = row["p_holm"] < CLAIM_ALPHA and sign != 0
+        if direction == 0:
+            verdict = "contradicted" if significant else "supported"
+        else:
+            verdict = ("supported" if sign == direction else "contradicted") if significant else "not significant"
+        short_a, short_b = (_claim_name(x) for x in (a, b))
+        text = (
+            f"no significant {metric} difference between {short_a} and {short_b}"
+            if direction == 0
+            else f"{short_a} {'higher' if direction > 0 else 'lower'} {metric} than {short_b}"
         )
+        paper = PAPER_RESULTS[paper_cell]
+        paper_rates = [paper["Pure MPC" if x == MERGE_MPC else x][0 if metric == "success" else 1] for x in (a, b)]
+        paper_change = stats.relative_change(*paper_rates)
         out.append(
             {
                 "a": a,
                 "b": b,
                 "scope": scope,
+                "paper_scope": paper_cell,
                 "metric": metric,
-                "claim": f"{a} {'higher' if direction > 0 else 'lower'} {metric} than {b}",
-                "paper_change": paper,
-                "a_rate": row["a_rate"],
-                "b_rate": row["b_rate"],
-                "relative_change": row["relative_change"],
+                "claim": text,
+                "paper_change": ("n/a" if paper_change is None else f"{100 * paper_change:+.1f}%") + f" ({paper_sig})",
+                "a_rate": a_rate,
+                "b_rate": b_rate,
+                "relative_change": stats.relative_change(a_rate, b_rate),
                 "p": row["p"],
                 "p_holm": row["p_holm"],
                 "verdict": verdict,
@@ -903,22 +940,31 @@ def claims(comparisons: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def _claim_name(label: str) -> str:
+    return "Pure MPC*" if label == MERGE_MPC else label
+
+
 def claims_markdown(board: dict[str, Any]) -> str:
     rows = board.get("claims") or []
     out = [
         "## The paper's claims, tested",
         "",
-        f"Each claim on the pooled intersection cells (own-exit success), Fisher's exact test, Holm-corrected over every "
-        f"comparison of the board; supported = the paper's direction with p (Holm) < {CLAIM_ALPHA}.",
+        "Every comparative claim of the paper's results section, on the paper's cell and ours (own-exit success; the "
+        "paper's merge rows all come from merge-paper, where * is the published merge MPC), Fisher's exact test, "
+        "Holm-corrected over every comparison of the board. A claimed difference is supported when ours has the "
+        f"paper's direction with p (Holm) < {CLAIM_ALPHA}, contradicted when the opposite one is significant; a claim of "
+        "no significant difference is supported when ours is not significant either. The paper's change is A vs B "
+        "from its tables, with its own (uncorrected) significance.",
         "",
-        "| claim | paper | ours: A / B [%] | ours: change | p | p (Holm) | verdict |",
-        "|---|---|---|---|---|---|---|",
+        "| claim | paper's cell | ours | paper | ours: A / B [%] | ours: change | p | p (Holm) | verdict |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         rel = "n/a" if r["relative_change"] is None else f"{100 * r['relative_change']:+.1f}%"
         out.append(
-            f"| {r['claim']} | {r['paper_change']} | {_pct(r['a_rate'])} / {_pct(r['b_rate'])} | {rel} | {r['p']:.3g} "
-            f"| {r['p_holm']:.3g} | **{r['verdict']}** |"
+            f"| {r['claim']} | {r.get('paper_scope', r['scope'])} | {r['scope']} | {r['paper_change']} "
+            f"| {_pct(r['a_rate'])} / {_pct(r['b_rate'])} | {rel} | {r['p']:.3g} | {r['p_holm']:.3g} "
+            f"| **{r['verdict']}** |"
         )
     out.append("")
     return "\n".join(out)
@@ -955,6 +1001,13 @@ def reproduction(
                 zip(("success", "collision"), (round(v / 100.0, 6) for v in PAPER_RESULTS[paper_cell][method]))
             )
             outside = {m: bool(n) and not (measured[m]["ci95"][0] <= paper[m] <= measured[m]["ci95"][1]) for m in paper}
+            # the paper's value is itself a sample of PAPER_EPISODES: a two-sample test of it against ours
+            two_sample = {
+                m: stats.fisher(round(paper[m] * PAPER_EPISODES), PAPER_EPISODES, measured[m]["count"], n)
+                if n
+                else None
+                for m in paper
+            }
             rows.append(
                 {
                     "paper_cell": paper_cell,
@@ -965,6 +1018,7 @@ def reproduction(
                     "paper": paper,
                     "ours": measured,
                     "outside": outside,
+                    "two_sample_p": two_sample,
                 }
             )
     return {
@@ -1019,7 +1073,7 @@ def reproduction_summary_markdown(board: dict[str, Any]) -> str:
 
 
 def reproduction_markdown(
-    board: dict[str, Any], heading: str | None = "## Reproduction of the paper's Tables IV and V"
+    board: dict[str, Any], heading: str | None = "## Reproduction of the paper's intersection and merge results tables"
 ) -> str:
     """The reproduction table of a board (``board["reproduction"]``) as Markdown, with the list of
     protocol differences below it; ``heading`` (a Markdown heading line, or None for none) first.
@@ -1032,11 +1086,14 @@ def reproduction_markdown(
         "+ wrong exit, as the paper's any-exit success; the benchmark's tables above count only the own exit). "
         "Ours with Wilson 95% intervals"
         + (f", {'/'.join(str(x) for x in n)} episodes per cell" if n else "")
-        + f"; {OUTSIDE_MARK} where the paper's value lies outside our interval. The paper's three merge rows "
-        "are all compared with our one `merge-paper` cell.",
+        + f"; {OUTSIDE_MARK} where the paper's value lies outside our interval. That interval ignores the paper's own "
+        f"sampling error ({PAPER_EPISODES:,} episodes per cell): p is Fisher's exact two-sample test of the paper's count "
+        "against ours (two-sided, uncorrected), which can find a marked gap not significant. The paper's three merge "
+        "rows are all compared with our one `merge-paper` cell.",
         "",
-        "| paper cell | method | our cell | paper success | our success [95% CI] | paper collision | our collision [95% CI] |",
-        "|---|---|---|---|---|---|---|",
+        "| paper cell | method | our cell | paper success | our success [95% CI] | p | paper collision "
+        "| our collision [95% CI] | p |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
 
     def ours(row, metric):
@@ -1044,7 +1101,10 @@ def reproduction_markdown(
         if m["rate"] is None:
             return "n/a"
         mark = f" {OUTSIDE_MARK}" if row["outside"][metric] else ""
-        return f"{_pct(m['rate'])} [{_pct(m['ci95'][0])}, {_pct(m['ci95'][1])}]{mark}"
+        p = (row.get("two_sample_p") or {}).get(metric)
+        return f"{_pct(m['rate'])} [{_pct(m['ci95'][0])}, {_pct(m['ci95'][1])}]{mark} | " + (
+            "n/a" if p is None else f"{p:.3g}"
+        )
 
     stand_ins = {}  # row label -> the paper method it stands for, in order of appearance
     for row in rep["rows"]:
@@ -1200,9 +1260,12 @@ def markdown(board: dict[str, Any]) -> str:
             else ""
         ),
         "",
+        "act [ms]: the ego's `act` time, the mean over every step and the median over the episodes of each "
+        "episode's 95th percentile (which a few slow episodes can put below the mean).",
+        "",
     ]
     out.append(
-        "| cell | agent | trained on | success | collision | wrong exit | off-road | timeout | error | act [ms]: mean / episode p95 |"
+        "| cell | agent | trained on | success | collision | wrong exit | off-road | timeout | error | act [ms]: mean / median episode p95 |"
     )
     out.append("|---|---|---|---|---|---|---|---|---|---|")
     for c in board["cells"]:
@@ -1311,6 +1374,7 @@ def comfort_markdown(board: dict[str, Any]) -> str:
                 else f"{s['mean']:.2f}" + (f" [{s['ci95'][0]:.2f}, {s['ci95'][1]:.2f}]" if s["ci95"] else "")
             )
         out.append(f"| {c['scenario']} | {c['agent']} | {q['successes']} | " + " | ".join(vals) + " |")
+    out += _without_metrics(board, [c for c in board["cells"] if (c.get("quality") or {}).get("successes")])
     terms = [c for c in board["cells"] if (c.get("quality") or {}).get("reward_terms")]
     if terms:
         names = list(terms[0]["quality"]["reward_terms"])
@@ -1328,8 +1392,21 @@ def comfort_markdown(board: dict[str, Any]) -> str:
                 + " | ".join(f"{q['reward_terms'][k]:.1f}" for k in names)
                 + " |"
             )
+        out += _without_metrics(board, terms)
     out.append("")
     return "\n".join(out)
+
+
+def _without_metrics(board: dict[str, Any], shown: list[dict[str, Any]]) -> list[str]:
+    """A line naming the rows a table above leaves out: their records carry no such metrics (run before
+    mabench recorded them) or they have no successful episode."""
+    rows = {c["agent"] for c in shown}
+    missing = [a for a in dict.fromkeys(c["agent"] for c in board["cells"] if c.get("episodes")) if a not in rows]
+    return (
+        ["", "Not in the table (no record of theirs carries these metrics): " + ", ".join(missing) + "."]
+        if missing
+        else []
+    )
 
 
 def marl_markdown(board: dict[str, Any]) -> str:

@@ -2,7 +2,7 @@
 
 Paper Section III-A.2: cost eq. (6), dynamics constraint eq. (5) (``x_{k+1} = f_d(x_k, u_k)``,
 from ``model``), input bounds; speed bounds from the published code. Weights are the
-published code's numbers (paper Section III-A, Table II):
+published code's numbers (paper Section III-A and its hyper-parameter table):
 
     stage k = 0..N-1:  10 (4 e_perp^2 + 2 e_par^2 + w_v (v - v_ref)^2 + 0.5 e_theta^2)
                        + 0.01 (a_k^2 + delta_k^2) + 0.01 |u_k - u_{k-1}|^2   (u_{-1} = u_prev)
