@@ -51,9 +51,20 @@ def list_agents() -> dict[str, str]:
 
 def make_agent(name: str, observation_space, action_space, **options: Any):
     """Make a registered agent: ``factory(observation_space, action_space, **options)``."""
+    import inspect
+
     from mabench import registry
 
     factory = registry.agent_spec(name).load()
+    try:
+        inspect.signature(factory).bind(observation_space, action_space)
+    except TypeError:
+        raise MabenchError(
+            f"agent {name!r}: its factory {getattr(factory, '__name__', factory)}{inspect.signature(factory)} cannot be "
+            f"called as factory(observation_space, action_space, **options)"
+        ) from None
+    except ValueError:  # not introspectable: called as it is
+        pass
     try:
         agent = factory(observation_space, action_space, **options)
     except MabenchError:

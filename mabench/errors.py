@@ -17,7 +17,7 @@ class MabenchError(ValueError):
 class UnknownNameError(MabenchError, KeyError):
     """An unknown scenario, agent, suite or option name."""
 
-    def __init__(self, kind: str, given: str, valid: Iterable[str]):
+    def __init__(self, kind: str, given: str, valid: Iterable[str], of: str = ""):
         valid = sorted(valid)
         close = difflib.get_close_matches(str(given), valid, n=3, cutoff=0.4)
         if not close:  # a case slip (MPC for mpc, PAPER for paper)
@@ -25,7 +25,7 @@ class UnknownNameError(MabenchError, KeyError):
             close = [lower[c] for c in difflib.get_close_matches(str(given).lower(), list(lower), n=3, cutoff=0.4)]
         hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
         expected = f"Expected one of: {', '.join(valid)}." if valid else "There are none to choose from."
-        super().__init__(f"unknown {kind} {given!r}.{hint} {expected}")
+        super().__init__(f"unknown {kind} {given!r}{' ' + of if of else ''}.{hint} {expected}")
         self.kind, self.given, self.valid, self.close = kind, given, valid, close
 
     def __str__(self) -> str:  # KeyError would otherwise repr() the message

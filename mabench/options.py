@@ -12,13 +12,13 @@ from typing import Any
 from mabench.errors import MabenchError, UnknownNameError
 
 
-def check_names(what: str, given: Iterable[str], valid: Iterable[str]) -> None:
+def check_names(what: str, given: Iterable[str], valid: Iterable[str], of: str = "") -> None:
     """Raise :class:`UnknownNameError` (with the valid names and a close match) for the first
-    name in ``given`` that is not in ``valid``."""
+    name in ``given`` that is not in ``valid``: "unknown <what> '<name>' <of>."."""
     valid = list(valid)
     for name in given:
         if name not in valid:
-            raise UnknownNameError(what, name, valid)
+            raise UnknownNameError(what, name, valid, of=of)
 
 
 TRUE_WORDS, FALSE_WORDS = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
@@ -43,7 +43,7 @@ def check_value(
         if not isinstance(value, str):
             raise MabenchError(f"{where}: option {name!r} expects a string, got {value!r} ({type(value).__name__})")
         if choices is not None and value not in tuple(choices):
-            raise UnknownNameError(f"value for option {name!r} of {where}:", value, tuple(choices))
+            raise UnknownNameError("value", value, tuple(choices), of=f"for option {name!r} of {where}")
         return value
     if kind is bool:
         if isinstance(value, bool) or (hasattr(value, "dtype") and value.dtype == bool):

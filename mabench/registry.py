@@ -44,6 +44,11 @@ class ScenarioSpec:
         cls = self.load()
         return cls.describe(self.density)
 
+    @property
+    def package(self) -> str:
+        """The distribution that registered it and its version (recorded in run results)."""
+        return _package(self.distribution)
+
     def config(self, **options: Any):
         """The scenario's validated config with ``options`` (without building a road)."""
         cls = self.load()
@@ -59,7 +64,13 @@ class AgentSpec:
     distribution: str
 
     def load(self):
-        return _load(self.target, f"agent {self.name!r}", self.distribution)
+        factory = _load(self.target, f"agent {self.name!r}", self.distribution)
+        if not callable(factory):
+            raise MabenchError(
+                f"agent {self.name!r} (from {self.distribution}): {self.target!r} is a {type(factory).__name__}, not a "
+                f"factory; expected a callable factory(observation_space, action_space, **options)"
+            )
+        return factory
 
     @property
     def description(self) -> str:
@@ -70,16 +81,23 @@ class AgentSpec:
     def package(self) -> str:
         """The distribution that registered it and its installed version, e.g. ``"my-agent 0.2.1"``
         (recorded in run results, so runs of two versions of an agent can be told apart)."""
-        from importlib import metadata
+        return _package(self.distribution)
 
-        try:
-            return f"{self.distribution} {metadata.version(self.distribution)}"
-        except (metadata.PackageNotFoundError, ValueError):
-            return self.distribution
+
+def _package(distribution: str) -> str:
+    try:
+        return f"{distribution} {metadata.version(distribution)}"
+    except (metadata.PackageNotFoundError, ValueError):
+        return distribution
 
 
 def _load(target: str, what: str, dist: str) -> Any:
-    module_name, _, attr = target.partition(":")
+    module_name, colon, attr = target.partition(":")
+    if not colon or not attr:
+        raise MabenchError(
+            f"{what} (from {dist}): its entry point is {target!r}; expected 'module:attribute', "
+            f"e.g. 'my_package.agent:make_agent'"
+        )
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
@@ -94,7 +112,11 @@ def _load(target: str, what: str, dist: str) -> Any:
     try:
         return functools.reduce(getattr, attr.split("."), module)
     except AttributeError as exc:
-        raise MabenchError(f"{what} (from {dist}): {target!r} does not exist") from exc
+        import difflib
+
+        close = difflib.get_close_matches(attr.split(".")[0], [n for n in dir(module) if not n.startswith("__")], n=3)
+        hint = f"; did you mean {', '.join(repr(f'{module_name}:{c}') for c in close)}?" if close else ""
+        raise MabenchError(f"{what} (from {dist}): {target!r} does not exist{hint}") from exc
 
 
 def _entry_points(group: str):
@@ -123,14 +145,26 @@ def _discover_scenarios() -> tuple[dict[str, ScenarioSpec], dict[str, str]]:
     for ep, dist in eps:
         try:
             cls = _load(ep.value, f"scenario family {ep.name!r}", dist)
+            _check_scenario_class(cls, ep.name, ep.value, dist)
         except MabenchError as exc:
             broken[ep.name] = str(exc)  # a broken plugin must not break mabench; `mabench list` reports it
             continue
-        densities = list(getattr(cls, "densities", {"default": {}}))
+        densities = list(cls.densities)
         for density in densities:
             sid = ep.name if densities == ["default"] else f"{ep.name}-{density}"
             specs.setdefault(sid, ScenarioSpec(sid, ep.name, density, ep.value, dist))
     return specs, broken
+
+
+def _check_scenario_class(cls: Any, name: str, target: str, dist: str) -> None:
+    from mabench.scenarios.base import Scenario
+
+    what = f"scenario family {name!r} (from {dist})"
+    if not (isinstance(cls, type) and issubclass(cls, Scenario)):
+        raise MabenchError(f"{what}: {target!r} is {cls!r}; expected a subclass of mabench.scenarios.Scenario")
+    problem = cls.contract_problem(name)
+    if problem:
+        raise MabenchError(f"{what}: {problem}")
 
 
 @functools.cache
@@ -154,12 +188,40 @@ def refresh() -> None:
 def scenario_spec(scenario_id: str) -> ScenarioSpec:
     specs = scenario_specs()
     if not isinstance(scenario_id, str) or scenario_id not in specs:
-        raise UnknownNameError("scenario", scenario_id, specs)
+        broken = scenario_plugin_errors()
+        family = next((f for f in broken if isinstance(scenario_id, str) and _of_family(scenario_id, f)), None)
+        if family is not None:  # registered, but its plugin could not be loaded: say why
+            raise MabenchError(f"scenario {scenario_id!r} is not available: {broken[family]}")
+        raise _unknown("scenario", scenario_id, specs, SCENARIO_GROUP)
     return specs[scenario_id]
 
 
 def agent_spec(name: str) -> AgentSpec:
     specs = agent_specs()
     if not isinstance(name, str) or name not in specs:
-        raise UnknownNameError("agent", name, specs)
+        raise _unknown("agent", name, specs, AGENT_GROUP)
     return specs[name]
+
+
+def _unknown(kind: str, name: Any, specs: dict, group: str) -> UnknownNameError:
+    """An unknown name; if a package registered it in a misspelt entry-point group, the error says so."""
+    error = UnknownNameError(kind, name, specs)
+    if isinstance(name, str):
+        try:
+            groups = metadata.entry_points().groups
+        except Exception:  # noqa: BLE001 -- only a hint
+            groups = ()
+        for other in sorted(groups):
+            if other != group and other.replace("_", ".").startswith("mabench"):
+                found = [ep.name for ep in metadata.entry_points(group=other)]
+                found = [f for f in found if (_of_family(name, f) if kind == "scenario" else f == name)]
+                if found:
+                    error.args = (f"{error.args[0]} A package registers {found[0]!r} in the entry-point group "
+                                  f"{other!r}; the group is {group!r}.",)  # fmt: skip
+                    break
+    return error
+
+
+def _of_family(scenario_id: str, family: str) -> bool:
+    """Whether ``scenario_id`` is an id of ``family`` (``family`` or ``family-<density>``)."""
+    return scenario_id == family or scenario_id.startswith(family + "-")

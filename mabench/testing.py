@@ -47,13 +47,20 @@ def supported_agent_counts(scenario_id, wanted: tuple[int, ...] = (1, 3)) -> lis
     return counts if any(k > 1 for k in counts) or limit == 1 else sorted(set(counts) | {limit})
 
 
-def check_scenario(scenario_id: str, controlled_vehicles: int = 1, cycles: int = 40, **options: Any) -> None:
+def check_scenario(scenario_id: str, controlled_vehicles: int | None = None, cycles: int = 40, **options: Any) -> None:
     """PettingZoo ``parallel_api_test`` and ``parallel_seed_test``, plus the observation contract.
 
-    ``controlled_vehicles`` must be one the scenario supports (:func:`supported_agent_counts`)."""
+    ``controlled_vehicles``: one the scenario supports; by default each of
+    :func:`supported_agent_counts` (1 and 3, or the scenario's ``max_controlled_vehicles``), so that
+    a scenario that places fewer controlled cars than it declares fails here, not in a run."""
     from pettingzoo.test import parallel_api_test, parallel_seed_test
 
     import mabench
+
+    if controlled_vehicles is None:
+        for k in supported_agent_counts(scenario_id):
+            check_scenario(scenario_id, k, cycles, **options)
+        return
 
     def make():
         return mabench.make(scenario_id, controlled_vehicles=controlled_vehicles, **options)
@@ -97,7 +104,10 @@ def check_agent(
                         f"act returned {raw!r}; expected 2 numbers [acceleration m/s^2, steering rad]"
                     ) from None
                 _expect(action.shape == (2,), f"action shape {action.shape}, expected (2,)")
-                _expect(np.all(np.isfinite(action)), "non-finite action")
+                _expect(
+                    np.all(np.isfinite(action)),
+                    f"non-finite action {action.tolist()} (seed {seed + ep}, step {env.t})",
+                )
                 space = env.action_space("ego")
                 _expect(
                     np.all(action >= space.low) and np.all(action <= space.high),

@@ -81,7 +81,7 @@ from mabench.errors import MabenchError
 from mabench.scenarios.base import ACTION_HIGH
 from mabench.scenarios.observation import NAVIGATION_V2_DIM
 
-#: SB3 PPO hyper-parameters of the paper (its hyper-parameter table; SPEC's Table III)
+#: SB3 PPO hyper-parameters of the paper (its hyper-parameter table)
 PAPER_HYPERPARAMETERS = {
     "n_steps_total": 4096,  # rollout steps per update, over all envs and agents
     "batch_size": 64,

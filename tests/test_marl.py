@@ -203,7 +203,7 @@ def test_agents_subset_refuses_to_overwrite_and_resume_keeps_other_rows(tmp_path
     lines = path.read_text().splitlines()
     assert len(lines) == 4 and all(json.loads(x) for x in lines)
     assert board["complete"]
-    with pytest.raises(MabenchError, match="agent of suite"):
+    with pytest.raises(MabenchError, match="in suite"):
         run_suite(suite, str(tmp_path), workers=1, progress=False, agents=["mpc"], resume=True)
 
 

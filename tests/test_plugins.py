@@ -77,9 +77,26 @@ def fails_after_seed0(obs_space, act_space, **options):
 
 def words(obs_space, act_space, **options):
     return Words()
+
+
+not_callable = 42
+
+
+def no_args():
+    return Good()
 '''
 
-NAMES = ("good", "none", "no_reset", "old_reset", "act_takes_two", "fails_after_seed0", "words")
+NAMES = (
+    "good",
+    "none",
+    "no_reset",
+    "old_reset",
+    "act_takes_two",
+    "fails_after_seed0",
+    "words",
+    "not_callable",
+    "no_args",
+)
 
 
 @pytest.fixture
@@ -113,6 +130,19 @@ def test_a_protocol_mistake_is_refused_when_the_agent_is_made(plugins, name, mes
         err.value
     ) and "expected an object with reset(agent_id, seed=None) and act(observation)" in str(err.value)
     make("walk_good")  # the protocol as documented passes
+
+
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("walk_not_callable", "'walk_agents:not_callable' is a int, not a factory; expected a callable factory("),
+        ("walk_no_args", "its factory no_args() cannot be called as factory(observation_space, action_space, **"),
+    ],
+)
+def test_a_factory_that_is_not_one_is_refused(plugins, name, message):
+    with pytest.raises(MabenchError) as info:
+        make(name)
+    assert message in str(info.value)
 
 
 def test_a_protocol_mistake_stops_mabench_run_before_any_episode(plugins, capsys):

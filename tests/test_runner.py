@@ -615,7 +615,7 @@ def test_traffic_options_from_the_command_line(capsys):
     assert main(["run", "--agent", "mpc", "--scenario", "merge-easy", "--traffic-option", "v_ref=4"]) == 2
     assert "--traffic-option is for the K-1 other controlled cars" in capsys.readouterr().err
     assert main([*base, "--traffic-agent", "idle", "--traffic-option", "v_ref=4"]) == 2
-    assert "unknown option for agent 'idle'" in capsys.readouterr().err
+    assert "for agent 'idle'" in capsys.readouterr().err
 
 
 def test_resume_refuses_a_stream_of_another_policy_at_the_same_path(tmp_path):

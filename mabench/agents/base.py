@@ -6,7 +6,9 @@ An agent is anything with::
     act(observation: dict[str, np.ndarray]) -> np.ndarray   # [acceleration m/s^2, steering rad]
 
 made by a factory ``factory(observation_space, action_space, **options) -> agent`` that an
-entry point in the group ``mabench.agents`` names. The runner sees only this protocol. Optional
+entry point in the group ``mabench.agents`` names. An action outside the action space is clipped
+to it by the scenario (``mabench run`` goes on); ``mabench.testing.check_agent`` refuses one, so
+that an agent's plan and what the car does stay the same. The runner sees only this protocol. Optional
 attributes the runner reports when present: ``solver_failures`` (int) and ``last_plan``
 ((n, >=2) array of planned positions, drawn by ``mabench render``).
 """
@@ -32,7 +34,7 @@ def check_options(name: str, options: dict[str, Any], valid: dict[str, type]) ->
     valid float); bools accept true/false, yes/no, on/off, 1/0."""
     from mabench.options import check_names, check_value
 
-    check_names(f"option for agent {name!r}", options, valid)
+    check_names("option", options, valid, of=f"for agent {name!r}")
     out = {}
     for key, value in options.items():
         kind = valid[key]

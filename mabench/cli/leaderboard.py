@@ -202,4 +202,13 @@ def cmd_leaderboard(args) -> int:
         f"wrote {os.path.join(args.out, suite.name)}.json/.md and plots "
         f"({board['episodes_run']} episodes{'' if board['complete'] else ', incomplete'}, {board['run']['wall_time_s']:.0f} s)"
     )
+    failed = [c for c in board["cells"] if c["counts"].get("error")]
+    if failed:  # as mabench run: the board is written, and the command says so and fails
+        c = failed[0]
+        print(
+            f"error: {sum(c['counts']['error'] for c in failed)} episode(s) ended with an error, in "
+            f"{len(failed)} cell(s), e.g. {c['agent']} on {c['scenario']}: {(c.get('errors') or ['?'])[0]}",
+            file=sys.stderr,
+        )
+        return 1
     return 0

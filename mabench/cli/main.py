@@ -253,7 +253,7 @@ def _run_locked(args, spec, out: str, stream: str) -> int:
     if result["counts"]["error"]:
         errors = [r for r in result["records"] if r["outcome"] == "error"]
         print(
-            f"error: {len(errors)} episode(s) ended with an agent error, e.g. seed {errors[0]['seed']}: {errors[0]['error']}",
+            f"error: {len(errors)} episode(s) ended with an error, e.g. seed {errors[0]['seed']}: {errors[0]['error']}",
             file=sys.stderr,
         )
         return 1

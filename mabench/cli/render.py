@@ -33,7 +33,7 @@ def render_episode(spec, out: str, fps: int = 10, record: dict | None = None) ->
     if record is not None:
         record.update(result)
     if result["outcome"] == "error":
-        raise MabenchError(f"episode {spec.seed} ended with an agent error: {result.get('error')}")
+        raise MabenchError(f"episode {spec.seed} ended with an error: {result.get('error')}")
     write_atomic(
         out, lambda tmp: imageio.mimsave(tmp, frames, duration=1000 / fps, loop=0, format="GIF"), suffix=".gif"
     )

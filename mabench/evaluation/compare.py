@@ -69,6 +69,12 @@ def compare_runs(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
         raise MabenchError(
             f"the two runs are not of the same episodes ({detail}): only runs of one scenario pair by seed"
         )
+    pa, pb = a.get("scenario_package"), b.get("scenario_package")
+    if pa and pb and pa != pb:  # runs written before it was recorded have none
+        raise MabenchError(
+            f"the two runs' scenario {a['scenario']!r} comes from {pa!r} and from {pb!r}: another version of a "
+            "scenario can place other traffic on the same seed, so the runs do not pair by seed"
+        )
     ra = {r["seed"]: r for r in a["records"]}
     rb = {r["seed"]: r for r in b["records"]}
     seeds = sorted(set(ra) & set(rb))

@@ -126,6 +126,11 @@ class _ResetError(Exception):
     """An agent's ``reset`` raised (the episode is recorded as ``error``, as for ``act``)."""
 
 
+class _ScenarioError(Exception):
+    """The scenario's ``step`` raised something other than a :class:`MabenchError` (recorded as an
+    ``error`` that names the scenario, not the agent)."""
+
+
 def _interruption_in(exc: BaseException) -> bool:
     """``exc`` wraps a KeyboardInterrupt (e.g. numba's or a C extension's SystemError "returned a
     result with an exception set" when a signal's handler raised while it ran)."""
@@ -166,12 +171,49 @@ class EpisodeRunner:
                 given = "--traffic-option" if spec.traffic_options else "the --agent-option values"
                 raise MabenchError(f"traffic agent {traffic_name!r} (with {given}): {exc}") from None
 
+    _observation_checked = False
+
+    def _check_observation_structure(self, observations) -> None:
+        """The first reset's observations have the keys, shapes and dtypes the scenario's spaces declare
+        (a scenario's mistake there would otherwise reach every agent unnoticed; the full contract,
+        ranges included, is ``mabench.testing.check_observation``)."""
+        env = self.env
+        for agent, observation in observations.items():
+            space = env.observation_space(agent)
+            problem = None
+            if not isinstance(observation, dict) or set(observation) != set(space.spaces):
+                got = sorted(observation) if isinstance(observation, dict) else type(observation).__name__
+                problem = f"keys {got}, expected {sorted(space.spaces)}"
+            else:
+                for key, sub in space.spaces.items():
+                    value = np.asarray(observation[key])
+                    if value.shape != sub.shape or value.dtype != sub.dtype:
+                        problem = (
+                            f"{key} has shape {value.shape} and dtype {value.dtype}, expected {sub.shape} {sub.dtype}"
+                        )
+                        break
+            if problem:
+                raise MabenchError(
+                    f"scenario {env.scenario_id!r}: the observation of {agent!r} breaks its observation space: {problem} "
+                    f"(mabench.testing.check_scenario checks the whole contract)"
+                )
+
     def episode(self, seed: int, on_step=None) -> dict[str, Any]:
         """Run episode ``seed``; ``on_step(env, agents)`` (if given) is called after the reset
         and after every step (``mabench render`` draws frames with it)."""
         env, agents = self.env, self.agents
         failures0 = {a: getattr(ag, "solver_failures", 0) for a, ag in agents.items()}
-        obs, infos = env.reset(seed=seed)
+        try:
+            obs, infos = env.reset(seed=seed)
+        except MabenchError:
+            raise
+        except Exception as exc:  # a scenario's bug: no episode can run, so the run stops with it
+            raise MabenchError(
+                f"scenario {env.scenario_id!r}: {type(env).__name__}.reset(seed={seed}) raised {type(exc).__name__}: {exc}"
+            ) from exc
+        if not self._observation_checked:
+            self._check_observation_structure(obs)
+            self._observation_checked = True
         times: list[float] = []
         record: dict[str, Any] = {"seed": seed, "outcome": None, "steps": 0, "return": 0.0}
         # the uncontrolled cars the reset placed (merge: fewer fit as K grows; intersection: more spawn later)
@@ -195,7 +237,16 @@ class EpisodeRunner:
                     if agent_id == "ego":
                         times.append((time.perf_counter() - t0) * 1e3)
                 ego_live = "ego" in actions
-                obs, rewards, terms, truncs, infos = env.step(actions)
+                try:
+                    obs, rewards, terms, truncs, infos = env.step(actions)
+                except MabenchError:
+                    raise
+                except Exception as exc:  # not the agents' doing: said so in the record
+                    if _interruption_in(exc):
+                        raise
+                    raise _ScenarioError(
+                        f"scenario error: {type(env).__name__}.step raised {type(exc).__name__}: {exc}"
+                    ) from exc
                 if ego_live:
                     track.append((float(ego.speed), float(ego.heading), float(env._progress["ego"][2])))
                 if on_step is not None:
@@ -214,6 +265,9 @@ class EpisodeRunner:
                             cars[agent_id]["collided_with"] = info["collided_with"]
         except MabenchError as exc:  # e.g. an agent returned a NaN action
             record.update(outcome="error", error=str(exc), steps=env.t)
+        except _ScenarioError as exc:
+            record.update(outcome="error", error=str(exc), steps=env.t)
+            record["traceback"] = "".join(traceback.format_exception(exc.__cause__, limit=-4))
         except _ResetError as exc:
             if _interruption_in(exc):
                 raise KeyboardInterrupt(str(exc)) from exc

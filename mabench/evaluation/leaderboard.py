@@ -54,7 +54,7 @@ from mabench.provenance import git_commit, platform_info, short_commit, versions
 SCHEMA_VERSION = "2.4"
 SCHEMA_PATH = os.path.join(os.path.dirname(os.path.dirname(__file__)), "schemas", "leaderboard.schema.json")
 
-#: the paper's intersection and merge results tables (SPEC's Tables IV and V): success / collision [%]
+#: the paper's intersection and merge results tables: success / collision [%]
 PAPER_RESULTS = {
     "intersection-easy": {"MPC-RL": (94.8, 5.2), "Pure MPC": (89.4, 10.5), "Pure PPO": (83.4, 5.9)},
     "intersection-moderate": {"MPC-RL": (82.6, 17.2), "Pure MPC": (77.6, 22.3), "Pure PPO": (73.8, 26.1)},
@@ -78,7 +78,7 @@ PAPER_SUCCESS_OUTCOMES = ("success", "wrong_exit")  #: the paper's success: arri
 OUTSIDE_MARK = "\u2020"  #: marks a paper value outside our Wilson 95% interval
 PAPER_EPISODES = 1000  #: the paper's episodes per method and cell
 PAPER_TRAINING_STEPS = 4_000_000  #: the paper's PPO budget (its hyper-parameter table)
-MERGE_MPC = PUBLISHED_MERGE_MPC.label  #: the paper's "Pure MPC" of its merge table (SPEC section 4)
+MERGE_MPC = PUBLISHED_MERGE_MPC.label  #: the paper's "Pure MPC" of its merge table
 #: every comparative claim of the paper's Section V (its intersection and merge results tables and their text):
 #: (A, B, the paper's cell, our cell, metric, direction of A vs B: +1 higher, -1 lower, 0 no significant difference,
 #: the paper's significance). The paper's change is computed from :data:`PAPER_RESULTS`; the merge rows compare
@@ -430,7 +430,7 @@ def select_agents(suite: Suite, names: list[str] | None) -> list[SuiteAgent]:
     known = {a.name: a for a in suite.agents} | {a.label: a for a in suite.agents}
     for name in names:
         if name not in known:
-            raise UnknownNameError(f"agent of suite {suite.name!r}", name, list(dict.fromkeys(known)))
+            raise UnknownNameError("agent", name, list(dict.fromkeys(known)), of=f"in suite {suite.name!r}")
     return [a for a in suite.agents if a.name in names or a.label in names]
 
 

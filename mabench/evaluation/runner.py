@@ -251,6 +251,7 @@ def summarise(
         if spec.controlled_vehicles > 1
         else None,
         "scenario_options": spec.scenario_options,
+        "scenario_package": registry.scenario_spec(spec.scenario).package,
         "interrupted": interrupted,
         "counts": counts,
         "rates": rates,

@@ -156,9 +156,31 @@ class Scenario(ParallelEnv):
     render_scale: ClassVar[float] = 5.5  #: [px/m] of rendered frames
     render_centre: ClassVar[tuple[float, float] | None] = None  #: fixed view centre [m]; None follows the ego
 
+    @classmethod
+    def contract_problem(cls, name: str | None = None) -> str | None:
+        """What a scenario class registered as ``name`` lacks of the contract (the module docstring),
+        in one sentence; None when it has it all. mabench checks it when it discovers the class."""
+        where = "(see mabench/scenarios/base.py)"
+        if name is not None and cls.family != name:
+            return f"its family is {cls.family!r} but it is registered as {name!r}: set family = {name!r}"
+        d = cls.densities
+        if not (isinstance(d, dict) and d and all(isinstance(k, str) and isinstance(v, dict) for k, v in d.items())):
+            return f"densities must be a non-empty {{density: {{option: value}}}} dict, got {d!r}"
+        if not isinstance(getattr(cls, "world_class", None), type):
+            return f"it must set world_class, a highway-env env class whose _make_road it reuses {where}"
+        if not (isinstance(cls.Config, type) and issubclass(cls.Config, ScenarioConfig)):
+            return f"its Config must be a subclass of mabench.scenarios.config.ScenarioConfig, got {cls.Config!r}"
+        for hook, signature in (
+            ("_populate", "_populate(self)"),
+            ("_has_succeeded", "_has_succeeded(self, agent, vehicle)"),
+        ):
+            if getattr(cls, hook) is getattr(Scenario, hook):
+                return f"it must define {signature} {where}"
+        return None
+
     def __init__(self, density: str = "default", render_mode: str | None = None, **options: Any):
         if density not in self.densities:
-            raise UnknownNameError(f"density of {self.family!r}", density, self.densities)
+            raise UnknownNameError("density", density, self.densities, of=f"of {self.family!r}")
         self.density = density
         self.scenario_id = self.family if list(self.densities) == ["default"] else f"{self.family}-{density}"
         if render_mode not in (None, *self.metadata["render_modes"]):
@@ -263,6 +285,27 @@ class Scenario(ParallelEnv):
                 _RESET_CACHE[key] = blob
         return observations, infos
 
+    def _check_populated(self, pairs) -> list:
+        """``_populate``'s result, checked: one ``(Vehicle, Route)`` pair per agent, the ego first."""
+        name, n = type(self).__name__, len(self.possible_agents)
+        expected = f"{name}._populate must return a list of (Vehicle, Route) pairs, one per agent (the ego first)"
+        if not isinstance(pairs, list | tuple):
+            raise MabenchError(f"{expected}; got {type(pairs).__name__}")
+        for i, pair in enumerate(pairs):
+            if not (isinstance(pair, tuple | list) and len(pair) == 2):
+                raise MabenchError(f"{expected}; item {i} is {type(pair).__name__}, not a (Vehicle, Route) pair")
+            if not (isinstance(pair[0], Vehicle) and isinstance(pair[1], Route)):
+                got = ", ".join(type(x).__name__ for x in pair)
+                raise MabenchError(f"{expected}; item {i} is ({got})")
+        if len(pairs) != n:
+            hint = (
+                f"; if it can place only {len(pairs)}, set max_controlled_vehicles = {len(pairs)} on {name}"
+                if 0 < len(pairs) < n
+                else ""
+            )
+            raise MabenchError(f"{expected}: {n} with controlled_vehicles={n}; got {len(pairs)}{hint}")
+        return list(pairs)
+
     def _reset(self, seed: int | None):
         if seed is not None or self._np_random is None:
             self._np_random, _ = seeding.np_random(seed)
@@ -272,11 +315,7 @@ class Scenario(ParallelEnv):
             self._noise_rng = np.random.default_rng(None if seed is None else [int(seed), 0x6E6F6973])
         world_class = self.fast_world_class if self.config.fast and self.fast_world_class else self.world_class
         self.world = world_class(self._world_config(), self._np_random)
-        pairs = self._populate()
-        if len(pairs) != len(self.possible_agents):
-            raise RuntimeError(
-                f"{type(self).__name__}._populate returned {len(pairs)} agents, expected {len(self.possible_agents)}"
-            )
+        pairs = self._check_populated(self._populate())
         self.agents = list(self.possible_agents)
         self.vehicles: dict[str, Vehicle] = {}
         self.routes: dict[str, Route] = {}
@@ -360,6 +399,11 @@ class Scenario(ParallelEnv):
             raise MabenchError(f"actions are missing for live agents {missing}; live agents: {self.agents}")
         controls = {}
         for agent, action in actions.items():
+            if action is None:
+                raise MabenchError(
+                    f"action for {agent!r}: expected 2 numbers [acceleration m/s^2, steering rad], got None "
+                    "(does the agent's act() return its action?)"
+                )
             try:
                 arr = np.asarray(action, dtype=float)
             except (TypeError, ValueError):

@@ -67,7 +67,7 @@ class ScenarioConfig:
         fields = {f.name: f for f in dataclasses.fields(cls)}
         for name, value in overrides.items():
             if name not in fields:
-                raise UnknownNameError(f"option for {where}", name, fields)
+                raise UnknownNameError("option", name, fields, of=f"for {where}")
             f = fields[name]
             kind = (
                 f.type
