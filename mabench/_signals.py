@@ -10,16 +10,29 @@ import signal
 TERMINATIONS = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n))
 
 
+_received = 0  #: interruptions received while :func:`interrupt_on_termination` is in force
+
+
+def received() -> int:
+    """How many interruptions (Ctrl-C or a termination) the command has received so far. Compiled
+    code can swallow the KeyboardInterrupt a handler raises (CasADi stops IPOPT and returns a failed
+    solve): a caller that sees this count change across such a call re-raises it."""
+    return _received
+
+
 def _interrupt(signum, frame):
+    global _received
+    _received += 1
     raise KeyboardInterrupt(f"stopped by {signal.Signals(signum).name}")
 
 
 @contextlib.contextmanager
 def interrupt_on_termination():
     """While inside (the main process of a command): SIGTERM and SIGHUP raise KeyboardInterrupt,
-    so the command stops as on Ctrl-C (finished episodes written, training state saved). The
+    so the command stops as on Ctrl-C (finished episodes written, training state saved), and
+    Ctrl-C raises it as Python's own handler does; both are counted (:func:`received`). The
     previous handlers are restored on the way out."""
-    previous = {sig: signal.signal(sig, _interrupt) for sig in TERMINATIONS}
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (*TERMINATIONS, signal.SIGINT)}
     try:
         yield
     finally:

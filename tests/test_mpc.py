@@ -645,3 +645,31 @@ def test_cost_is_eq_6_with_the_published_weights():
     e = X[:, N] - ref[N]
     want += 100.0 * (e[0] ** 2 + e[1] ** 2 + 20.0 * e[3] ** 2 + wrap(e[2]) ** 2)
     assert got == pytest.approx(want, rel=1e-12)
+
+
+class _SwallowedInterruptSolver(_InterruptedSolver):
+    """CasADi catches the KeyboardInterrupt of mabench's signal handler inside the solve and returns a
+    failed solve ("NonIpopt_Exception_Thrown"), raising nothing."""
+
+    def __call__(self, **kwargs):
+        from mabench import _signals
+
+        _signals._received += 1  # what the handler counts before it raises
+        return self.real(**kwargs)
+
+    def stats(self):
+        return {"success": False, "return_status": "NonIpopt_Exception_Thrown"}
+
+
+def test_an_interrupt_that_casadi_swallows_still_stops_the_episode(monkeypatch):
+    from mabench import _signals
+
+    monkeypatch.setattr(_signals, "_received", 0)
+    agent = MPCAgent()
+    agent.reset("ego")
+    real = agent.controller.problem
+    agent.controller.problem = dataclasses.replace(real, solver=_SwallowedInterruptSolver(real.solver))
+    obs = observation(np.array([0.0, 0.2, 0.0, 8.0]), route_from(0.0, 0.0, 0.0))
+    with pytest.raises(KeyboardInterrupt):
+        agent.act(obs)
+    assert agent.controller.solver_failures == 0  # not counted as a failed solve

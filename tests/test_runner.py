@@ -632,7 +632,10 @@ def test_resume_refuses_a_stream_of_another_policy_at_the_same_path(tmp_path):
     spec = RunSpec("ppo", "merge-easy", agent_options={"checkpoint": str(tmp_path / "policy.json")})
     stream = tmp_path / "r.episodes.jsonl"
     stream.write_text(
-        json.dumps(runner.stream_header(spec)) + "\n" + json.dumps({"seed": 0, "outcome": "success"}) + "\n"
+        json.dumps(runner.stream_header(spec))
+        + "\n"
+        + json.dumps({"seed": 0, "outcome": "success", "steps": 9, "return": 1.0})
+        + "\n"
     )
     assert [r["seed"] for r in runner.load_stream(str(stream), spec)] == [0]
     meta = json.loads((tmp_path / "policy.json").read_text())
@@ -641,7 +644,9 @@ def test_resume_refuses_a_stream_of_another_policy_at_the_same_path(tmp_path):
         runner.load_stream(str(stream), spec)
     old = runner.stream_header(spec)
     del old["run"]["policy"]  # a stream written before the policies were recorded: not compared
-    stream.write_text(json.dumps(old) + "\n" + json.dumps({"seed": 0, "outcome": "success"}) + "\n")
+    stream.write_text(
+        json.dumps(old) + "\n" + json.dumps({"seed": 0, "outcome": "success", "steps": 9, "return": 1.0}) + "\n"
+    )
     assert [r["seed"] for r in runner.load_stream(str(stream), spec)] == [0]
 
 
@@ -654,3 +659,23 @@ def test_a_bad_traffic_option_names_the_traffic_agent_and_the_flag():
         MabenchError, match=r"traffic agent 'mpc_plus' \(with --traffic-option\): .*did you mean 'patience'"
     ):
         spec.validate()
+
+
+def test_a_stream_record_that_parses_but_lacks_what_results_need_is_skipped_as_damaged(tmp_path, capsys):
+    from mabench.evaluation import leaderboard as lb
+    from mabench.evaluation import runner
+
+    good = {"agent": "A", "scenario": "merge-easy", "seed": 1, "outcome": "success", "steps": 9, "return": 1.0}
+    bad = [
+        {**good, "seed": 2, "outcome": "banana"},
+        {**good, "seed": 3, "steps": "x"},
+        {"seed": 4, "outcome": "success"},
+    ]
+    path = tmp_path / "s.episodes.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in [*bad, good]))
+    assert [r["seed"] for r in lb.load_jsonl(str(path))] == [1]
+    spec = RunSpec("lane_follow", "merge-easy", episodes=5)
+    stream = tmp_path / "r.episodes.jsonl"
+    stream.write_text("".join(json.dumps(r) + "\n" for r in [runner.stream_header(spec), *bad, good]))
+    assert [r["seed"] for r in runner.load_stream(str(stream), spec)] == [1]
+    assert "3 line(s) are not episode records" in capsys.readouterr().err

@@ -47,7 +47,7 @@ from mabench.errors import MabenchError
 from mabench.evaluation import stats
 from mabench.evaluation.episode import EpisodeRunner, RunSpec
 from mabench.evaluation.marl import EPISODE_METRICS, joint_stats
-from mabench.evaluation.runner import RESULT_OUTCOMES, process_context
+from mabench.evaluation.runner import RESULT_OUTCOMES, is_episode_record, process_context
 from mabench.evaluation.suites import PUBLISHED_MERGE_MPC, REPRODUCTION_CELLS, Suite, SuiteAgent, is_plain, parse_cell
 from mabench.provenance import git_commit, platform_info, short_commit, versions
 
@@ -296,6 +296,8 @@ def execute(
     """
     from tqdm import tqdm
 
+    if not tasks:  # nothing to run (a rebuild): start no worker
+        return
     bar = tqdm(total=len(tasks), unit="ep", desc="leaderboard", disable=not progress, file=sys.stderr, mininterval=1.0)
     try:
         if backend == "local":
@@ -310,10 +312,14 @@ def execute(
                 finally:  # the cache is the leaderboard's: not left on in the caller's process
                     set_reset_cache(previous)
             else:
-                with process_context().Pool(workers, initializer=_init_pool_worker) as pool:
+                with process_context().Pool(min(workers, len(tasks)), initializer=_init_pool_worker) as pool:
                     for record in pool.imap_unordered(_run_local_task, tasks, chunksize=max(int(group), 1)):
                         on_record(record)
                         bar.update(1)
+                    # done: let the workers end by themselves (the with's terminate() would signal
+                    # them, and one still starting has the main process's handlers)
+                    pool.close()
+                    pool.join()
         elif backend == "ray":
             _execute_ray(tasks, workers, address, on_record, bar, group)
         else:
@@ -366,9 +372,6 @@ def jsonl_path(out_dir: str, suite: Suite) -> str:
     return os.path.join(out_dir, f"{suite.name}.episodes.jsonl")
 
 
-RECORD_KEYS = ("agent", "scenario", "seed", "outcome")
-
-
 def load_jsonl(path: str, damaged: list[int] | None = None) -> list[dict]:
     """The episode records of ``path``. A line that is not a record (the last one a kill cut short,
     or a damaged one) is skipped with a warning, and every intact record is kept; a resumed run
@@ -387,7 +390,7 @@ def load_jsonl(path: str, damaged: list[int] | None = None) -> list[dict]:
             record = json.loads(line)
         except json.JSONDecodeError:
             record = None
-        if isinstance(record, dict) and all(k in record for k in RECORD_KEYS):
+        if is_episode_record(record) and all(isinstance(record.get(k), str) for k in ("agent", "scenario")):
             key = episode_key(record)
             if key in seen:
                 repeats += 1

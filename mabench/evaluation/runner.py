@@ -25,6 +25,21 @@ from mabench.provenance import provenance
 from mabench.scenarios.base import OUTCOMES
 
 RESULT_OUTCOMES = (*OUTCOMES, "error")  #: every outcome a record can have, in the scenario's decision order
+
+
+def is_episode_record(record: Any) -> bool:
+    """Whether ``record`` (read back from a stream) has what results are built from: an int seed, a
+    known outcome, int steps and a numeric return. A line that parses but lacks them is damaged."""
+    return (
+        isinstance(record, dict)
+        and type(record.get("seed")) is int
+        and record.get("outcome") in RESULT_OUTCOMES
+        and type(record.get("steps")) is int
+        and isinstance(record.get("return"), int | float)
+        and not isinstance(record.get("return"), bool)
+    )
+
+
 #: /2: counts and rates carry ``wrong_exit``; /3: ``agents`` (per controlled car) and ``joint``;
 #: /4: ``traffic_options``, ``traffic_checkpoint``, ``agent_package`` and ``traffic_package`` (distribution and version)
 RUN_SCHEMA = "mabench.run/4"
@@ -106,10 +121,12 @@ def run_episodes(
             for seed in seeds:
                 collect(_run_one(seed))
         else:
-            with process_context().Pool(workers, initializer=_init_worker, initargs=(spec,)) as pool:
+            with process_context().Pool(min(workers, len(seeds)), initializer=_init_worker, initargs=(spec,)) as pool:
                 try:
                     for record in pool.imap_unordered(_run_one, seeds, chunksize=1):
                         collect(record)
+                    pool.close()  # done: the workers end by themselves (see leaderboard.execute)
+                    pool.join()
                 except KeyboardInterrupt:
                     pool.terminate()
                     raise
@@ -201,13 +218,15 @@ def load_stream(path: str, spec: RunSpec) -> list[dict]:
             record = json.loads(line)
         except json.JSONDecodeError:
             record = None
-        if not (isinstance(record, dict) and isinstance(record.get("seed"), int) and "outcome" in record):
+        if not is_episode_record(record):
             bad += 1
             continue
         records.setdefault(record["seed"], record)
     if bad:
         print(
-            f"warning: {path}: {bad} line(s) are not episode records (a kill cut one short): skipped", file=sys.stderr
+            f"warning: {path}: {bad} line(s) are not episode records (damaged, or cut short by a kill): skipped, "
+            "their seeds run again",
+            file=sys.stderr,
         )
     outside = [s for s in records if not spec.seed <= s < spec.seed + spec.episodes]
     if outside:  # they would be lost: the stream is rewritten with the run's seeds and removed at its end

@@ -14,6 +14,7 @@ import time
 import casadi as ca
 import numpy as np
 
+from mabench import _signals
 from mabench._jit import njit
 from mabench.conflicts import _arc_length, arc_length
 
@@ -366,6 +367,7 @@ class MPCController:
         if cold:
             self.cold_starts += 1
         solver = None
+        interruptions = _signals.received()
         try:
             solver = self._solver(self.cold_problem if cold else pb)
             sol = solver(**args)
@@ -384,6 +386,8 @@ class MPCController:
                 # back to Python instead of counting a solver failure (a training run would
                 # otherwise ignore the interrupt)
                 raise KeyboardInterrupt from exc
+        if _signals.received() != interruptions:  # an interrupt CasADi caught inside the solve
+            raise KeyboardInterrupt("stopped during an MPC solve")
         if ok:
             z = np.array(sol["x"], dtype=float).ravel()  # a copy: the buffer is reused
             if not np.all(np.isfinite(z)):
