@@ -93,3 +93,13 @@ def test_multi_agent_runs_name_their_traffic_agents_and_the_cell():
         "intersection-hard[observation_noise=0.02]@4: A = mpc, traffic mpc, B = mpc, traffic mpc_plus patience=3"
     )
     assert "the ego's outcomes" in text.splitlines()[0]
+
+
+def test_a_board_given_to_compare_is_named_as_one():
+    from pathlib import Path
+
+    from mabench.evaluation.compare import read_run
+
+    board = Path(__file__).parent.parent / "leaderboards" / "ci.json"
+    with pytest.raises(MabenchError, match="got a leaderboard of suite 'ci'"):
+        read_run(str(board))

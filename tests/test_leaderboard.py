@@ -775,3 +775,35 @@ def test_describe_ignores_a_json_that_is_not_a_checkpoint(tmp_path):
 
     (tmp_path / "list.json").write_text("[1, 2]")
     assert describe("ppo", {"checkpoint": str(tmp_path / "list.json")}) is None
+
+
+def test_resume_needs_the_episodes_file_a_readable_board_and_address_needs_ray(tmp_path, capsys):
+    import os
+
+    from mabench.cli import main
+
+    out = str(tmp_path / "typo")
+    assert main(["leaderboard", "--suite", "ci", "--out", out, "--resume"]) == 2
+    assert "--resume: no episodes file" in capsys.readouterr().err
+    assert main(["leaderboard", "--suite", "ci", "--out", out, "--address", "1.2.3.4:6379"]) == 2
+    assert "--address is for --backend ray" in capsys.readouterr().err
+    os.makedirs(out)
+    (tmp_path / "typo" / "ci.episodes.jsonl").write_text("")
+    (tmp_path / "typo" / "ci.json").write_text('{"schema_version": "2.4", "cel')  # cut short
+    assert main(["leaderboard", "--suite", "ci", "--out", out, "--resume"]) == 2
+    assert "cannot be read as a board" in capsys.readouterr().err
+
+
+def test_an_added_checkpoint_trained_with_k_cars_is_in_distribution_on_its_k_cell(tmp_path):
+    import shutil
+
+    from mabench.evaluation.suites import added_agent
+
+    base = default_checkpoint("ppo")
+    for ext in (".json", ".safetensors"):
+        shutil.copyfile(base + ext, tmp_path / f"policy{ext}")
+    meta = json.loads((tmp_path / "policy.json").read_text())
+    (tmp_path / "policy.json").write_text(json.dumps({**meta, "controlled_vehicles": 4}))
+    row = added_agent("ppo", {"checkpoint": str(tmp_path / "policy.json")})
+    assert row.trained_on == "intersection-hard@4"
+    assert added_agent("ppo").trained_on == "intersection-hard"  # the shipped one: one car

@@ -679,3 +679,13 @@ def test_a_stream_record_that_parses_but_lacks_what_results_need_is_skipped_as_d
     stream.write_text("".join(json.dumps(r) + "\n" for r in [runner.stream_header(spec), *bad, good]))
     assert [r["seed"] for r in runner.load_stream(str(stream), spec)] == [1]
     assert "3 line(s) are not episode records" in capsys.readouterr().err
+
+
+def test_the_default_result_path_is_not_replaced_by_a_run_of_other_options(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    base = ["run", "--agent", "lane_follow", "--scenario", "merge-easy", "--episodes", "1", "--no-progress"]
+    assert main(base) == 0
+    assert main([*base, "--agent-option", "speed=12"]) == 2
+    assert "holds a run with other options (agent_options {} there, {'speed': 12} now)" in capsys.readouterr().err
+    assert main([*base, "--episodes", "2"]) == 0  # the same options again: replaced
+    assert main([*base, "--agent-option", "speed=12", "--out", "runs/fast.json"]) == 0

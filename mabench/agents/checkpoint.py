@@ -273,9 +273,11 @@ def load_actor(path: str, observation_space=None, action_space=None) -> MLPActor
         raise CheckpointError(f"checkpoint metadata {meta_path!r} is not valid JSON: {exc}") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        kind = meta.get("schema") if isinstance(meta, dict) else None
+        what = f" (it is a {kind.split('/')[0]} file)" if isinstance(kind, str) and kind.startswith("mabench.") else ""
         raise CheckpointError(
-            f"{meta_path!r} is not a policy file: expected format {FORMAT!r} (the policy.json that `mabench train` "
-            f"exports), got {got!r}"
+            f"{meta_path!r} is not a policy file{what}: expected format {FORMAT!r} (the policy.json that `mabench "
+            f"train` exports), got {got!r}"
         )
     require(weights_path)
     actual = sha256(weights_path)
@@ -364,9 +366,13 @@ def describe(agent: str, options: dict[str, Any] | None = None) -> dict[str, Any
         return None
     if not isinstance(meta, dict):  # not a checkpoint's metadata (the agent says so when it loads)
         return None
-    return {
+    k = meta.get("controlled_vehicles")
+    out = {
         "file": os.path.basename(base + ".json"),
         "sha256": meta.get("sha256"),
         "steps": meta.get("steps"),
         "scenario": meta.get("scenario"),
     }
+    if isinstance(k, int) and k > 1:  # trained with k controlled cars: its training cell is <scenario>@k
+        out.update(controlled_vehicles=k, trained_on=f"{meta.get('scenario')}@{k}")
+    return out

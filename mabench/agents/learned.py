@@ -94,7 +94,9 @@ def _trained_agent(path: str) -> str | None:
             meta = json.load(fh)
     except (OSError, ValueError):
         return None
-    agent = meta.get("agent") if isinstance(meta, dict) else None
+    if not isinstance(meta, dict) or meta.get("format") != ckpt.FORMAT:
+        return None  # not a policy's metadata (a run result, say): load_actor says so
+    agent = meta.get("agent")
     return agent if isinstance(agent, str) else None
 
 

@@ -157,6 +157,21 @@ def cmd_leaderboard(args) -> int:
         return 0
     if args.resume and args.overwrite:
         raise MabenchError("--resume keeps the episodes already run and --overwrite discards them: give one")
+    if args.resume and not os.path.exists(lb.jsonl_path(args.out, suite)):
+        raise MabenchError(
+            f"--resume: no episodes file {lb.jsonl_path(args.out, suite)!r} to continue (is --out right?); run without "
+            f"--resume to start the suite there, or copy leaderboards/{suite.name}.json and "
+            f"{suite.name}.episodes.jsonl into it to add rows beside the committed ones"
+        )
+    board_path = os.path.join(args.out, f"{suite.name}.json")
+    if args.resume and os.path.exists(board_path) and not lb._previous_board(args.out, suite):
+        raise MabenchError(
+            f"--resume: {board_path!r} cannot be read as a board, and it names the rows that earlier --add-agent "
+            "runs put on it (their episodes are in the episodes file): restore it, or delete it to rebuild the "
+            "board without those rows"
+        )
+    if args.address is not None and args.backend != "ray":
+        raise MabenchError(f"--address is for --backend ray (an existing Ray cluster); got --backend {args.backend}")
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise MabenchError(f"--out {args.out!r} is a file; expected a directory for the board's files")
     kept = []  # rows that earlier --add-agent runs put on the board a --resume continues: they stay on it
@@ -196,10 +211,16 @@ def cmd_leaderboard(args) -> int:
             overwrite=args.overwrite,
         )
     except KeyboardInterrupt as exc:
-        print(f"interrupted: {exc}", file=sys.stderr)
+        detail = str(exc)
+        if "--resume" not in detail:  # e.g. a second Ctrl-C, while the board was being written
+            detail = (detail + "; " if detail else "") + (
+                f"the finished episodes are safe in {lb.jsonl_path(args.out, suite)}; the same command with "
+                "--resume continues and rebuilds the board"
+            )
+        print(f"interrupted: {detail}", file=sys.stderr)
         return 130
     print(
-        f"wrote {os.path.join(args.out, suite.name)}.json/.md and plots "
+        f"wrote {os.path.join(args.out, suite.name)}.json, {suite.name}.md and plots "
         f"({board['episodes_run']} episodes{'' if board['complete'] else ', incomplete'}, {board['run']['wall_time_s']:.0f} s)"
     )
     failed = [c for c in board["cells"] if c["counts"].get("error")]

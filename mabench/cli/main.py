@@ -182,6 +182,38 @@ def default_run_path(spec) -> str:
     return os.path.join("runs", f"{spec.agent}_{spec.scenario}{f'@{k}' if k and k > 1 else ''}.json")
 
 
+#: what a result's default file name does not say: a run with other values of these goes elsewhere
+_OPTION_FIELDS = ("agent_options", "scenario_options", "traffic_agent", "traffic_options")
+
+
+def _refuse_other_options(out: str, spec) -> None:
+    """The default path holds a result of other options (the name carries only agent, scenario and
+    K): refuse to replace it, rather than lose it without a word."""
+    import json
+
+    try:
+        with open(out, encoding="utf-8") as fh:
+            old = json.load(fh)
+    except (OSError, ValueError):
+        return
+    if not isinstance(old, dict):
+        return
+    new = {
+        "agent_options": spec.agent_options,
+        "scenario_options": spec.scenario_options,
+        "traffic_agent": (spec.traffic_agent or spec.agent) if spec.controlled_vehicles > 1 else None,
+        "traffic_options": spec.effective_traffic_options() if spec.controlled_vehicles > 1 else None,
+    }
+    new = json.loads(json.dumps(new))
+    differ = [k for k in _OPTION_FIELDS if (old.get(k) or None) != (new[k] or None)]
+    if differ:
+        detail = "; ".join(f"{k} {old.get(k)!r} there, {new[k]!r} now" for k in differ)
+        raise MabenchError(
+            f"{out} holds a run with other options ({detail}): give --out for this one to keep both, "
+            "or delete that file"
+        )
+
+
 def cmd_run(args) -> int:
     from mabench._io import check_writable, exclusive, make_out_dir
     from mabench.evaluation import runner
@@ -191,6 +223,7 @@ def cmd_run(args) -> int:
     out = args.out if args.out is not None else default_run_path(spec)
     if args.out is None:
         make_out_dir("runs", "--out (default runs/)")
+        _refuse_other_options(out, spec)
     check_writable(out)
     stream = runner.stream_path(out)
     busy = f"another mabench run is writing {out!r}: wait for it to end, or give another --out"
@@ -232,6 +265,8 @@ def _run_locked(args, spec, out: str, stream: str) -> int:
             spec, workers=args.workers, progress=not args.no_progress, on_record=on_record, done=done
         )
     result = runner.summarise(spec, records, interrupted, time.perf_counter() - t0, args.workers)
+    # wall_time_s and workers are this command's; the episodes it kept from an earlier one ran before
+    result["resumed_episodes"] = len(done)
     print(runner.format_table(result))
     resume_hint = f"; continue with the same command and --resume ({stream} keeps the episodes)"
     if interrupted and not records:
@@ -266,6 +301,8 @@ def cmd_compare(args) -> int:
 
     if args.out is not None:
         check_writable(args.out)
+    if os.path.realpath(args.a) == os.path.realpath(args.b):
+        print(f"warning: {args.a} is compared with itself: every outcome is the same", file=sys.stderr)
     result = compare_runs(read_run(args.a), read_run(args.b))
     print(format_comparison(result))
     if args.out is not None:

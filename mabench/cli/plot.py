@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 
 PANELS = [
     ("train/loss", "total loss"),
@@ -31,23 +32,35 @@ def plot_training(runs: list[str], out: str) -> str:
     import matplotlib.pyplot as plt
 
     from mabench._io import save_figure_atomic
+    from mabench.errors import MabenchError
     from mabench.training import read_progress
 
     fig, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
-    for run in runs:
+    names = [os.path.basename(os.path.normpath(run)) for run in runs]
+    if len(set(map(os.path.realpath, runs))) < len(runs):
+        raise MabenchError(f"plot training: a run directory is given twice ({', '.join(runs)})")
+    for run, name in zip(runs, names, strict=True):
         data = read_progress(run)
-        label = os.path.basename(os.path.normpath(run))
+        label = name
         try:
             with open(os.path.join(run, "run.json")) as fh:
-                label = {"mpc_rl": "MPC-RL", "ppo": "Pure PPO", "mpc_rl_plus": "MPC-RL+ (mabench)"}.get(
-                    json.load(fh)["agent"], label
+                method = {"mpc_rl": "MPC-RL", "ppo": "Pure PPO", "mpc_rl_plus": "MPC-RL+ (mabench)"}.get(
+                    json.load(fh)["agent"]
                 )
-        except (OSError, KeyError, ValueError):
+            if method:
+                label = f"{method} ({name})"  # the directory tells two runs of one method apart
+        except (OSError, KeyError, ValueError, TypeError):
             pass
         x = data.get("time/total_timesteps")
+        if x is None or not any(key in data for key, _ in PANELS):
+            print(
+                f"warning: {run}: no training progress to plot (expected progress.csv with time/total_timesteps "
+                "and SB3's columns)",
+                file=sys.stderr,
+            )
         for ax, (key, title) in zip(axes.ravel(), PANELS):
             if key in data and x is not None:
-                ax.plot(x, data[key], label=label, lw=1.2)
+                ax.plot(x, data[key], label=label, lw=1.2, marker="o" if len(x) < 3 else None)
             ax.set_title(title)
             ax.set_xlabel("environment steps")
             ax.grid(alpha=0.3)

@@ -34,10 +34,10 @@ def read_run(path: str) -> dict[str, Any]:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise MabenchError(f"run result {path!r} cannot be read as JSON: {exc}") from None
     if not (isinstance(run, dict) and str(run.get("schema", "")).startswith("mabench.run/")):
-        got = run.get("schema") if isinstance(run, dict) else type(run).__name__
-        raise MabenchError(
-            f"{path!r} is not a run result of `mabench run` (expected schema mabench.run/N, got {got!r})"
-        )
+        got = repr(run.get("schema") if isinstance(run, dict) else type(run).__name__)
+        if isinstance(run, dict) and "schema_version" in run and "cells" in run:
+            got = f"a leaderboard of suite {run.get('suite', {}).get('name', '?')!r}"  # its cells are not runs
+        raise MabenchError(f"{path!r} is not a run result of `mabench run` (expected schema mabench.run/N, got {got})")
     if not isinstance(run.get("records"), list):
         raise MabenchError(f"run result {path!r} has no episode records")
     return run

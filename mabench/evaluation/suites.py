@@ -313,7 +313,8 @@ def added_agent(name: str, options: dict[str, Any] | None = None) -> SuiteAgent:
     label = name + (" (" + ", ".join(f"{k}={v}" for k, v in sorted(options.items())) + ")" if options else "")
     if not package.startswith("mabench "):
         label += f" [{package}]"
-    trained_on = (describe(name, options) or {}).get("scenario")  # a learned agent: its checkpoint's scenario
+    info = describe(name, options) or {}
+    trained_on = info.get("trained_on") or info.get("scenario")  # a learned agent: its checkpoint's training cell
     return SuiteAgent(name, label, options, trained_on=trained_on, package=package)
 
 
