@@ -57,7 +57,7 @@ def make_agent(name: str, observation_space, action_space, **options: Any):
 
     factory = registry.agent_spec(name).load()
     try:
-        inspect.signature(factory).bind(observation_space, action_space)
+        inspect.signature(factory).bind_partial(observation_space, action_space)
     except TypeError:
         raise MabenchError(
             f"agent {name!r}: its factory {getattr(factory, '__name__', factory)}{inspect.signature(factory)} cannot be "

@@ -113,6 +113,13 @@ def exclusive(lock_path: str, busy: str, remove: bool = False):
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             raise MabenchError(busy) from None
+        try:  # a holder that removes the file on its way out may have unlinked the one just locked
+            same = os.fstat(fh.fileno()).st_ino == os.stat(lock_path).st_ino
+        except OSError:
+            same = False
+        if not same:  # another run holds (or is about to hold) the file now at that path
+            fcntl.flock(fh, fcntl.LOCK_UN)
+            raise MabenchError(busy)
         try:
             yield
         finally:

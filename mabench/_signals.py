@@ -32,7 +32,12 @@ def interrupt_on_termination():
     so the command stops as on Ctrl-C (finished episodes written, training state saved), and
     Ctrl-C raises it as Python's own handler does; both are counted (:func:`received`). The
     previous handlers are restored on the way out."""
-    previous = {sig: signal.signal(sig, _interrupt) for sig in (*TERMINATIONS, signal.SIGINT)}
+    # a signal the process was started to ignore (nohup's SIGHUP, a background job's SIGINT) stays ignored
+    previous = {
+        sig: signal.signal(sig, _interrupt)
+        for sig in (*TERMINATIONS, signal.SIGINT)
+        if signal.getsignal(sig) not in (signal.SIG_IGN, None)
+    }
     try:
         yield
     finally:

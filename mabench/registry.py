@@ -109,14 +109,18 @@ def _load(target: str, what: str, dist: str) -> Any:
         raise MabenchError(
             f"{what} (from {dist}) could not be imported: its module {module_name!r} raised {type(exc).__name__}: {exc}"
         ) from exc
-    try:
-        return functools.reduce(getattr, attr.split("."), module)
-    except AttributeError as exc:
-        import difflib
+    obj, path = module, []
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            import difflib
 
-        close = difflib.get_close_matches(attr.split(".")[0], [n for n in dir(module) if not n.startswith("__")], n=3)
-        hint = f"; did you mean {', '.join(repr(f'{module_name}:{c}') for c in close)}?" if close else ""
-        raise MabenchError(f"{what} (from {dist}): {target!r} does not exist{hint}") from exc
+            close = difflib.get_close_matches(part, [n for n in dir(obj) if not n.startswith("__")], n=3)
+            prefix = f"{module_name}:" + "".join(p + "." for p in path)
+            hint = f"; did you mean {', '.join(repr(prefix + c) for c in close)}?" if close else ""
+            raise MabenchError(f"{what} (from {dist}): {target!r} does not exist{hint}")
+        obj = getattr(obj, part)
+        path.append(part)
+    return obj
 
 
 def _entry_points(group: str):
@@ -207,12 +211,18 @@ def _unknown(kind: str, name: Any, specs: dict, group: str) -> UnknownNameError:
     """An unknown name; if a package registered it in a misspelt entry-point group, the error says so."""
     error = UnknownNameError(kind, name, specs)
     if isinstance(name, str):
+        other_kind = {"scenario": ("agent", agent_specs), "agent": ("scenario", scenario_specs)}[kind]
+        if name in other_kind[1]():  # e.g. --scenario mpc: the two flags swapped
+            error.args = (
+                f"{error.args[0]} ({name!r} is {'an' if other_kind[0] == 'agent' else 'a'} {other_kind[0]}.)",
+            )
+            return error
         try:
             groups = metadata.entry_points().groups
         except Exception:  # noqa: BLE001 -- only a hint
             groups = ()
         for other in sorted(groups):
-            if other != group and other.replace("_", ".").startswith("mabench"):
+            if other not in (SCENARIO_GROUP, AGENT_GROUP) and other.replace("_", ".").startswith("mabench"):
                 found = [ep.name for ep in metadata.entry_points(group=other)]
                 found = [f for f in found if (_of_family(name, f) if kind == "scenario" else f == name)]
                 if found:

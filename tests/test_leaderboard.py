@@ -2,6 +2,7 @@
 
 import copy
 import json
+import os
 
 import pytest
 
@@ -807,3 +808,13 @@ def test_an_added_checkpoint_trained_with_k_cars_is_in_distribution_on_its_k_cel
     row = added_agent("ppo", {"checkpoint": str(tmp_path / "policy.json")})
     assert row.trained_on == "intersection-hard@4"
     assert added_agent("ppo").trained_on == "intersection-hard"  # the shipped one: one car
+
+
+def test_a_reproduction_row_without_episodes_keeps_every_column():
+    board = json.loads(open(os.path.join(os.path.dirname(__file__), "..", "leaderboards", "paper.json")).read())
+    row = board["reproduction"]["rows"][0]
+    row["episodes"], row["two_sample_p"] = 0, {"success": None, "collision": None}
+    for metric in ("success", "collision"):
+        row["ours"][metric]["rate"] = None
+    table = [line for line in lb.reproduction_markdown(board).splitlines() if line.startswith("| intersection-easy")]
+    assert {line.count("|") for line in table} == {10}

@@ -673,3 +673,33 @@ def test_an_interrupt_that_casadi_swallows_still_stops_the_episode(monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         agent.act(obs)
     assert agent.controller.solver_failures == 0  # not counted as a failed solve
+
+
+def test_the_command_line_handlers_count_each_interruption():
+    import os
+    import signal
+
+    from mabench import _signals
+
+    before = _signals.received()
+    with _signals.interrupt_on_termination():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            with pytest.raises(KeyboardInterrupt, match=f"stopped by {sig.name}"):
+                os.kill(os.getpid(), sig)
+                signal.sigtimedwait([], 0.5)  # let the handler run here
+    assert _signals.received() == before + 2
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+
+def test_a_signal_the_process_was_told_to_ignore_stays_ignored():
+    import signal
+
+    from mabench import _signals
+
+    previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)  # as under nohup
+    try:
+        with _signals.interrupt_on_termination():
+            assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+            assert signal.getsignal(signal.SIGTERM) is _signals._interrupt
+    finally:
+        signal.signal(signal.SIGHUP, previous)

@@ -84,6 +84,10 @@ not_callable = 42
 
 def no_args():
     return Good()
+
+
+def needs_checkpoint(obs_space, act_space, *, checkpoint):
+    return Good()
 '''
 
 NAMES = (
@@ -96,6 +100,7 @@ NAMES = (
     "words",
     "not_callable",
     "no_args",
+    "needs_checkpoint",
 )
 
 
@@ -197,3 +202,11 @@ def test_a_plugin_module_that_raises_on_import_is_reported_not_raised(tmp_path, 
     monkeypatch.syspath_prepend(str(tmp_path))
     with pytest.raises(MabenchError, match="module 'walk_broken' raised AttributeError"):
         registry._load("walk_broken:Scenario", "scenario family 'broken'", "walk-broken")
+
+
+def test_a_factory_with_a_required_option_is_made_when_the_option_is_given(plugins):
+    env = mabench.make("merge-easy")
+    spaces = env.observation_space("ego"), env.action_space("ego")
+    assert mabench.make_agent("walk_needs_checkpoint", *spaces, checkpoint="mine.json").act({}) is not None
+    with pytest.raises(MabenchError, match="checkpoint"):  # not given: the factory's own TypeError, named
+        mabench.make_agent("walk_needs_checkpoint", *spaces)

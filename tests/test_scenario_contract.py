@@ -114,3 +114,10 @@ def test_an_observation_off_its_space_is_refused_at_the_first_reset(monkeypatch)
     with pytest.raises(MabenchError, match=r"features has shape \(80,\) and dtype float32, expected \(86,\)"):
         _runner(monkeypatch, WrongObservation).episode(0)
     assert np.all(np.isfinite(_runner(monkeypatch, MergeScenario).episode(0)["return"]))
+
+
+def test_swapped_flags_say_what_the_name_is():
+    with pytest.raises(MabenchError, match=r"\('mpc' is an agent.\)"):
+        registry.scenario_spec("mpc")
+    with pytest.raises(MabenchError, match=r"\('merge-hard' is a scenario.\)"):
+        registry.agent_spec("merge-hard")

@@ -194,7 +194,7 @@ def cmd_leaderboard(args) -> int:
         agents = [a.strip() for a in args.agents.split(",") if a.strip()]
         if not agents:
             raise MabenchError(f"--agents: expected comma-separated row names, e.g. mpc,mpc_plus, got {args.agents!r}")
-    lb.select_agents(suite, agents)  # unknown names fail before any episode
+    ran = {a.label for a in lb.select_agents(suite, agents)}  # unknown names fail before any episode
     if args.backend == "ray":
         lb.require_ray()  # before the output directory is made
     make_out_dir(args.out)
@@ -223,7 +223,7 @@ def cmd_leaderboard(args) -> int:
         f"wrote {os.path.join(args.out, suite.name)}.json, {suite.name}.md and plots "
         f"({board['episodes_run']} episodes{'' if board['complete'] else ', incomplete'}, {board['run']['wall_time_s']:.0f} s)"
     )
-    failed = [c for c in board["cells"] if c["counts"].get("error")]
+    failed = [c for c in board["cells"] if c["counts"].get("error") and c["agent"] in ran]  # this command's rows
     if failed:  # as mabench run: the board is written, and the command says so and fails
         c = failed[0]
         print(

@@ -69,11 +69,12 @@ def compare_runs(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
         raise MabenchError(
             f"the two runs are not of the same episodes ({detail}): only runs of one scenario pair by seed"
         )
+    notes = []
     pa, pb = a.get("scenario_package"), b.get("scenario_package")
     if pa and pb and pa != pb:  # runs written before it was recorded have none
-        raise MabenchError(
-            f"the two runs' scenario {a['scenario']!r} comes from {pa!r} and from {pb!r}: another version of a "
-            "scenario can place other traffic on the same seed, so the runs do not pair by seed"
+        notes.append(
+            f"the scenario {a['scenario']!r} comes from {pa!r} in A and {pb!r} in B: if its traffic changed between "
+            "the versions, the same seed is not the same episode and the paired tests do not hold"
         )
     ra = {r["seed"]: r for r in a["records"]}
     rb = {r["seed"]: r for r in b["records"]}
@@ -123,6 +124,7 @@ def compare_runs(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
             "episodes": len(rb),
             "interrupted": bool(b.get("interrupted")),
         },
+        "notes": notes,
         "paired_seeds": len(seeds),
         "seed_range": [seeds[0], seeds[-1]],
         "outcomes": rows,
@@ -147,6 +149,7 @@ def format_comparison(c: dict[str, Any]) -> str:
         f"{cell_label(c)}: A = {a}, B = {b}; {c['paired_seeds']} paired seeds ({c['seed_range'][0]}..{c['seed_range'][1]})"
         + ("; the ego's outcomes" if c.get("controlled_vehicles", 1) > 1 else "")
     ]
+    lines += [f"  note: {note}" for note in c.get("notes", [])]
     for side in ("a", "b"):
         if c[side]["episodes"] > c["paired_seeds"]:
             lines.append(f"  ({side.upper()} ran {c[side]['episodes']} episodes; only the seeds both ran are compared)")

@@ -208,6 +208,8 @@ class EpisodeRunner:
         except MabenchError:
             raise
         except Exception as exc:  # a scenario's bug: no episode can run, so the run stops with it
+            if _interruption_in(exc):
+                raise KeyboardInterrupt(str(exc)) from exc
             raise MabenchError(
                 f"scenario {env.scenario_id!r}: {type(env).__name__}.reset(seed={seed}) raised {type(exc).__name__}: {exc}"
             ) from exc

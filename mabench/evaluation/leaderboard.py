@@ -1102,7 +1102,7 @@ def reproduction_markdown(
     def ours(row, metric):
         m = row["ours"][metric]
         if m["rate"] is None:
-            return "n/a"
+            return "n/a | n/a"  # the interval's column and the p column
         mark = f" {OUTSIDE_MARK}" if row["outside"][metric] else ""
         p = (row.get("two_sample_p") or {}).get(metric)
         return f"{_pct(m['rate'])} [{_pct(m['ci95'][0])}, {_pct(m['ci95'][1])}]{mark} | " + (
@@ -1377,7 +1377,7 @@ def comfort_markdown(board: dict[str, Any]) -> str:
                 else f"{s['mean']:.2f}" + (f" [{s['ci95'][0]:.2f}, {s['ci95'][1]:.2f}]" if s["ci95"] else "")
             )
         out.append(f"| {c['scenario']} | {c['agent']} | {q['successes']} | " + " | ".join(vals) + " |")
-    out += _without_metrics(board, [c for c in board["cells"] if (c.get("quality") or {}).get("successes")])
+    out += _without_metrics(board, [c for c in board["cells"] if (c.get("quality") or {}).get("successes")], True)
     terms = [c for c in board["cells"] if (c.get("quality") or {}).get("reward_terms")]
     if terms:
         names = list(terms[0]["quality"]["reward_terms"])
@@ -1400,16 +1400,21 @@ def comfort_markdown(board: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
-def _without_metrics(board: dict[str, Any], shown: list[dict[str, Any]]) -> list[str]:
-    """A line naming the rows a table above leaves out: their records carry no such metrics (run before
-    mabench recorded them) or they have no successful episode."""
+def _without_metrics(board: dict[str, Any], shown: list[dict[str, Any]], of_successes: bool = False) -> list[str]:
+    """Lines naming the rows a table above leaves out, and why: their records carry no such metrics
+    (run before mabench recorded them), or (``of_successes``: the table of successful episodes) they
+    carry them but none of their episodes succeeded."""
     rows = {c["agent"] for c in shown}
     missing = [a for a in dict.fromkeys(c["agent"] for c in board["cells"] if c.get("episodes")) if a not in rows]
-    return (
-        ["", "Not in the table (no record of theirs carries these metrics): " + ", ".join(missing) + "."]
-        if missing
-        else []
+    carries = (
+        {c["agent"] for c in board["cells"] if (c.get("quality") or {}).get("episodes")} if of_successes else set()
     )
+    old = [a for a in missing if a not in carries]
+    failed = [a for a in missing if a in carries]
+    lines = ["Not in the table (no record of theirs carries these metrics): " + ", ".join(old) + "."] if old else []
+    if failed:
+        lines.append("Not in the table (no successful episode): " + ", ".join(failed) + ".")
+    return ["", *lines] if lines else []
 
 
 def marl_markdown(board: dict[str, Any]) -> str:
