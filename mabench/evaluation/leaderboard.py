@@ -1229,7 +1229,12 @@ def markdown(board: dict[str, Any]) -> str:
     out = [f"# mabench leaderboard: `{s['name']}`", "", s.get("description", ""), ""]
     wall = run.get("wall_time_s")
     out.append(
-        f"{board['episodes_run']} episodes ({s['episodes']} per agent per cell, seeds {s['base_seed']}..{s['base_seed'] + s['episodes'] - 1}, "
+        (
+            f"{board['episodes_run']} episodes"
+            if board["complete"]
+            else f"{board['episodes_run']} of the suite's {len(s['agents']) * len(s['cells']) * s['episodes']} episodes"
+        )  # fmt: skip
+        + f" ({s['episodes']} per agent per cell, seeds {s['base_seed']}..{s['base_seed'] + s['episodes'] - 1}, "
         f"paired across agents){'' if board['complete'] else ' -- INCOMPLETE'}. "
         f"Wall time {wall / 60:.1f} min with {run['workers']} {run['backend']} worker(s) on {board['platform']['cpus']} CPUs "
         f"({board['platform']['machine']}, Python {board['platform']['python']}); mabench {board['versions'].get('mabench')}, "
