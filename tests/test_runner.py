@@ -679,6 +679,7 @@ def test_a_stream_record_that_parses_but_lacks_what_results_need_is_skipped_as_d
     stream.write_text("".join(json.dumps(r) + "\n" for r in [runner.stream_header(spec), *bad, good]))
     assert [r["seed"] for r in runner.load_stream(str(stream), spec)] == [1]
     assert "3 line(s) are not episode records" in capsys.readouterr().err
+    assert (tmp_path / "r.episodes.jsonl.damaged").read_text() == stream.read_text()  # kept as it was
 
 
 def test_the_default_result_path_is_not_replaced_by_a_run_of_other_options(tmp_path, monkeypatch, capsys):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import sys
 from typing import Any
 
@@ -212,20 +213,26 @@ def load_stream(path: str, spec: RunSpec) -> list[dict]:
         raise MabenchError(
             f"--resume: {path!r} holds episodes of another run ({detail}): give that run's options, or another --out"
         )
-    records, bad = {}, 0
-    for line in lines[1:]:
+    records, bad = {}, []
+    for number, line in enumerate(lines[1:], 2):
         try:
             record = json.loads(line)
         except json.JSONDecodeError:
             record = None
         if not is_episode_record(record):
-            bad += 1
+            bad.append(number)
             continue
         records.setdefault(record["seed"], record)
     if bad:
+        kept = ""
+        if bad != [len(lines)]:  # not only the last line (what a kill leaves): keep the file as it was
+            from mabench._io import write_atomic
+
+            write_atomic(path + ".damaged", lambda tmp: shutil.copyfile(path, tmp))
+            kept = f"; the file as it was is kept as {path}.damaged"
         print(
-            f"warning: {path}: {bad} line(s) are not episode records (damaged, or cut short by a kill): skipped, "
-            "their seeds run again",
+            f"warning: {path}: {len(bad)} line(s) are not episode records (damaged, or cut short by a kill): "
+            f"skipped, their seeds run again{kept}",
             file=sys.stderr,
         )
     outside = [s for s in records if not spec.seed <= s < spec.seed + spec.episodes]
