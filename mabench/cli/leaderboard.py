@@ -16,7 +16,7 @@ def add_parser(sub, help_text: str) -> None:
 
     p = sub.add_parser("leaderboard", help=help_text)
     p.add_argument("--suite", required=True, help="suite name: paper, marl, robustness, sweep, ablation, ci")
-    p.add_argument("--workers", type=_positive_int, default=1, help="processes (local) or CPUs (ray)")
+    p.add_argument("--workers", type=_positive_int, default=1, help="processes (local) or CPUs (ray); default 1")
     p.add_argument(
         "--backend", default="local", choices=["local", "ray"], help="local processes, or a Ray cluster (ray)"
     )

@@ -98,9 +98,11 @@ def _parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="evaluate an agent on a scenario")
     common(r)
-    r.add_argument("--episodes", type=_positive_int, default=100, help="episodes (seeds SEED .. SEED+N-1)")
-    r.add_argument("--seed", type=_seed, default=0, help="base seed (>= 0)")
-    r.add_argument("--workers", type=_positive_int, default=1, help="processes (results are identical for any count)")
+    r.add_argument("--episodes", type=_positive_int, default=100, help="episodes (seeds SEED .. SEED+N-1; default 100)")
+    r.add_argument("--seed", type=_seed, default=0, help="base seed (>= 0; default 0)")
+    r.add_argument(
+        "--workers", type=_positive_int, default=1, help="processes (default 1; results are identical for any count)"
+    )
     r.add_argument(
         "--out",
         default=None,
@@ -116,8 +118,8 @@ def _parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("render", help="write an animated GIF of one episode")
     common(v)
-    v.add_argument("--seed", type=_seed, default=0, help="the episode's seed (>= 0)")
-    v.add_argument("--out", default="episode.gif", help="the animated GIF's path (.gif)")
+    v.add_argument("--seed", type=_seed, default=0, help="the episode's seed (>= 0; default 0)")
+    v.add_argument("--out", default="episode.gif", help="the animated GIF's path (.gif; default episode.gif)")
     v.add_argument(
         "--fps", type=_int_range(1, 50), default=10, help="frames per second of the GIF (1-50; 10 is real time)"
     )

@@ -1262,7 +1262,8 @@ def markdown(board: dict[str, Any]) -> str:
             else ""
         )
         + (
-            "In a multi-agent cell (`<scenario>@<k>`) the rates of this table and of the transfer matrix are the "
+            (" " if board.get("reproduction") else "")
+            + "In a multi-agent cell (`<scenario>@<k>`) the rates of this table and of the transfer matrix are the "
             "ego's; the multi-agent table below has every car's."
             if any(c.get("joint") for c in board["cells"])
             else ""
