@@ -603,12 +603,17 @@ class _InterruptedSolver(_FailingSolver):
         return {"success": False, "return_status": "User_Requested_Stop"}
 
 
-def test_an_interrupt_during_a_solve_reaches_python():
+def _with_solver(solver_class):
+    """An MPC agent whose NLP solver is wrapped in ``solver_class``, and an observation to act on."""
     agent = MPCAgent()
     agent.reset("ego")
     real = agent.controller.problem
-    agent.controller.problem = dataclasses.replace(real, solver=_InterruptedSolver(real.solver))
-    obs = observation(np.array([0.0, 0.2, 0.0, 8.0]), route_from(0.0, 0.0, 0.0))
+    agent.controller.problem = dataclasses.replace(real, solver=solver_class(real.solver))
+    return agent, observation(np.array([0.0, 0.2, 0.0, 8.0]), route_from(0.0, 0.0, 0.0))
+
+
+def test_an_interrupt_during_a_solve_reaches_python():
+    agent, obs = _with_solver(_InterruptedSolver)
     with pytest.raises(KeyboardInterrupt):
         agent.act(obs)
 
@@ -665,11 +670,7 @@ def test_an_interrupt_that_casadi_swallows_still_stops_the_episode(monkeypatch):
     from mabench import _signals
 
     monkeypatch.setattr(_signals, "_received", 0)
-    agent = MPCAgent()
-    agent.reset("ego")
-    real = agent.controller.problem
-    agent.controller.problem = dataclasses.replace(real, solver=_SwallowedInterruptSolver(real.solver))
-    obs = observation(np.array([0.0, 0.2, 0.0, 8.0]), route_from(0.0, 0.0, 0.0))
+    agent, obs = _with_solver(_SwallowedInterruptSolver)
     with pytest.raises(KeyboardInterrupt):
         agent.act(obs)
     assert agent.controller.solver_failures == 0  # not counted as a failed solve

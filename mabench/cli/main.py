@@ -184,10 +184,6 @@ def default_run_path(spec) -> str:
     return os.path.join("runs", f"{spec.agent}_{spec.scenario}{f'@{k}' if k and k > 1 else ''}.json")
 
 
-#: what a result's default file name does not say: a run with other values of these goes elsewhere
-_OPTION_FIELDS = ("agent_options", "scenario_options", "traffic_agent", "traffic_options")
-
-
 def _refuse_other_options(out: str, spec) -> None:
     """The default path holds a result of other options (the name carries only agent, scenario and
     K): refuse to replace it, rather than lose it without a word."""
@@ -200,14 +196,10 @@ def _refuse_other_options(out: str, spec) -> None:
         return
     if not isinstance(old, dict):
         return
-    new = {
-        "agent_options": spec.agent_options,
-        "scenario_options": spec.scenario_options,
-        "traffic_agent": (spec.traffic_agent or spec.agent) if spec.controlled_vehicles > 1 else None,
-        "traffic_options": spec.effective_traffic_options() if spec.controlled_vehicles > 1 else None,
-    }
-    new = json.loads(json.dumps(new))
-    differ = [k for k in _OPTION_FIELDS if (old.get(k) or None) != (new[k] or None)]
+    from mabench.evaluation.runner import run_options
+
+    new = json.loads(json.dumps(run_options(spec)))  # as read back from a file
+    differ = [k for k in new if (old.get(k) or None) != (new[k] or None)]
     if differ:
         detail = "; ".join(f"{k} {old.get(k)!r} there, {new[k]!r} now" for k in differ)
         raise MabenchError(

@@ -245,6 +245,17 @@ def load_stream(path: str, spec: RunSpec) -> list[dict]:
     return [records[s] for s in sorted(records)]
 
 
+def run_options(spec: RunSpec) -> dict[str, Any]:
+    """The options a result records besides agent, scenario and K (the traffic's only with K > 1)."""
+    k = spec.controlled_vehicles
+    return {
+        "agent_options": spec.agent_options,
+        "scenario_options": spec.scenario_options,
+        "traffic_agent": (spec.traffic_agent or spec.agent) if k > 1 else None,
+        "traffic_options": spec.effective_traffic_options() if k > 1 else None,
+    }
+
+
 def summarise(
     spec: RunSpec, records: list[dict], interrupted: bool = False, wall_time: float | None = None, workers: int = 1
 ) -> dict[str, Any]:
@@ -265,8 +276,7 @@ def summarise(
         "episodes_requested": spec.episodes,
         "seed": spec.seed,
         "controlled_vehicles": spec.controlled_vehicles,
-        "traffic_agent": (spec.traffic_agent or spec.agent) if spec.controlled_vehicles > 1 else None,
-        "traffic_options": spec.effective_traffic_options() if spec.controlled_vehicles > 1 else None,
+        **{k: v for k, v in run_options(spec).items() if k.startswith("traffic_")},
         "traffic_checkpoint": describe(spec.traffic_agent or spec.agent, spec.effective_traffic_options())
         if spec.controlled_vehicles > 1
         else None,
