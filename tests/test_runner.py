@@ -690,3 +690,14 @@ def test_the_default_result_path_is_not_replaced_by_a_run_of_other_options(tmp_p
     assert "holds a run with other options (agent_options {} there, {'speed': 12} now)" in capsys.readouterr().err
     assert main([*base, "--episodes", "2"]) == 0  # the same options again: replaced
     assert main([*base, "--agent-option", "speed=12", "--out", "runs/fast.json"]) == 0
+
+
+def test_a_reader_that_goes_away_stops_the_command_quietly():
+    """`mabench list | head -1`: the closed pipe ends the command without a traceback."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mabench", "list"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    proc.stdout.close()  # before the command has written anything: its first write meets a closed pipe
+    err = proc.stderr.read()
+    proc.wait(timeout=120)
+    assert proc.returncode == 141 and "Traceback" not in err and "Exception ignored" not in err, err

@@ -321,8 +321,23 @@ def cmd_render(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     from mabench._signals import interrupt_on_termination
 
-    with interrupt_on_termination():  # kill / a closed terminal stop a command as Ctrl-C does
-        return _main(argv)
+    try:
+        with interrupt_on_termination():  # kill / a closed terminal stop a command as Ctrl-C does
+            return _main(argv)
+    except BrokenPipeError:  # the reader of our output went away (`mabench list | head`): stop quietly
+        _silence_stdout()
+        return 141  # as a POSIX tool killed by SIGPIPE (128 + 13)
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush cannot fail again."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # a replaced stdout (tests) has no descriptor
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
 
 
 def _main(argv: list[str] | None) -> int:
