@@ -77,7 +77,10 @@ def make_agent(name: str, observation_space, action_space, **options: Any):
 
 
 #: the agent protocol (``mabench.agents.base``): each method and an example of the call the runner makes
-_PROTOCOL = {"reset": ("reset(agent_id, seed=None)", ("ego", 0)), "act": ("act(observation)", ({},))}
+_PROTOCOL: dict[str, tuple[str, tuple[Any, ...]]] = {
+    "reset": ("reset(agent_id, seed=None)", ("ego", 0)),
+    "act": ("act(observation)", ({},)),
+}
 
 
 def _check_protocol(name: str, agent: Any) -> None:

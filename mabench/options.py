@@ -90,6 +90,8 @@ def check_signature_options(
     choices, bounds = choices or {}, bounds or {}
     params = inspect.signature(func).parameters
     out = dict(options)
+    low: float | None
+    high: float | None
     for name, value in options.items():
         p = params.get(name)
         if p is None or name in skip or p.default is inspect.Parameter.empty:

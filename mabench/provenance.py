@@ -12,7 +12,7 @@ PACKAGES = ("mabench", "highway-env", "pettingzoo", "gymnasium", "numpy", "casad
 
 
 def versions() -> dict[str, str | None]:
-    out = {}
+    out: dict[str, str | None] = {}
     for package in PACKAGES:
         try:
             out[package] = metadata.version(package)

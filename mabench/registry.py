@@ -16,11 +16,15 @@ from __future__ import annotations
 
 import functools
 import importlib
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from importlib import metadata
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mabench.errors import MabenchError, UnknownNameError
+
+if TYPE_CHECKING:
+    from mabench.scenarios.base import Scenario
 
 SCENARIO_GROUP = "mabench.scenarios"
 AGENT_GROUP = "mabench.agents"
@@ -36,7 +40,7 @@ class ScenarioSpec:
     target: str  #: ``"module:Class"``
     distribution: str  #: the installed distribution that registered it
 
-    def load(self) -> type:
+    def load(self) -> type[Scenario]:
         return _load(self.target, f"scenario {self.id!r}", self.distribution)
 
     @property
@@ -109,7 +113,8 @@ def _load(target: str, what: str, dist: str) -> Any:
         raise MabenchError(
             f"{what} (from {dist}) could not be imported: its module {module_name!r} raised {type(exc).__name__}: {exc}"
         ) from exc
-    obj, path = module, []
+    obj = module
+    path: list[str] = []
     for part in attr.split("."):
         if not hasattr(obj, part):
             import difflib
@@ -211,12 +216,17 @@ def _unknown(kind: str, name: Any, specs: dict, group: str) -> UnknownNameError:
     """An unknown name; if a package registered it in a misspelt entry-point group, the error says so."""
     error = UnknownNameError(kind, name, specs)
     if isinstance(name, str):
-        other_kind = {"scenario": ("agent", agent_specs), "agent": ("scenario", scenario_specs)}[kind]
+        kinds: dict[str, tuple[str, Callable[[], dict[str, Any]]]] = {
+            "scenario": ("agent", agent_specs),
+            "agent": ("scenario", scenario_specs),
+        }
+        other_kind = kinds[kind]
         if name in other_kind[1]():  # e.g. --scenario mpc: the two flags swapped
             error.args = (
                 f"{error.args[0]} ({name!r} is {'an' if other_kind[0] == 'agent' else 'a'} {other_kind[0]}.)",
             )
             return error
+        groups: Collection[str]
         try:
             groups = metadata.entry_points().groups
         except Exception:  # noqa: BLE001 -- only a hint

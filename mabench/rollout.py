@@ -37,7 +37,7 @@ import os
 import traceback
 from collections.abc import Callable
 from multiprocessing.connection import wait as wait_connections
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from stable_baselines3 import PPO
@@ -119,7 +119,7 @@ class _Copy:
     def __init__(self, slots):
         self.slots = slots
         self.k = slots.k
-        self.last_obs = None
+        self.last_obs: Any = None  # the copy's last observations (an array), from reset() on
         self.starts = np.ones(self.k, bool)
 
     def reset(self, seed=None):
@@ -139,7 +139,7 @@ class _Copy:
         low, high, action_shape = spec["low"], spec["high"], spec["action_shape"]
         T, k = noise.shape[0], self.k
         std, log_norm = weights["std"], weights["log_norm"]
-        out = {
+        out: dict[str, Any] = {
             "obs": np.empty((T, *np.shape(self.last_obs)), np.float32),
             "actions": np.empty(noise.shape, np.float32),
             "clipped_actions": np.empty(noise.shape, np.float32),
@@ -350,7 +350,7 @@ class ProcVecEnv(VecEnv):
             raise
         observation_space, action_space, self.k = spaces[0][:3]
         self.n_copies = n_copies
-        self._pending_seed = None
+        self._pending_seed: int | None = None
         super().__init__(n_copies * self.k, observation_space, action_space)
 
     def slots_of(self, copy: int) -> slice:
@@ -462,7 +462,9 @@ class WorkerPPO(PPO):
         buf.log_probs[:] = joined("log_probs")
         raw, dones_all, clipped = joined("raw_rewards"), joined("dones"), joined("clipped_actions")
         last_dones = np.concatenate([p["last_dones"] for p in parts])
-        self._last_obs = np.concatenate([p["last_obs"] for p in parts]).reshape(np.shape(self._last_obs))
+        self._last_obs = np.concatenate([p["last_obs"] for p in parts]).reshape(
+            np.shape(cast(np.ndarray, self._last_obs))
+        )
         self._last_episode_starts = last_dones
 
         for t in range(T):

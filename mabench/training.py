@@ -68,7 +68,7 @@ import random
 import sys
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
@@ -292,7 +292,8 @@ class _Progress:
                 self.rollout_t0 = self.t0
                 self.steps0 = start
                 self.boundary = start  # num_timesteps after the last update (the state a save holds)
-                self.update_t0 = self.update_cpu0 = None
+                self.update_t0: float | None = None  # when the current update started (None: none running)
+                self.update_cpu0: float | None = None
                 self.totals = {"rollout_wall_s": 0.0, "update_wall_s": 0.0, "update_cpu_s": 0.0}
 
             def _on_training_start(self):
@@ -371,6 +372,7 @@ class _Progress:
                 self.rollout_t0 = time.perf_counter()
 
             def _end_update(self) -> tuple[float, float]:
+                assert self.update_t0 is not None and self.update_cpu0 is not None  # called while an update runs
                 wall, cpu = time.perf_counter() - self.update_t0, time.process_time() - self.update_cpu0
                 self.totals["update_wall_s"] += wall
                 self.totals["update_cpu_s"] += cpu
@@ -408,7 +410,8 @@ def rng_states() -> dict[str, Any]:
     import torch
 
     py = random.getstate()
-    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    # numpy's stub types get_state() as get_state(legacy=False), a dict; the default is legacy=True, this tuple
+    kind, keys, pos, has_gauss, cached = cast("tuple[str, np.ndarray, int, int, float]", np.random.get_state())
     return {
         "python": [py[0], list(py[1]), py[2]],
         "numpy": {
@@ -694,7 +697,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
     _check_agent(cfg.agent)
     if cfg.steps < 1:
         raise MabenchError(f"--steps must be positive, got {cfg.steps}")
-    state = None
+    state: dict[str, Any] | None = None
     if resume:
         state = read_state(cfg.out)
         saved = state["config"]
@@ -719,6 +722,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
     segments: list[dict[str, Any]] = []
     if resume:
         load_state(model, cfg.out)
+        assert state is not None  # read above (resume)
         segments = list(state.get("segments") or [])
         # New episodes for the new segment, still reproducible: seed + steps done so far.
         venv.seed(cfg.seed + int(model.num_timesteps))
@@ -765,7 +769,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
         formats = ["csv"] + (["tensorboard"] if cfg.tensorboard else [])
         model.set_logger(configure(cfg.out, formats))
         _write_run_json(cfg, segments + [segment])
-    callback = _Progress(cfg, ends, start, cfg.checkpoint_every, with_segment)
+    # an SB3 BaseCallback (what _Progress.__new__ returns)
+    callback: Any = _Progress(cfg, ends, start, cfg.checkpoint_every, with_segment)
     interrupted = False
     try:
         if learning:

@@ -169,7 +169,7 @@ class MPCRLAgent:
         self.avoidance_options = trained
         self.trained_mpc_options = ckpt.mpc_options(actor.meta)  # e.g. the solver's cold starts
         self.mpc = make_mpc(avoidance=self.avoidance, **{**self.trained_mpc_options, **trained, **mpc_options})
-        self.last_v_ref = None
+        self.last_v_ref: float | None = None
         self._rng = np.random.default_rng()
 
     @property

@@ -14,6 +14,7 @@ import argparse
 import os
 import sys
 import time
+from typing import Any
 
 from mabench.cli._types import _int_range, _positive_int, _seed
 from mabench.errors import MabenchError
@@ -40,9 +41,11 @@ def _unrecognized(parser: argparse.ArgumentParser, args, extras: list[str]) -> N
     """Refuse ``extras`` through the subcommand's parser, with the close match of each option."""
     import difflib
 
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices.get(
-        getattr(args, "command", None), parser
-    )
+    # keyed by the subcommand's name; looked up with args.command, None without a subcommand
+    choices: dict[Any, argparse.ArgumentParser] = next(
+        a for a in parser._actions if isinstance(a, argparse._SubParsersAction)
+    ).choices
+    sub = choices.get(getattr(args, "command", None), parser)
     options = [s for a in sub._actions for s in a.option_strings]
     hints = []
     for extra in extras:
@@ -152,12 +155,12 @@ def cmd_list(args) -> int:
     for family, error in registry.scenario_plugin_errors().items():
         print(f"  {family + '-*':<24} (cannot load: {error})")
     print("Agents:")
-    for name, spec in registry.agent_specs().items():
+    for name, agent_spec in registry.agent_specs().items():
         try:
-            description = spec.description
+            description = agent_spec.description
         except MabenchError as exc:
             description = f"(cannot load: {exc})"
-        print(f"  {name:<24} {description}  [{spec.distribution}]")
+        print(f"  {name:<24} {description}  [{agent_spec.distribution}]")
     return 0
 
 
@@ -336,6 +339,7 @@ def _main(argv: list[str] | None) -> int:
         return 130
     handlers = {"list": cmd_list, "run": cmd_run, "render": cmd_render, "compare": cmd_compare}
     handler = handlers.get(args.command) or getattr(args, "handler", None)
+    assert handler is not None  # the subcommand is required, and each has a handler
     try:
         return handler(args)
     except MabenchError as exc:

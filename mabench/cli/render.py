@@ -35,6 +35,8 @@ def render_episode(spec, out: str, fps: int = 10, record: dict | None = None) ->
     if result["outcome"] == "error":
         raise MabenchError(f"episode {spec.seed} ended with an error: {result.get('error')}")
     write_atomic(
-        out, lambda tmp: imageio.mimsave(tmp, frames, duration=1000 / fps, loop=0, format="GIF"), suffix=".gif"
+        out,
+        lambda tmp: imageio.mimsave(tmp, frames, duration=1000 / fps, loop=0, format="GIF"),  # type: ignore[arg-type]  # imageio's stub: an invariant List[ArrayLike]
+        suffix=".gif",
     )
     return frames

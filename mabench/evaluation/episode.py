@@ -131,7 +131,7 @@ class _ScenarioError(Exception):
     ``error`` that names the scenario, not the agent)."""
 
 
-def _interruption_in(exc: BaseException) -> bool:
+def _interruption_in(exc: BaseException | None) -> bool:
     """``exc`` wraps a KeyboardInterrupt (e.g. numba's or a C extension's SystemError "returned a
     result with an exception set" when a signal's handler raised while it ran)."""
     seen = set()

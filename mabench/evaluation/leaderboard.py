@@ -377,7 +377,10 @@ def load_jsonl(path: str, damaged: list[int] | None = None) -> list[dict]:
     or a damaged one) is skipped with a warning, and every intact record is kept; a resumed run
     then runs the skipped episodes again. A repeat of an episode already read (same agent, cell
     and seed: two runs appended to one file) is dropped with a warning; the first one is kept."""
-    records, bad, seen, repeats = [], [], set(), 0
+    records: list[dict] = []
+    bad: list[int] = []
+    seen: set[tuple] = set()
+    repeats = 0
     if not os.path.exists(path):
         return records
     with open(path, "rb") as fh:  # bytes: a damaged line need not be UTF-8, and costs only itself
@@ -1109,7 +1112,7 @@ def reproduction_markdown(
             "n/a" if p is None else f"{p:.3g}"
         )
 
-    stand_ins = {}  # row label -> the paper method it stands for, in order of appearance
+    stand_ins: dict[str, str] = {}  # row label -> the paper method it stands for, in order of appearance
     for row in rep["rows"]:
         if row.get("row"):
             stand_ins.setdefault(row["row"], row["agent"])
@@ -1503,7 +1506,7 @@ def sweep_axis(cells: list[str]) -> tuple[str, list[float]] | None:
     if len(parsed) < 2 or len({(s, k) for s, k, _ in parsed}) != 1 or not all(o for _, _, o in parsed):
         return None
     key = next(iter(parsed[0][2]))
-    values = [o.get(key) for _, _, o in parsed]
+    values: list[Any] = [o.get(key) for _, _, o in parsed]  # any option values: checked next
     if not all(isinstance(v, (int, float)) for v in values) or len(set(values)) != len(values):
         return None
     return key, [float(v) for v in values]
@@ -1588,7 +1591,7 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     axes[1].legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
     # every outcome (wrong exit, off-road, timeout, error too), stacked per agent and cell
     ax = fig.add_subplot(grid[1, :])
-    colors = {
+    outcome_colors = {
         "success": "tab:green",
         "collision": "tab:red",
         "wrong_exit": "tab:purple",
@@ -1601,7 +1604,7 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     bottom = np.zeros(len(bars))
     for outcome in RESULT_OUTCOMES:
         y = np.array([100 * (by[b]["rates"][outcome]["rate"] or 0.0) for b in bars])
-        ax.bar(x, y, width * 0.95, bottom=bottom, label=outcome.replace("_", " "), color=colors.get(outcome))
+        ax.bar(x, y, width * 0.95, bottom=bottom, label=outcome.replace("_", " "), color=outcome_colors.get(outcome))
         bottom += y
     for xi, (agent, _c) in zip(x, bars):
         ax.text(xi, 1, str(agents.index(agent) + 1), ha="center", va="bottom", fontsize=7, color="w")

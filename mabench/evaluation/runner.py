@@ -77,6 +77,7 @@ def _make_worker(spec: RunSpec) -> None:
 
 
 def _run_one(seed: int) -> dict[str, Any]:
+    assert _WORKER is not None  # made by _make_worker
     return _WORKER.episode(seed)
 
 
@@ -213,7 +214,8 @@ def load_stream(path: str, spec: RunSpec) -> list[dict]:
         raise MabenchError(
             f"--resume: {path!r} holds episodes of another run ({detail}): give that run's options, or another --out"
         )
-    records, bad = {}, []
+    records: dict[Any, dict[str, Any]] = {}
+    bad: list[int] = []
     for number, line in enumerate(lines[1:], 2):
         try:
             record = json.loads(line)

@@ -70,7 +70,7 @@ def timing_summary(samples_ms: Sequence[float]) -> dict[str, float | None]:
     }
 
 
-def mean_ci(samples: Sequence[float], confidence: float = 0.95) -> dict[str, float | int | None]:
+def mean_ci(samples: Sequence[float], confidence: float = 0.95) -> dict[str, float | int | list[float] | None]:
     """Mean with its Student-t interval (``ci95`` None with fewer than 2 samples)."""
     x = np.asarray(samples, dtype=float)
     if x.size == 0:

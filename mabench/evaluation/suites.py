@@ -117,6 +117,7 @@ def _agent_json(agent: SuiteAgent) -> dict[str, Any]:
     if d["reproduces"] is None:  # absent unless set: boards of rows without one stay as they were
         del d["reproduces"]
     else:
+        assert agent.reproduces is not None  # d is asdict(agent)
         d["reproduces"] = {"method": agent.reproduces[0], "cells": list(agent.reproduces[1])}
     return d
 
@@ -197,7 +198,7 @@ PUBLISHED_MERGE_MPC = SuiteAgent(
 def _ablations(agent: str, label: str, mpc: str) -> tuple[SuiteAgent, ...]:
     """An MPC-RL agent and the published code's ablations of it (collision avoidance, the
     reference speed's source, the MPC horizon); ``mpc`` names its MPC alone (the no-RL rows)."""
-    learned = {"trained_on": "intersection-hard"}
+    learned: dict[str, Any] = {"trained_on": "intersection-hard"}
     return (
         SuiteAgent(agent, label, **learned),
         SuiteAgent(agent, f"{label} without collision avoidance", {"avoidance": "none"}, **learned),

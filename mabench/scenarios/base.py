@@ -45,7 +45,7 @@ import numbers
 import pickle
 import types
 import warnings
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
@@ -59,6 +59,13 @@ from mabench.errors import MabenchError, UnknownNameError
 from mabench.scenarios import observation as obs_lib
 from mabench.scenarios.config import ScenarioConfig
 from mabench.scenarios.route import ROUTE_SPACING, Route
+
+if TYPE_CHECKING:  # for the type checker, the World mixin extends the highway-env env class it is mixed into
+    from highway_env.envs.common.abstract import AbstractEnv as _EnvBase
+
+    from mabench.scenarios.render import Window
+else:
+    _EnvBase = object
 
 ACTION_LOW = np.array([-5.0, -np.pi / 3])  #: [m/s^2, rad]
 ACTION_HIGH = np.array([5.0, np.pi / 3])
@@ -118,7 +125,7 @@ def set_reset_cache(size: int) -> int:
     return previous
 
 
-class World:
+class World(_EnvBase):
     """Mixin that turns a highway-env ``AbstractEnv`` subclass into a bare road-and-traffic holder.
 
     It skips ``AbstractEnv.__init__`` (spaces, observation types, a first reset): mabench
@@ -135,7 +142,7 @@ class World:
         self.config.update(config)
         self._np_random = np_random  # gymnasium.Env.np_random reads this
         self.road = None
-        self.controlled_vehicles = []
+        self.controlled_vehicles: list[Vehicle] = []
         self.render_mode = None
         self.viewer = None
         self.time = self.steps = 0
@@ -150,7 +157,12 @@ class Scenario(ParallelEnv):
     Config: ClassVar[type[ScenarioConfig]] = ScenarioConfig
     world_class: ClassVar[type[AbstractEnv]]
     fast_world_class: ClassVar[type[AbstractEnv] | None] = None  # used when config.fast
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10, "is_parallelizable": True, "name": "mabench"}
+    metadata: dict[str, Any] = {
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+        "name": "mabench",
+    }
     #: the most controlled vehicles (agents) the scenario can place; 1 = the ego only
     max_controlled_vehicles: ClassVar[int] = 8
     render_scale: ClassVar[float] = 5.5  #: [px/m] of rendered frames
@@ -189,9 +201,9 @@ class Scenario(ParallelEnv):
                 f"got {render_mode!r}"
             )
         self.render_mode = render_mode
-        self._window = None
+        self._window: Window | None = None
         k = options.get("controlled_vehicles")
-        if isinstance(k, numbers.Integral) and not isinstance(k, bool) and k > self.max_controlled_vehicles:
+        if isinstance(k, numbers.Integral) and not isinstance(k, bool) and k > self.max_controlled_vehicles:  # type: ignore[operator]  # typeshed's numbers.Integral has no __gt__
             # before the generic range (1-8), so that the bound given is this scenario's
             raise MabenchError(
                 f"{self.scenario_id}: controlled_vehicles expects a value in [1, {self.max_controlled_vehicles}] "
@@ -211,7 +223,8 @@ class Scenario(ParallelEnv):
         self._act_spaces = {a: spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float64) for a in self.possible_agents}
         self._np_random: np.random.Generator | None = None
         self._noise_rng: np.random.Generator | None = None
-        self.world: AbstractEnv | None = None
+        # the World (a highway-env env class, untyped) from reset() on; None before it and after close()
+        self.world: Any = None
         self.t = 0  # control steps taken
 
     # --- registry -----------------------------------------------------------------------------
@@ -327,7 +340,7 @@ class Scenario(ParallelEnv):
         self._lane_list = self.world.road.network.lanes_list()
         self.t = 0
         self._prev_acc = {a: 0.0 for a in self.agents}
-        self._progress = {}
+        self._progress: dict[str, tuple[float, float, float]] = {}
         self.returns = {a: 0.0 for a in self.agents}
         self.reward_sums = {a: np.zeros(len(REWARD_TERMS)) for a in self.agents}  # per term, over the episode
         self.outcomes: dict[str, str] = {}
@@ -374,8 +387,9 @@ class Scenario(ParallelEnv):
                 self.outcomes[agent] = outcome
             infos[agent] = self._info(agent, outcome, rewards[agent])
         for agent in live:
-            if outcomes[agent] is not None:
-                self._retire(agent, outcomes[agent])
+            finished = outcomes[agent]
+            if finished is not None:
+                self._retire(agent, finished)
         self._after_step()
         return observations, rewards, terminations, truncations, infos
 
@@ -497,6 +511,7 @@ class Scenario(ParallelEnv):
             others = np.delete(table, i, axis=0) if i is not None else table
             out[agent] = self._observe_one(agent, vehicle, others)
             if sigma > 0:
+                assert self._noise_rng is not None  # made by _reset
                 out[agent] = obs_lib.add_noise(out[agent], sigma, self._noise_rng, self._obs_spaces[agent])
         return out
 
@@ -540,12 +555,13 @@ class Scenario(ParallelEnv):
 
     def _reward(self, agent: str, outcome: str | None, acceleration: float) -> float:
         sums = self.reward_sums[agent]
-        terminal = {
+        terminals: dict[str | None, float] = {
             "collision": REWARD_COLLISION,
             "offroad": REWARD_OFFROAD,
             "success": REWARD_SUCCESS,
             "wrong_exit": REWARD_WRONG_EXIT,
-        }.get(outcome)
+        }
+        terminal = terminals.get(outcome)
         if terminal is not None:
             sums[5] += terminal
             return terminal
@@ -566,7 +582,7 @@ class Scenario(ParallelEnv):
         return float(r)
 
     def _info(self, agent: str, outcome: str | None, reward: float | None = None) -> dict[str, Any]:
-        info = {"step": self.t, "progress": self._progress[agent][0]}
+        info: dict[str, Any] = {"step": self.t, "progress": self._progress[agent][0]}
         if outcome is not None:
             # Only on the agent's last step: vector envs merge the next episode's reset infos
             # into the final step's, and a None would hide the outcome.

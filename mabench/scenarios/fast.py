@@ -60,6 +60,7 @@ import functools
 import importlib.metadata
 import math
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
 from highway_env import utils
@@ -70,6 +71,12 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
+
+if TYPE_CHECKING:  # for the type checker, the mixins below extend the classes they are mixed into
+    from highway_env.envs.common.abstract import AbstractEnv as _WorldBase
+    from highway_env.vehicle.behavior import IDMVehicle as _IDMBase
+else:
+    _IDMBase = _WorldBase = object
 
 #: highway-env versions whose sources the overrides below were checked against (see the module
 #: docstring, "Upgrading highway-env").
@@ -171,6 +178,7 @@ class FastRoadNetwork(RoadNetwork):
 
     def _cell(self, i: int, j: int) -> list:
         """Lanes sorted by a lower bound of their distance from any point of cell (i, j)."""
+        assert self._cells is not None and self._lanes is not None  # built by _lane_table
         cell = self._cells.get((i, j))
         if cell is None:
             _, _, box, margin, headings = self._lanes
@@ -209,7 +217,7 @@ class FastRoadNetwork(RoadNetwork):
                 if lb + abs(utils.wrap_to_pi(heading - lane_heading)) > best + SLACK:
                     continue
             lane = lanes[k]
-            if _plain_distance(type(lane)):
+            if _plain_distance(type(lane)):  # type: ignore[arg-type]  # mypy#11470: type[Any] is not seen as Hashable
                 # AbstractLane.distance_with_heading (heading_weight 1) / .distance, verbatim,
                 # keeping the lane coordinates it computes (known_coordinates).
                 s_l, r_l = coords[id(lane)] = lane.local_coordinates(position)
@@ -307,7 +315,7 @@ class FastRoadNetwork(RoadNetwork):
 
 
 @functools.cache
-def _plain_distance(lane_type: type) -> bool:
+def _plain_distance(lane_type: type[AbstractLane]) -> bool:
     """Whether ``lane_type`` keeps ``AbstractLane.distance_with_heading`` and ``.distance``
     (then :meth:`FastRoadNetwork.get_closest_lane_index` evaluates them inline)."""
     return (
@@ -653,7 +661,7 @@ def _clip(x, low, high):
     return low if x < low else (high if x > high else x)
 
 
-class FastIDMMixin:
+class FastIDMMixin(_IDMBase):
     """IDM whose decisions skip numpy's per-call overhead on single numbers.
 
     Replaces ``IDMVehicle.act``, ``ControlledVehicle.steering_control`` / ``follow_road``,
@@ -666,6 +674,8 @@ class FastIDMMixin:
     is the same to the bit.
     """
 
+    impact: np.ndarray | None  # highway-env's attributes that the methods below assign
+    target_lane_index: LaneIndex
     _direction_memo: tuple = (None, None)  # (heading object, its direction array)
     _velocity_memo: tuple = (None, None, None)  # (speed object, heading object, velocity array)
 
@@ -799,7 +809,7 @@ def make_fast(road: Road) -> Road:
     return road
 
 
-class FastWorld:
+class FastWorld(_WorldBase):
     """Mixin for a :class:`~mabench.scenarios.base.World`: ``_make_road`` builds highway-env's
     road as usual (same RNG calls), then :func:`make_fast` swaps its classes."""
 

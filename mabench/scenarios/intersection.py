@@ -102,6 +102,7 @@ class IntersectionScenario(Scenario):
         "extreme": {"initial_vehicle_count": 15, "spawn_probability": 0.9},
     }
     Config = IntersectionConfig
+    config: IntersectionConfig  # built from Config
     world_class = IntersectionWorld
     fast_world_class = FastIntersectionWorld
     EGO_DESTINATION = 1  # exit o1: a left turn from o0

@@ -155,6 +155,7 @@ class MergeScenario(Scenario):
         "paper": {"highway_vehicles": 6, "traffic": "published", "success_lane_check": False, "episode_steps": 600},
     }
     Config = MergeConfig
+    config: MergeConfig  # built from Config
     world_class = MergeWorld
     fast_world_class = FastMergeWorld
     render_scale = 3.0  # the merge section around the ego in a 600 px frame

@@ -44,6 +44,8 @@ every agent reads the observation, so the noise reaches the MPC too.
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from gymnasium import spaces
 
@@ -89,7 +91,7 @@ def add_noise(
     keep = f[_PRESENCE].copy()
     f += rng.normal(0.0, sigma, f.shape)
     f[_PRESENCE] = keep
-    fs = space["features"]
+    fs = cast(spaces.Box, space["features"])
     nav = obs["navigation"].astype(np.float64)
     nav[:NAVIGATION_V2_DIM] += rng.normal(0.0, sigma, NAVIGATION_V2_DIM)
     state = obs["state"] + rng.normal(0.0, sigma, 4) * (POSITION_RANGE, POSITION_RANGE, np.pi, VELOCITY_RANGE)

@@ -26,7 +26,7 @@ TEXT_BACKGROUND = (255, 255, 255)
 
 
 def render_frame(
-    env, plans: dict[str, np.ndarray] | None = None, size: tuple[int, int] = SIZE, labels: bool = True
+    env, plans: dict[str, np.ndarray | None] | None = None, size: tuple[int, int] = SIZE, labels: bool = True
 ) -> np.ndarray:
     """An RGB frame (H, W, 3) uint8 centred on the ego: road, traffic, routes, plans.
 
@@ -101,7 +101,7 @@ class Window:
 
         pygame.display.init()
         pygame.display.set_caption(title)
-        self._screen = None
+        self._screen: pygame.Surface | None = None
 
     def show(self, frame: np.ndarray, fps: int) -> None:
         import pygame

@@ -32,7 +32,11 @@ __all__ = ["MPCAgent", "make_mpc", "make_mpc_plus", "AVOIDANCE_RULES", "route_sp
 #: collision rules (``avoidance=``): the paper's published rule, mabench's own, mabench's first
 #: rule (kept for the checkpoints trained with it), or none
 AVOIDANCE_RULES = ("published", "plus", "cautious", "none")
-_RULE_CLASSES = {"published": PublishedAvoidance, "plus": PlusAvoidance, "cautious": CollisionAvoidance}
+_RULE_CLASSES: dict[str, type[PublishedAvoidance | PlusAvoidance | CollisionAvoidance]] = {
+    "published": PublishedAvoidance,
+    "plus": PlusAvoidance,
+    "cautious": CollisionAvoidance,
+}
 
 
 def rule_option_names(avoidance: str) -> list[str]:
@@ -104,7 +108,7 @@ class MPCAgent:
         jit: bool = False,
         mpc_horizon: int = N,
         cold_start_jump: float | None = None,
-        **rule_options: float,
+        **rule_options: Any,
     ) -> None:
         if isinstance(v_ref, str) and v_ref.lower() in ("none", "limit"):
             v_ref = None  # from the command line: the route's limit, as when v_ref is not given

@@ -10,6 +10,7 @@ brakes) and counts the failure.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -50,13 +51,13 @@ class BufferedSolver:
             if not solver.sparsity_in(i).is_dense():
                 raise ValueError(f"BufferedSolver needs dense inputs; {name!r} is sparse")
             self.inputs[name] = np.zeros(solver.nnz_in(i))
-            self._buffer.set_arg(i, memoryview(self.inputs[name]))
+            self._buffer.set_arg(i, memoryview(self.inputs[name]))  # type: ignore[arg-type]  # numpy types __buffer__ for Python 3.12+ only
         self._defaults = {name: float(solver.default_in(i)) for i, name in enumerate(self.names_in)}
         self.outputs = {}
         for i in range(solver.n_out()):
             name = solver.name_out(i)
             self.outputs[name] = np.zeros(solver.nnz_out(i))
-            self._buffer.set_res(i, memoryview(self.outputs[name]))
+            self._buffer.set_res(i, memoryview(self.outputs[name]))  # type: ignore[arg-type]  # as set_arg above
 
     def __call__(self, **kwargs) -> dict[str, np.ndarray]:
         """As ``solver(**kwargs)``; inputs not given take the solver's defaults. Returns the
@@ -246,6 +247,9 @@ class MPCController:
         last_solve_time: wall-clock seconds of the last ``solve`` call.
     """
 
+    _status: str | None  # last_status; None: still to be read from the stats of _status_of
+    _status_of: Any  # the CasADi solver of the last successful solve, until its status is read
+
     def __init__(
         self,
         warm_start: bool = True,
@@ -330,6 +334,7 @@ class MPCController:
             us = np.zeros((pb.horizon, 2))
             return pb.initial_guess(x0, us), None, None
         z, lam_x, lam_g = self._z, self._lam_x, self._lam_g
+        assert lam_x is not None and lam_g is not None  # set (and cleared) together with _z
         nu = 2 * pb.horizon
         z0, lam_x0, lam_g0 = np.empty_like(z), np.empty_like(lam_x), np.empty_like(lam_g)
         for src, dst in ((z, z0), (lam_x, lam_x0)):

@@ -360,6 +360,27 @@ class PlusAvoidance:
         deferred: the last update kept the fastest profile by deferring (``defer_decel``).
     """
 
+    # the checked options (set in __init__, from check_signature_options)
+    accel: float
+    decel: float
+    horizon: float
+    dt: float
+    time_gap: float
+    radius: float
+    d_along: float
+    d_across: float
+    max_turn: float
+    prediction: str
+    start_speed: float
+    turn_accel: float
+    stop_margin: float
+    release_steps: int
+    w_v_active: float
+    patience: float
+    impatient: tuple[float, float, float]
+    wait_speed: float
+    defer_decel: float
+
     def __init__(
         self,
         levels: tuple[float, ...] = (1.0, 0.7, 0.4),
@@ -438,8 +459,8 @@ class PlusAvoidance:
         self.active = False
         self.level = 0
         self.crossing: np.ndarray | None = None
-        self.last_conflicts = None
-        self.last_first = None
+        self.last_conflicts: tuple[np.ndarray, np.ndarray, np.ndarray, bool | None] | None = None
+        self.last_first: np.ndarray | None = None
         self._s_cross = np.inf
         self._clear = np.zeros(len(self.levels), dtype=int)  # consecutive clear steps per profile
         self._target = np.inf
@@ -510,14 +531,17 @@ class PlusAvoidance:
                 t = _predict(
                     extra, np.zeros(len(starters)), np.full(len(starters), START_ACCEL), m, self.dt, self.max_turn
                 )
-                owners.append(starters), extra_nb.append(extra), extra_traj.append(_cap_speed(t, START_CRUISE, self.dt))
+                owners.append(starters)
+                extra_nb.append(extra)
+                extra_traj.append(_cap_speed(t, START_CRUISE, self.dt))
         if self.prediction == "turns":
             speed = np.hypot(nb[:, 3], nb[:, 4])
             movers = np.nonzero((nb[:, 0] > 0.5) & (speed > 2.0))[0]
             if len(movers):
                 for sign in (1.0, -1.0):
                     yaw_h = sign * self.turn_accel / speed[movers]
-                    owners.append(movers), extra_nb.append(nb[movers])
+                    owners.append(movers)
+                    extra_nb.append(nb[movers])
                     extra_traj.append(_predict(nb[movers], yaw_h, np.zeros(len(movers)), m, self.dt, self.max_turn))
         n_real = len(nb)
         if owners:

@@ -293,6 +293,7 @@ class PublishedAvoidance:
             else:
                 self.active, self.crossing, self._s_cross = False, None, np.inf
                 return False
+        assert self.crossing is not None  # set with the conflict held (_hold)
         self._s_cross = _arc_to(np.asarray(route, dtype=float)[:, :2], self.crossing)
         return True
 
