@@ -592,6 +592,11 @@ def test_api_mistakes_say_what_to_do():
     assert infos["agent_1"]["outcome"] == "offroad" and env.agents == ["ego"]
     with pytest.raises(MabenchError, match=r"actions for 'agent_1', which has finished \(offroad\).*\['ego'\]"):
         env.step({"ego": [0.0, 0.0], "agent_1": [0.0, 0.0]})
+    env.close()  # in mid-episode
+    with pytest.raises(MabenchError, match=r"after close\(\): call reset"):
+        env.step({"ego": [0.0, 0.0]})
+    env.reset(seed=0)  # a closed environment can be reset and used again
+    env.step({"ego": [0.0, 0.0], "agent_1": [0.0, 0.0]})
 
 
 def test_the_last_infos_give_the_return_by_term():

@@ -350,9 +350,9 @@ class Scenario(ParallelEnv):
         return observations, infos
 
     def step(self, actions: dict[str, Any]):
+        if self.world is None:
+            raise MabenchError("step() called before reset() or after close(): call reset(seed=...) first")
         if not self.agents:
-            if self.world is None:
-                raise MabenchError("step() called before reset(): call reset(seed=...) first")
             raise MabenchError("step() called on a finished episode: call reset() first")
         controls = self._check_actions(actions)
         for agent, (acc, steer) in controls.items():
