@@ -683,13 +683,18 @@ def test_the_command_line_handlers_count_each_interruption():
     from mabench import _signals
 
     before = _signals.received()
-    with _signals.interrupt_on_termination():
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            with pytest.raises(KeyboardInterrupt, match=f"stopped by {sig.name}"):
-                os.kill(os.getpid(), sig)
-                signal.sigtimedwait([], 0.5)  # let the handler run here
-    assert _signals.received() == before + 2
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    # as in a terminal: a background job (`pytest &`) starts with SIGINT ignored, and that stays ignored
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with _signals.interrupt_on_termination():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                with pytest.raises(KeyboardInterrupt, match=f"stopped by {sig.name}"):
+                    os.kill(os.getpid(), sig)
+                    signal.sigtimedwait([], 0.5)  # let the handler run here
+        assert _signals.received() == before + 2
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_a_signal_the_process_was_told_to_ignore_stays_ignored():
