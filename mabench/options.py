@@ -147,3 +147,12 @@ def parse_literal(value: str) -> Any:
 def close_match(name: str, valid: Iterable[str]) -> str | None:
     found = difflib.get_close_matches(str(name), list(valid), n=1)
     return found[0] if found else None
+
+
+def cell_id(scenario: str, controlled_vehicles: int = 1, options: dict[str, Any] | None = None) -> str:
+    """The cell id of a scenario, its controlled vehicles and its options (``mabench.evaluation.suites.parse_cell`` reads it):
+    ``("intersection-hard", 4, {"spawn_probability": 0.45})`` -> ``"intersection-hard@4[spawn_probability=0.45]"``."""
+    cell = scenario if controlled_vehicles == 1 else f"{scenario}@{controlled_vehicles}"
+    if options:
+        cell += "[" + ",".join(f"{k}={v}" for k, v in options.items()) + "]"
+    return cell

@@ -509,3 +509,39 @@ def test_resume_checks_the_seed_and_seeds_new_episodes_with_the_steps_done(tmp_p
     monkeypatch.setattr(training, "make_vec_env", spying)
     train(dataclasses.replace(cfg, steps=128), resume=True)
     assert seeds[-1] == 3 + 64  # (SB3 seeds the model's envs with the run's seed first)
+
+
+def test_a_policy_trained_with_scenario_options_is_trained_on_that_cell(tmp_path, monkeypatch, capsys):
+    """`mabench train --scenario-option`: the options reach training and the checkpoint, whose
+    training cell names them (so a board marks the plain scenario as zero-shot for it)."""
+    from mabench import training
+    from mabench.agents.checkpoint import describe
+    from mabench.cli import main
+    from mabench.evaluation.suites import parse_cell
+
+    out = tmp_path / "ppo"
+    options = {"spawn_probability": 0.2, "initial_vehicle_count": 3}
+    cfg = TrainConfig(
+        agent="ppo", scenario="intersection-easy", steps=64, seed=0, envs=1, out=str(out), hyperparameters=TINY,
+        scenario_options=options,
+    )  # fmt: skip
+    train(cfg)
+    info = describe("ppo", {"checkpoint": str(out / "policy")})
+    assert info["scenario_options"] == options
+    assert info["trained_on"] == "intersection-easy[spawn_probability=0.2,initial_vehicle_count=3]"
+    assert parse_cell(info["trained_on"]) == ("intersection-easy", 1, options)
+    # a resumed run keeps its options; another value is refused
+    assert main(["train", "--resume", str(out), "--scenario-option", "spawn_probability=0.3"]) == 2
+    assert "is a run with scenario_options" in capsys.readouterr().err
+
+    # the command line passes them to a new run
+    class Stop(Exception):
+        pass
+
+    def record(c, resume=False):
+        raise Stop(c)
+
+    monkeypatch.setattr(training, "train", record)
+    with pytest.raises(Stop) as stopped:
+        main(["train", "--agent", "ppo", "--out", str(tmp_path / "new"), "--scenario-option", "spawn_probability=0.2"])
+    assert stopped.value.args[0].scenario_options == {"spawn_probability": 0.2}

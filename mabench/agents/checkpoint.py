@@ -366,13 +366,22 @@ def describe(agent: str, options: dict[str, Any] | None = None) -> dict[str, Any
         return None
     if not isinstance(meta, dict):  # not a checkpoint's metadata (the agent says so when it loads)
         return None
+    from mabench.options import cell_id
+
     k = meta.get("controlled_vehicles")
+    options = meta.get("scenario_options")
     out = {
         "file": os.path.basename(base + ".json"),
         "sha256": meta.get("sha256"),
         "steps": meta.get("steps"),
         "scenario": meta.get("scenario"),
     }
-    if isinstance(k, int) and k > 1:  # trained with k controlled cars: its training cell is <scenario>@k
-        out.update(controlled_vehicles=k, trained_on=f"{meta.get('scenario')}@{k}")
+    k = k if isinstance(k, int) and k > 1 else 1
+    options = options if isinstance(options, dict) and options else {}
+    if k > 1:
+        out["controlled_vehicles"] = k
+    if options:
+        out["scenario_options"] = options
+    if k > 1 or options:  # its training cell is not the plain scenario: <scenario>@k[key=value,...]
+        out["trained_on"] = cell_id(str(meta.get("scenario")), k, options)
     return out

@@ -46,6 +46,14 @@ def add_parser(sub, help_text: str) -> None:
         help=f"agents per environment sharing the policy (default {d.controlled_vehicles})",
     )
     t.add_argument(
+        "--scenario-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="scenario parameter override for training (repeatable; the checkpoint is then trained_on "
+        "<scenario>[KEY=VALUE,...])",
+    )
+    t.add_argument(
         "--observation-fields",
         default=None,
         help="comma-separated observation fields of the policy input (default: features,navigation)",
@@ -121,7 +129,7 @@ def _check_new_run(cfg, overwrite: bool) -> None:
         else:  # e.g. killed before its first save
             how = "it has no resumable state (it stopped before its first save): --overwrite starts it again"
         raise MabenchError(f"--out {cfg.out!r} already holds a run ({', '.join(held)}): {how}, or choose another --out")
-    env = mabench.make(cfg.scenario, controlled_vehicles=cfg.controlled_vehicles)
+    env = mabench.make(cfg.scenario, controlled_vehicles=cfg.controlled_vehicles, **cfg.scenario_options)
     try:
         valid = list(env.observation_space("ego").spaces)
         for name in cfg.fields():
@@ -134,12 +142,16 @@ def _check_new_run(cfg, overwrite: bool) -> None:
 def cmd_train(args) -> int:
     from mabench import registry
     from mabench.errors import MabenchError
+    from mabench.options import parse_key_values
     from mabench.training import TrainConfig, config_from_state, train
 
     for name in ("envs", "controlled_vehicles", "steps", "checkpoint_every"):
         value = getattr(args, name)
         if value is not None and value < 1:
             raise MabenchError(f"--{name.replace('_', '-')} must be positive, got {value}")
+    scenario_options = parse_key_values(args.scenario_option, "--scenario-option")
+    if "controlled_vehicles" in scenario_options:
+        raise MabenchError("--scenario-option controlled_vehicles: give --controlled-vehicles instead")
     fields = None
     if args.observation_fields is not None:
         fields = [f.strip() for f in args.observation_fields.split(",") if f.strip()]
@@ -175,6 +187,7 @@ def cmd_train(args) -> int:
             "seed": args.seed,
             "controlled_vehicles": args.controlled_vehicles,
             "observation_fields": fields,
+            "scenario_options": scenario_options or None,
         }
         for key, value in given.items():
             have = cfg.fields() if key == "observation_fields" else getattr(cfg, key)  # (None: the agent's default)
@@ -197,6 +210,7 @@ def cmd_train(args) -> int:
             out=args.out or os.path.join("runs", f"{agent}_{scenario}"),
             checkpoint_every=args.checkpoint_every or d.checkpoint_every,
             observation_fields=fields,
+            scenario_options=scenario_options,
             tensorboard=args.tensorboard,
             rollout=args.rollout or d.rollout,
             mpc_options=_mpc_options(args.mpc_option, d.mpc_options),

@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from mabench.errors import MabenchError, UnknownNameError
+from mabench.options import cell_id  # noqa: F401  (cell ids: parse_cell reads what it writes)
 
 PAPER_CELLS = (
     "intersection-easy",
