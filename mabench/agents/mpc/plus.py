@@ -181,6 +181,39 @@ def _predict(nb, yaw_rate, accel, m, dt, max_turn):
 
 
 @njit
+def _predict_yaw_accel(nb, yaw_rate, yaw_acc, m, dt, max_turn, lat_max):
+    """:func:`_predict` at constant speed with a turn rate that changes at ``yaw_acc`` [rad/s^2]:
+    a rate that shrinks stops at 0 (the car straightens, it does not turn back), one that grows
+    stops at the larger of its current value and ``lat_max / v`` (lateral acceleration)."""
+    n = nb.shape[0]
+    out = np.zeros((n, m, 3))
+    for i in range(n):
+        x, y = nb[i, 1], nb[i, 2]
+        v = np.hypot(nb[i, 3], nb[i, 4])
+        h = np.arctan2(nb[i, 4], nb[i, 3]) if v > 1e-6 else nb[i, 5]
+        r = yaw_rate[i]
+        cap = max(abs(r), lat_max / max(v, 1e-6))
+        turned = 0.0
+        for j in range(m):
+            out[i, j, 0], out[i, j, 1], out[i, j, 2] = x, y, h
+            dh = r * dt
+            if abs(turned + dh) > max_turn:
+                dh = 0.0
+            turned += dh
+            h_mid = h + 0.5 * dh
+            x += v * dt * np.cos(h_mid)
+            y += v * dt * np.sin(h_mid)
+            h += dh
+            r_next = r + yaw_acc[i] * dt
+            if r * r_next < 0.0:
+                r_next = 0.0
+            if abs(r_next) > cap:
+                r_next = cap if r_next > 0 else -cap
+            r = r_next
+    return out
+
+
+@njit
 def _plan_kernel(path, headings, nb, traj, dt, time_gap, radius, d_along, d_across, t_in, t_out, ignore_followers):
     """Per profile p and neighbour i: conflict[p, i] and the time of its first conflicting
     close pair t_first[p, i] (inf if none); per neighbour the zone entry arc length, and
@@ -278,6 +311,7 @@ HALF_LENGTH = 2.5  #: [m] half length of a highway-env car
 FOLLOWER_LATERAL = 1.5  #: [m] a follower is within this of the ego's heading line ...
 FOLLOWER_COS = 0.94  #: ... and heads within 20 degrees of it
 HALF_WIDTH = 1.0  #: [m] half width
+YAW_LAT_MAX = 5.0  #: [m/s^2] a growing predicted turn rate stops at this lateral acceleration (yaw_accel_max)
 
 
 PREDICTIONS = ("cv", "ctrv", "ctra", "turns")  #: neighbour motion models (``prediction=``)
@@ -305,6 +339,7 @@ OPTION_BOUNDS: dict[str, tuple[float, float]] = {
     "impatient_along": (0.0, 20.0),
     "impatient_across": (0.0, 20.0),
     "defer_decel": (0.0, A_MAX),
+    "yaw_accel_max": (0.0, 50.0),
 }
 POSITIVE = ("accel", "decel", "horizon", "radius", "d_along", "d_across", "turn_accel", "w_v_active",
             "impatient_along", "impatient_across")  # fmt: skip
@@ -347,6 +382,11 @@ class PlusAvoidance:
             (and standing there) conflict-free, the fastest profile is driven and the choice
             made again at the next step (``deferred`` is then True). Also a trade of timeouts
             for collisions (``docs/mpc_plus.md``).
+        yaw_accel_max: turn-rate change (off at 0, the default; ``prediction="ctrv"`` only): each
+            neighbour's turn rate is also differenced against the last step's, and predicted to
+            keep changing at that rate [rad/s^2], clipped to +-``yaw_accel_max``: a car entering a
+            turn is predicted to tighten it (up to ``YAW_LAT_MAX`` lateral acceleration, or its
+            current rate if higher), one leaving a turn to straighten (not to turn back).
 
     Attributes:
         active: the tracked profile is below the nominal one (or the ego stops).
@@ -405,6 +445,7 @@ class PlusAvoidance:
         impatient_across: float = 1.1,
         wait_speed: float | None = None,
         defer_decel: float = 0.0,
+        yaw_accel_max: float = 0.0,
     ) -> None:
         try:
             self.levels = np.atleast_1d(np.asarray(levels, dtype=float))  # levels=0.5: one profile
@@ -453,6 +494,7 @@ class PlusAvoidance:
             )
         self.wait_speed = np.inf if wait_speed is None else float(wait_speed)
         self.defer_decel = c["defer_decel"]
+        self.yaw_accel_max = c["yaw_accel_max"]
         self.reset()
 
     def reset(self) -> None:
@@ -465,6 +507,8 @@ class PlusAvoidance:
         self._clear = np.zeros(len(self.levels), dtype=int)  # consecutive clear steps per profile
         self._target = np.inf
         self._prev_nb = np.zeros((0, 6))
+        self._prev_yaw = np.zeros(0)
+        self._yaw_acc = np.zeros(0)
         self._waited_steps = 0
         self.deferred = False
 
@@ -489,6 +533,21 @@ class PlusAvoidance:
                     if v_now > 0.5 and v_prev > 0.5:
                         dh = np.arctan2(nb[i, 4], nb[i, 3]) - np.arctan2(prev[j, 4], prev[j, 3])
                         yaw[i] = np.arctan2(np.sin(dh), np.cos(dh)) / self.dt
+        if self.yaw_accel_max > 0:  # the change of each matched car's turn rate since the last step
+            yaw_acc = np.zeros(n)
+            prev_yaw = self._prev_yaw
+            if len(prev) and len(prev_yaw) == len(prev):
+                present = prev[:, 0] > 0.5
+                pred = prev[:, 1:3] + self.dt * prev[:, 3:5]
+                for i in range(n):
+                    if nb[i, 0] <= 0.5 or not present.any():
+                        continue
+                    d = np.where(present, np.hypot(*(pred - nb[i, 1:3]).T), np.inf)
+                    j = int(np.argmin(d))
+                    if d[j] < 1.0 and np.hypot(*nb[i, 3:5]) > 0.5 and np.hypot(*prev[j, 3:5]) > 0.5:
+                        yaw_acc[i] = (yaw[i] - prev_yaw[j]) / self.dt
+            self._prev_yaw = yaw.copy()
+            self._yaw_acc = np.clip(yaw_acc, -self.yaw_accel_max, self.yaw_accel_max)
         self._prev_nb = nb.copy()
         return yaw, np.clip(acc, -6.0, 6.0)
 
@@ -518,7 +577,10 @@ class PlusAvoidance:
                 acc[:] = 0.0
         else:
             yaw, acc = np.zeros(len(nb)), np.zeros(len(nb))
-        traj = _predict(nb, yaw, acc, m, self.dt, self.max_turn)
+        if self.yaw_accel_max > 0 and self.prediction == "ctrv":
+            traj = _predict_yaw_accel(nb, yaw, self._yaw_acc, m, self.dt, self.max_turn, YAW_LAT_MAX)
+        else:
+            traj = _predict(nb, yaw, acc, m, self.dt, self.max_turn)
         # Extra hypotheses, each owned by a neighbour: a standing car that sets off, a moving
         # car that turns left or right (at the lateral acceleration ``turn_accel``).
         owners, extra_nb, extra_traj = [], [], []
