@@ -223,6 +223,9 @@ def test_mpc_rl_uses_the_rule_parameters_it_was_trained_with(tmp_path):
     rl = mabench.make_agent("mpc_rl_plus", space, None, checkpoint=recorded)
     assert rl.mpc.collision.time_gap == 0.45 and list(rl.mpc.collision.levels) == [1.0, 0.5]
     assert rl.mpc.collision.horizon == PlusAvoidance().horizon  # unrecorded: the default
+    # options added to the rule after the checkpoint recorded it stay off, whatever today's default
+    assert (rl.mpc.collision.patience, rl.mpc.collision.defer_decel, rl.mpc.collision.yaw_accel_max) == (0, 0, 0)
+    assert PlusAvoidance().patience > 0 and PlusAvoidance().defer_decel > 0
     told = mabench.make_agent("mpc_rl_plus", space, None, checkpoint=recorded, avoidance="cautious")
     assert told.avoidance_options == {} and told.mpc.avoidance == "cautious"
     (tmp_path / "legacy").mkdir()
@@ -232,6 +235,7 @@ def test_mpc_rl_uses_the_rule_parameters_it_was_trained_with(tmp_path):
     old = mabench.make_agent("mpc_rl_plus", space, None, checkpoint=legacy)
     assert old.mpc.collision.time_gap == LEGACY_AVOIDANCE_OPTIONS["plus"]["time_gap"] == 0.3
     assert PlusAvoidance().time_gap != 0.3  # the default moved on; the shipped policy did not
+    assert (old.mpc.collision.patience, old.mpc.collision.defer_decel) == (0, 0)
 
 
 def test_shipped_checkpoints_record_their_inputs_rule_and_budget():

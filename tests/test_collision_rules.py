@@ -13,6 +13,9 @@ from mabench.agents.mpc.agent import route_speed_limits
 from mabench.agents.mpc.model import A_MAX, N
 from mabench.agents.mpc.plus import PlusAvoidance, deferred_stop_times, profile_times, stop_times
 
+#: the plus rule without its impatience, deferring and turn-rate change (each tested on its own)
+BASIC = {"patience": 0.0, "defer_decel": 0.0, "yaw_accel_max": 0.0}
+
 
 def straight_route(v_limit=10.0, k=50, x0=0.0):
     s = np.arange(k, dtype=float)
@@ -166,7 +169,7 @@ def test_nominal_speed_follows_the_route_limit_per_reference_point():
 
 # --- plus ------------------------------------------------------------------------------------------
 def test_plus_slows_to_pass_behind_a_crossing_car_instead_of_stopping():
-    rule = PlusAvoidance(prediction="cv", time_gap=0.3)
+    rule = PlusAvoidance(**BASIC, prediction="cv", time_gap=0.3)
     state = np.array([0.0, 0.0, 0.0, 10.0])
     # a car crossing 20 m ahead, 0.8 s before the ego would be there at 10 m/s (a conflict at a 0.3 s gap)
     assert rule.update(state, straight_route(), crossing_car(20.0, 1.2), v_cruise=10.0)
@@ -215,22 +218,22 @@ def test_plus_stops_for_a_car_standing_on_the_route():
 
 def test_plus_impatience_accepts_a_closer_pass_after_waiting_patience_seconds():
     """A car standing 2.3 m beside the route: inside the default 0.5 m margin, outside the
-    impatient 0.1 m. Off by default; with ``patience`` the rule waits that long, then passes."""
+    impatient 0.1 m. Off with ``patience=0``; with ``patience`` the rule waits that long, then passes."""
     nb = np.zeros((9, 6))
     nb[0] = [1.0, 20.0, 2.3, 0.0, 0.0, 0.0]
     state = np.array([0.0, 0.0, 0.0, 10.0])
-    patient = PlusAvoidance()
+    patient = PlusAvoidance(**BASIC)
     for _ in range(30):
         assert patient.update(state, straight_route(), nb, v_cruise=10.0) and patient.level == len(patient.levels)
     assert patient.waited == pytest.approx(3.0) and not patient.impatient_now
-    rule = PlusAvoidance(patience=0.5)
+    rule = PlusAvoidance(**{**BASIC, "patience": 0.5})
     levels = [(rule.update(state, straight_route(), nb, v_cruise=10.0), rule.level) for _ in range(7)]
     assert levels[:5] == [(True, len(rule.levels))] * 5  # waiting 0.5 s
     assert levels[5:] == [(False, 0)] * 2 and rule.impatient_now
     rule.reset()
     assert rule.waited == 0.0 and not rule.impatient_now
     # a slow-enough limit: time spent faster than wait_speed does not count
-    rolling = PlusAvoidance(patience=0.5, wait_speed=1.0)
+    rolling = PlusAvoidance(**{**BASIC, "patience": 0.5}, wait_speed=1.0)
     for _ in range(10):
         rolling.update(state, straight_route(), nb, v_cruise=10.0)
     assert rolling.waited == 0.0 and rolling.level == len(rolling.levels)
@@ -239,16 +242,16 @@ def test_plus_impatience_accepts_a_closer_pass_after_waiting_patience_seconds():
 
 
 def test_plus_defers_a_far_conflict_while_a_stop_before_it_stays_possible():
-    """Off by default; with ``defer_decel`` the fastest profile is kept while stopping 5 m short
+    """Off with ``defer_decel=0``; with ``defer_decel`` the fastest profile is kept while stopping 5 m short
     of the conflict needs no more than that rate, and not when the conflict is too near."""
     state = np.array([0.0, 0.0, 0.0, 10.0])
-    default = PlusAvoidance()
+    default = PlusAvoidance(**BASIC)
     default.update(state, straight_route(), crossing_car(29.0, 2.9), v_cruise=10.0)
     assert default.last_conflicts[0][0, 0] and default.level > 0 and not default.deferred
-    rule = PlusAvoidance(defer_decel=4.0)
+    rule = PlusAvoidance(**{**BASIC, "defer_decel": 4.0})
     rule.update(state, straight_route(), crossing_car(29.0, 2.9), v_cruise=10.0)
     assert rule.last_conflicts[0][0, 0] and rule.level == 0 and rule.deferred and rule.active
-    near = PlusAvoidance(defer_decel=4.0)
+    near = PlusAvoidance(**{**BASIC, "defer_decel": 4.0})
     near.update(state, straight_route(), crossing_car(12.0, 1.2), v_cruise=10.0)
     assert near.last_conflicts[0][0, 0] and near.level > 0 and not near.deferred
     for bad in (-1.0, 6.0, "abc"):
@@ -383,7 +386,7 @@ def test_nominal_speed_of_a_standing_car_follows_the_limit_ahead():
 
 
 def test_plus_keeps_the_profile_it_chose_while_it_stays_clear():
-    rule = PlusAvoidance(prediction="cv", time_gap=0.3, release_steps=3)
+    rule = PlusAvoidance(**BASIC, prediction="cv", time_gap=0.3, release_steps=3)
     state = np.array([0.0, 0.0, 0.0, 10.0])
     levels = []
     for _ in range(4):
@@ -393,7 +396,7 @@ def test_plus_keeps_the_profile_it_chose_while_it_stays_clear():
 
 
 def test_plus_reference_ramps_at_the_profile_rates():
-    rule = PlusAvoidance(prediction="cv", time_gap=0.3)  # accel 5, decel 3 m/s^2
+    rule = PlusAvoidance(**BASIC, prediction="cv", time_gap=0.3)  # accel 5, decel 3 m/s^2
     state = np.array([0.0, 0.0, 0.0, 10.0])
     rule.update(state, straight_route(), crossing_car(20.0, 1.2), v_cruise=10.0)
     assert rule.level == 1  # 70 % of 10 m/s

@@ -68,6 +68,11 @@ V_REF_SCALINGS = ("speed_limit", "v_max")
 #: the rule parameters a checkpoint without ``avoidance_options`` was trained with, where they
 #: differ from today's defaults (``mpc_plus``'s time gap left 0.3 s after MPC-RL+ was trained)
 LEGACY_AVOIDANCE_OPTIONS: dict[str, dict[str, Any]] = {"plus": {"time_gap": 0.3}}
+#: rule parameters added after a checkpoint recorded its ``avoidance_options``, with the value that
+#: reproduces the rule it was trained with (off): a recorded rule never takes up a later default
+ADDED_AVOIDANCE_OPTIONS: dict[str, dict[str, Any]] = {
+    "plus": {"patience": 0.0, "defer_decel": 0.0, "yaw_accel_max": 0.0}
+}
 #: fields whose layout grew by appending values, and their older shapes: a policy trained on an
 #: older shape reads that many leading values (``navigation``: v2 had 9, v3 appended ``speed``)
 PREFIX_SHAPES: dict[str, tuple[tuple[int, ...], ...]] = {"navigation": ((9,),)}
@@ -92,10 +97,11 @@ def avoidance(meta: dict[str, Any]) -> str:
 
 def avoidance_options(meta: dict[str, Any]) -> dict[str, Any]:
     """The collision rule's parameters an MPC-RL checkpoint was trained with (lists as tuples)."""
+    rule = avoidance(meta)
     if "avoidance_options" in meta:
-        options = dict(meta["avoidance_options"] or {})
+        options = {**ADDED_AVOIDANCE_OPTIONS.get(rule, {}), **(meta["avoidance_options"] or {})}
     else:
-        options = dict(LEGACY_AVOIDANCE_OPTIONS.get(avoidance(meta), {}))
+        options = {**ADDED_AVOIDANCE_OPTIONS.get(rule, {}), **LEGACY_AVOIDANCE_OPTIONS.get(rule, {})}
     return {k: tuple(v) if isinstance(v, list) else v for k, v in options.items()}
 
 
