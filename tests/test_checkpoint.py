@@ -225,7 +225,6 @@ def test_mpc_rl_uses_the_rule_parameters_it_was_trained_with(tmp_path):
     assert rl.mpc.collision.horizon == PlusAvoidance().horizon  # unrecorded: the default
     # options added to the rule after the checkpoint recorded it stay off, whatever today's default
     assert (rl.mpc.collision.patience, rl.mpc.collision.defer_decel, rl.mpc.collision.yaw_accel_max) == (0, 0, 0)
-    assert PlusAvoidance().patience > 0 and PlusAvoidance().defer_decel > 0
     told = mabench.make_agent("mpc_rl_plus", space, None, checkpoint=recorded, avoidance="cautious")
     assert told.avoidance_options == {} and told.mpc.avoidance == "cautious"
     (tmp_path / "legacy").mkdir()

@@ -24,9 +24,9 @@ This rule asks, every control step, *which speed can I drive at without conflict
    conflict comes latest.
 4. Hysteresis: after a step without a clear profile, a faster profile is taken only once it
    has been clear for ``release_steps`` steps in a row (default 1).
-   Impatience (``patience``, 2 s by default; 0 turns it off): after waiting that long, ``impatient_gap`` and
+   Impatience (``patience``, off by default): after waiting that long, ``impatient_gap`` and
    the ``impatient_*`` margins are used for the rest of the episode.
-   Deferring (``defer_decel``, 5 m/s^2 by default; 0 turns it off): the fastest profile is kept one more step while
+   Deferring (``defer_decel``, off by default): the fastest profile is kept one more step while
    a stop before its conflict stays possible at that braking rate and clear.
 5. Sight speed (:meth:`PlusAvoidance.sight_speed`): the rule checks only the route the
    observation holds (50 m), so the caller's reference speed is capped at the speed from which
@@ -370,19 +370,19 @@ class PlusAvoidance:
         stop_margin: stop this far before the zone entry [m].
         release_steps: steps a faster profile must stay clear before it is taken.
         w_v_active: speed weight while the tracked profile is below the nominal speed.
-        patience: impatience (2 s by default, off at 0): once the ego has spent this long [s] in
+        patience: impatience (off at 0, the default): once the ego has spent this long [s] in
             total below its fastest profile (and, unless ``wait_speed`` is None, slower than
             ``wait_speed`` [m/s]), it accepts smaller gaps for the rest of the episode:
             ``impatient_gap`` instead of ``time_gap`` and the footprint margins
             ``impatient_along`` / ``impatient_across`` instead of ``d_along`` / ``d_across``.
             It trades timeouts for collisions (``docs/mpc_plus.md``).
-        defer_decel: deferring (5 m/s^2 by default, off at 0): when the fastest profile meets a
+        defer_decel: deferring (off at 0, the default): when the fastest profile meets a
             conflict but driving it one more control step still leaves a stop ``stop_margin``
             before that conflict's zone at no more than ``defer_decel`` [m/s^2], with the stop
             (and standing there) conflict-free, the fastest profile is driven and the choice
             made again at the next step (``deferred`` is then True). Also a trade of timeouts
             for collisions (``docs/mpc_plus.md``).
-        yaw_accel_max: turn-rate change (5 rad/s^2 by default, off at 0; ``prediction="ctrv"`` only): each
+        yaw_accel_max: turn-rate change (off at 0, the default; ``prediction="ctrv"`` only): each
             neighbour's turn rate is also differenced against the last step's, and predicted to
             keep changing at that rate [rad/s^2], clipped to +-``yaw_accel_max``: a car entering a
             turn is predicted to tighten it (up to ``YAW_LAT_MAX`` lateral acceleration, or its
@@ -439,13 +439,13 @@ class PlusAvoidance:
         stop_margin: float = 5.0,
         release_steps: int = 1,
         w_v_active: float = 100.0,
-        patience: float = 2.0,
+        patience: float = 0.0,
         impatient_gap: float = 0.05,
         impatient_along: float = 2.5,
         impatient_across: float = 1.1,
         wait_speed: float | None = None,
-        defer_decel: float = 5.0,
-        yaw_accel_max: float = 5.0,
+        defer_decel: float = 0.0,
+        yaw_accel_max: float = 0.0,
     ) -> None:
         try:
             self.levels = np.atleast_1d(np.asarray(levels, dtype=float))  # levels=0.5: one profile
