@@ -420,6 +420,7 @@ class PlusAvoidance:
     impatient: tuple[float, float, float]
     wait_speed: float
     defer_decel: float
+    yaw_accel_max: float
 
     def __init__(
         self,
