@@ -519,6 +519,7 @@ class PlusAvoidance:
         unmatched). The observation holds no ids, so the agent keeps this memory itself."""
         n = nb.shape[0]
         yaw, acc = np.zeros(n), np.zeros(n)
+        turning = np.full(n, -1)  # the previous step's row of each car moving at both steps (a turn rate)
         prev = self._prev_nb
         if len(prev):
             present = prev[:, 0] > 0.5
@@ -534,19 +535,12 @@ class PlusAvoidance:
                     if v_now > 0.5 and v_prev > 0.5:
                         dh = np.arctan2(nb[i, 4], nb[i, 3]) - np.arctan2(prev[j, 4], prev[j, 3])
                         yaw[i] = np.arctan2(np.sin(dh), np.cos(dh)) / self.dt
+                        turning[i] = j
         if self.yaw_accel_max > 0:  # the change of each matched car's turn rate since the last step
             yaw_acc = np.zeros(n)
-            prev_yaw = self._prev_yaw
-            if len(prev) and len(prev_yaw) == len(prev):
-                present = prev[:, 0] > 0.5
-                pred = prev[:, 1:3] + self.dt * prev[:, 3:5]
-                for i in range(n):
-                    if nb[i, 0] <= 0.5 or not present.any():
-                        continue
-                    d = np.where(present, np.hypot(*(pred - nb[i, 1:3]).T), np.inf)
-                    j = int(np.argmin(d))
-                    if d[j] < 1.0 and np.hypot(*nb[i, 3:5]) > 0.5 and np.hypot(*prev[j, 3:5]) > 0.5:
-                        yaw_acc[i] = (yaw[i] - prev_yaw[j]) / self.dt
+            if len(self._prev_yaw) == len(prev):
+                ok = turning >= 0
+                yaw_acc[ok] = (yaw[ok] - self._prev_yaw[turning[ok]]) / self.dt
             self._prev_yaw = yaw.copy()
             self._yaw_acc = np.clip(yaw_acc, -self.yaw_accel_max, self.yaw_accel_max)
         self._prev_nb = nb.copy()
