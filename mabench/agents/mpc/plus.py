@@ -157,27 +157,7 @@ START_CRUISE = 10.0  #: [m/s] ... up to the intersection's speed limit
 def _predict(nb, yaw_rate, accel, m, dt, max_turn):
     """(n, m, 3) predicted [x, y, heading] of each neighbour at t = j dt: constant turn rate
     and acceleration (speed floored at 0, total turn capped at ``max_turn``)."""
-    n = nb.shape[0]
-    out = np.zeros((n, m, 3))
-    for i in range(n):
-        x, y = nb[i, 1], nb[i, 2]
-        v = np.hypot(nb[i, 3], nb[i, 4])
-        h = np.arctan2(nb[i, 4], nb[i, 3]) if v > 1e-6 else nb[i, 5]
-        turned = 0.0
-        for j in range(m):
-            out[i, j, 0], out[i, j, 1], out[i, j, 2] = x, y, h
-            dh = yaw_rate[i] * dt
-            if abs(turned + dh) > max_turn:
-                dh = 0.0
-            turned += dh
-            v_next = max(v + accel[i] * dt, 0.0)
-            step = 0.5 * (v + v_next) * dt
-            h_mid = h + 0.5 * dh
-            x += step * np.cos(h_mid)
-            y += step * np.sin(h_mid)
-            h += dh
-            v = v_next
-    return out
+    return _predict_core(nb, yaw_rate, accel, np.zeros(nb.shape[0]), m, dt, max_turn, np.inf)
 
 
 @njit
@@ -185,6 +165,14 @@ def _predict_yaw_accel(nb, yaw_rate, yaw_acc, m, dt, max_turn, lat_max):
     """:func:`_predict` at constant speed with a turn rate that changes at ``yaw_acc`` [rad/s^2]:
     a rate that shrinks stops at 0 (the car straightens, it does not turn back), one that grows
     stops at the larger of its current value and ``lat_max / v`` (lateral acceleration)."""
+    return _predict_core(nb, yaw_rate, np.zeros(nb.shape[0]), yaw_acc, m, dt, max_turn, lat_max)
+
+
+@njit
+def _predict_core(nb, yaw_rate, accel, yaw_acc, m, dt, max_turn, lat_max):
+    """Both predictions: speed changing at ``accel`` (floored at 0), turn rate at ``yaw_acc``
+    (a shrinking rate stops at 0, a growing one at max(|rate|, ``lat_max / v``)), total turn
+    capped at ``max_turn``."""
     n = nb.shape[0]
     out = np.zeros((n, m, 3))
     for i in range(n):
@@ -200,10 +188,13 @@ def _predict_yaw_accel(nb, yaw_rate, yaw_acc, m, dt, max_turn, lat_max):
             if abs(turned + dh) > max_turn:
                 dh = 0.0
             turned += dh
+            v_next = max(v + accel[i] * dt, 0.0)
+            step = 0.5 * (v + v_next) * dt
             h_mid = h + 0.5 * dh
-            x += v * dt * np.cos(h_mid)
-            y += v * dt * np.sin(h_mid)
+            x += step * np.cos(h_mid)
+            y += step * np.sin(h_mid)
             h += dh
+            v = v_next
             r_next = r + yaw_acc[i] * dt
             if r * r_next < 0.0:
                 r_next = 0.0
