@@ -155,11 +155,12 @@ def time_anchor(solve_rebuilt, episodes, n: int):
     return np.array(times)
 
 
-def time_alternating(solve_rebuilt, episodes, every: int = 2):
-    """Our act and the anchor alternating on the same run: an anchor solve after every
-    ``every``-th act, so both meet the same machine phase. The anchor's graph building evicts
-    our solver's memory from the CPU caches, so our act is slower here than in its own loop."""
-    agent = MPCAgent()
+def time_alternating(solve_rebuilt, episodes, every: int = 2, **options):
+    """Our act (``MPCAgent(**options)``) and the anchor alternating on the same run: an anchor
+    solve after every ``every``-th act, so both meet the same machine phase. The anchor's graph
+    building evicts our solver's memory from the CPU caches, so our act is slower here than in
+    its own loop."""
+    agent = MPCAgent(**options)
     ours, anchor = [], []
     for episode in episodes:
         agent.reset("ego")
@@ -331,6 +332,11 @@ def main(argv=None) -> int:
     print(fmt("  ours", alt_ours))
     print(fmt("  anchor", alt_anchor))
     print(f"  ratio of medians: {np.median(alt_anchor) / np.median(alt_ours):.1f}x")
+    alt_plus, alt_anchor = time_alternating(load_anchor(args.anchor), episodes, avoidance="plus")
+    print("alternating, mpc_plus (the plus rule) against the anchor the same way:")
+    print(fmt("  mpc_plus", alt_plus))
+    print(fmt("  anchor", alt_anchor))
+    print(f"  ratio of medians: {np.median(alt_anchor) / np.median(alt_plus):.1f}x")
     return 0
 
 

@@ -154,6 +154,39 @@ START_CRUISE = 10.0  #: [m/s] ... up to the intersection's speed limit
 
 
 @njit
+def _match_motion(nb, prev, dt):
+    """Yaw rate [rad/s], acceleration [m/s^2] and the matched row of ``prev`` of each present
+    row of ``nb`` (-1 unless the car moved at both steps, so that it has a turn rate). A car is
+    the previous step's car whose constant-velocity position ``dt`` later is nearest, within
+    1 m; unmatched cars get 0 and 0."""
+    n = nb.shape[0]
+    yaw, acc = np.zeros(n), np.zeros(n)
+    turning = np.full(n, -1)
+    any_present = False
+    for j in range(prev.shape[0]):
+        any_present = any_present or prev[j, 0] > 0.5
+    if not any_present:
+        return yaw, acc, turning
+    for i in range(n):
+        if nb[i, 0] <= 0.5:
+            continue
+        j_best, d_best = -1, np.inf
+        for j in range(prev.shape[0]):
+            if prev[j, 0] > 0.5:
+                d = np.hypot(prev[j, 1] + dt * prev[j, 3] - nb[i, 1], prev[j, 2] + dt * prev[j, 4] - nb[i, 2])
+                if d < d_best:
+                    j_best, d_best = j, d
+        if d_best < 1.0:
+            v_now, v_prev = np.hypot(nb[i, 3], nb[i, 4]), np.hypot(prev[j_best, 3], prev[j_best, 4])
+            acc[i] = (v_now - v_prev) / dt
+            if v_now > 0.5 and v_prev > 0.5:
+                dh = np.arctan2(nb[i, 4], nb[i, 3]) - np.arctan2(prev[j_best, 4], prev[j_best, 3])
+                yaw[i] = np.arctan2(np.sin(dh), np.cos(dh)) / dt
+                turning[i] = j_best
+    return yaw, acc, turning
+
+
+@njit
 def _predict(nb, yaw_rate, accel, m, dt, max_turn):
     """(n, m, 3) predicted [x, y, heading] of each neighbour at t = j dt: constant turn rate
     and acceleration (speed floored at 0, total turn capped at ``max_turn``)."""
@@ -508,27 +541,10 @@ class PlusAvoidance:
         """Yaw rate [rad/s] and acceleration [m/s^2] of each neighbour, from the previous
         step's neighbours (matched by the constant-velocity position they predicted; 0 when
         unmatched). The observation holds no ids, so the agent keeps this memory itself."""
-        n = nb.shape[0]
-        yaw, acc = np.zeros(n), np.zeros(n)
-        turning = np.full(n, -1)  # the previous step's row of each car moving at both steps (a turn rate)
+        yaw, acc, turning = _match_motion(nb, self._prev_nb, self.dt)
         prev = self._prev_nb
-        if len(prev):
-            present = prev[:, 0] > 0.5
-            pred = prev[:, 1:3] + self.dt * prev[:, 3:5]
-            for i in range(n):
-                if nb[i, 0] <= 0.5 or not present.any():
-                    continue
-                d = np.where(present, np.hypot(*(pred - nb[i, 1:3]).T), np.inf)
-                j = int(np.argmin(d))
-                if d[j] < 1.0:
-                    v_now, v_prev = np.hypot(*nb[i, 3:5]), np.hypot(*prev[j, 3:5])
-                    acc[i] = (v_now - v_prev) / self.dt
-                    if v_now > 0.5 and v_prev > 0.5:
-                        dh = np.arctan2(nb[i, 4], nb[i, 3]) - np.arctan2(prev[j, 4], prev[j, 3])
-                        yaw[i] = np.arctan2(np.sin(dh), np.cos(dh)) / self.dt
-                        turning[i] = j
         if self.yaw_accel_max > 0:  # the change of each matched car's turn rate since the last step
-            yaw_acc = np.zeros(n)
+            yaw_acc = np.zeros(nb.shape[0])
             if len(self._prev_yaw) == len(prev):
                 ok = turning >= 0
                 yaw_acc[ok] = (yaw[ok] - self._prev_yaw[turning[ok]]) / self.dt
