@@ -14,6 +14,7 @@ summary prints success / collision / timeout (and off-road where any).
     python benchmarks/plus_variants.py --table starts --workers 2
     python benchmarks/plus_variants.py --table profiles --workers 2
     python benchmarks/plus_variants.py --table release --workers 2
+    python benchmarks/plus_variants.py --table yaw --workers 2 --out benchmarks/results/plus_yaw_accel_v2.jsonl
     python benchmarks/plus_variants.py --table all --out benchmarks/results/plus_variants.jsonl
 """
 
@@ -117,6 +118,30 @@ TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
     ],
     "starts": [
         *[(f"start_speed {v}", {"start_speed": v}, HARD) for v in (0.5, 1.5)],
+    ],
+    "yaw": [  # docs/mpc_plus.md, tenth session, re-run with the turn-rate change fixed (2026-12-22)
+        ("yaw_accel_max 5", {"yaw_accel_max": 5.0}, HARD),
+        ("defer 4, patience 2, yaw_accel_max 2", {"defer_decel": 4.0, "patience": 2.0, "yaw_accel_max": 2.0}, HARD),
+        ("defer 4, patience 2, yaw_accel_max 5", {"defer_decel": 4.0, "patience": 2.0, "yaw_accel_max": 5.0}, HARD),
+        ("defer 4, patience 1.5, yaw_accel_max 5", {"defer_decel": 4.0, "patience": 1.5, "yaw_accel_max": 5.0}, HARD),
+        *[
+            ("defer 5, patience 2, yaw_accel_max 5", {"defer_decel": 5.0, "patience": 2.0, "yaw_accel_max": 5.0}, cell)
+            for cell in (
+                HARD,
+                ("intersection-moderate", 5000, 200),
+                ("intersection-easy", 5000, 200),
+                ("merge-easy", 5000, 60),
+                ("merge-moderate", 5000, 60),
+                ("merge-hard", 5000, 60),
+                ("intersection-hard", 5300, 300),
+                ("intersection-hard", 5600, 1000),
+            )
+        ],
+        (
+            "defer 4, patience 2, yaw_accel_max 5",
+            {"defer_decel": 4.0, "patience": 2.0, "yaw_accel_max": 5.0},
+            ("intersection-moderate", 5000, 200),
+        ),
     ],
     "release": [  # docs/mpc_plus.md, ninth session: a faster profile only after n clear steps
         *[(f"release_steps {n}", {"release_steps": n}, HARD) for n in (2, 3)],

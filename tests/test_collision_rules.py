@@ -11,7 +11,14 @@ from mabench.agents.mpc import MPCAgent, make_mpc, make_mpc_plus
 from mabench.agents.mpc import published as P
 from mabench.agents.mpc.agent import route_speed_limits
 from mabench.agents.mpc.model import A_MAX, N
-from mabench.agents.mpc.plus import PlusAvoidance, deferred_stop_times, profile_times, stop_times
+from mabench.agents.mpc.plus import (
+    PlusAvoidance,
+    _match_motion,
+    _predict_yaw_accel,
+    deferred_stop_times,
+    profile_times,
+    stop_times,
+)
 
 #: the plus rule without its impatience, deferring and turn-rate change (each tested on its own)
 BASIC = {"patience": 0.0, "defer_decel": 0.0, "yaw_accel_max": 0.0}
@@ -204,6 +211,39 @@ def test_plus_predicts_a_car_already_turning_along_its_arc():
         rule.update(state, straight_route(), turning_car(before, p_before), v_cruise=10.0)  # the step before
         rule.update(state, straight_route(), turning_car(now, p_now), v_cruise=10.0)
         assert bool(rule.last_conflicts[0][0].any()) == conflicts, prediction
+
+
+def test_plus_matches_neighbours_by_predicted_position_for_their_turn_rate_and_acceleration():
+    """Rows are matched to the last step's car whose constant-velocity position is nearest (within
+    1 m), whatever their order; a car that moved at both steps gets its turn rate."""
+    prev = np.zeros((4, 6))
+    prev[0] = [1.0, 50.0, 50.0, 0.0, 0.0, 0.0]  # standing
+    prev[1] = [1.0, 0.0, 0.0, 10.0, 0.0, 0.0]  # 10 m/s along +x
+    prev[2] = [1.0, 30.0, 0.0, 1.0, 0.0, 0.0]  # 1 m/s, about to stop
+    now = np.zeros((5, 6))
+    h = 0.1  # turned 0.1 rad in the 0.1 s step: 1 rad/s
+    now[0] = [1.0, 1.0, 0.0, 10.5 * np.cos(h), 10.5 * np.sin(h), h]  # prev[1], 0.5 m/s faster
+    now[1] = [1.0, 50.0, 50.0, 0.0, 0.0, 0.0]  # prev[0], still standing
+    now[2] = [1.0, 30.1, 0.0, 0.0, 0.0, 0.0]  # prev[2], stopped
+    now[3] = [1.0, 80.0, 0.0, 5.0, 0.0, 0.0]  # new: nothing within 1 m
+    yaw, acc, turning = _match_motion(now, prev, 0.1)
+    assert yaw == pytest.approx([1.0, 0.0, 0.0, 0.0, 0.0])
+    assert acc == pytest.approx([5.0, 0.0, -10.0, 0.0, 0.0])
+    assert list(turning) == [1, -1, -1, -1, -1]  # only the car moving at both steps has a turn rate
+    assert not _match_motion(now, np.zeros((0, 6)), 0.1)[0].any()
+
+
+def test_plus_turn_rate_change_tightens_a_turn_up_to_the_lateral_bound_and_straightens_a_leaving_one():
+    nb = np.zeros((2, 6))
+    nb[0] = [1.0, 0.0, 0.0, 10.0, 0.0, 0.0]
+    nb[1] = [1.0, 0.0, 20.0, 10.0, 0.0, 0.0]
+    m, dt = 31, 0.1
+    traj = _predict_yaw_accel(nb, np.array([0.1, 0.4]), np.array([5.0, -5.0]), m, dt, 10.0, 5.0)
+    rate = np.diff(traj[:, :, 2], axis=1) / dt
+    # growing from 0.1 rad/s at 5 rad/s^2, held at 5 m/s^2 / 10 m/s = 0.5 rad/s
+    assert rate[0, :2] == pytest.approx([0.1, 0.5]) and np.allclose(rate[0, 2:], 0.5)
+    # shrinking from 0.4 rad/s: 0.4, then 0 (it does not turn the other way)
+    assert rate[1, 0] == pytest.approx(0.4) and np.allclose(rate[1, 1:], 0.0)
 
 
 def test_plus_stops_for_a_car_standing_on_the_route():

@@ -212,7 +212,7 @@ def _predict_core(nb, yaw_rate, accel, yaw_acc, m, dt, max_turn, lat_max):
         x, y = nb[i, 1], nb[i, 2]
         v = np.hypot(nb[i, 3], nb[i, 4])
         h = np.arctan2(nb[i, 4], nb[i, 3]) if v > 1e-6 else nb[i, 5]
-        r = yaw_rate[i]
+        r, r_acc = yaw_rate[i], yaw_acc[i]
         cap = max(abs(r), lat_max / max(v, 1e-6))
         turned = 0.0
         for j in range(m):
@@ -228,9 +228,9 @@ def _predict_core(nb, yaw_rate, accel, yaw_acc, m, dt, max_turn, lat_max):
             y += step * np.sin(h_mid)
             h += dh
             v = v_next
-            r_next = r + yaw_acc[i] * dt
-            if r * r_next < 0.0:
-                r_next = 0.0
+            r_next = r + r_acc * dt
+            if r * r_next < 0.0:  # a shrinking rate has reached 0: the car drives on straight
+                r_next, r_acc = 0.0, 0.0
             if abs(r_next) > cap:
                 r_next = cap if r_next > 0 else -cap
             r = r_next
