@@ -1,8 +1,8 @@
 """Planted bugs: each one is put into a copy of the package, the tests meant to catch it run there,
-and the script reports whether they did (two hand-made mutation audits; the list is the bugs that
+and the script reports whether they did (three hand-made mutation audits; the list is the bugs that
 once got past the suite, each now with a test of its own).
 
-    python benchmarks/planted_bugs.py           # all 48, about 30 minutes on 2 cores
+    python benchmarks/planted_bugs.py           # all 71, about 35 minutes on 2 cores
     python benchmarks/planted_bugs.py P5 W1     # some, by name
     python benchmarks/planted_bugs.py --control # first check each test selection passes unchanged
 
@@ -340,6 +340,167 @@ BUGS = (
         "[int(seed), 0x6E6F6973]",
         "[0, 0x6E6F6973]",
         "tests/test_scenarios.py -k perception_noise",
+    ),
+    (
+        "Y1",
+        "mabench/agents/mpc/plus.py",
+        "        if d_best < 1.0:\n",
+        "        if d_best < 2.0:\n",
+        "tests/test_collision_rules.py -k within_1_m",
+    ),
+    (
+        "Y2",
+        "mabench/agents/mpc/plus.py",
+        "        cap = max(abs(r), lat_max / max(v, 1e-6))",
+        "        cap = lat_max / max(v, 1e-6)",
+        "tests/test_collision_rules.py -k turn_rate_change",
+    ),
+    (
+        "Y3",
+        "mabench/agents/mpc/plus.py",
+        "if r * r_next < 0.0:",
+        "if r * r_next <= 0.0:",
+        "tests/test_collision_rules.py -k turn_rate_change",
+    ),
+    (
+        "Y4",
+        "mabench/agents/mpc/plus.py",
+        "r_next = cap if r_next > 0 else -cap",
+        "r_next = cap",
+        "tests/test_collision_rules.py -k turn_rate_change",
+    ),
+    (
+        "Y5",
+        "mabench/agents/mpc/plus.py",
+        "yaw_acc[ok] = (yaw[ok] - self._prev_yaw[turning[ok]]) / self.dt",
+        "yaw_acc[ok] = (yaw[ok] - self._prev_yaw[ok]) / self.dt",
+        "tests/test_collision_rules.py -k turn_rate_change",
+    ),
+    (
+        "Y6",
+        "mabench/agents/mpc/plus.py",
+        "yaw_acc[ok] = (yaw[ok] - self._prev_yaw[turning[ok]]) / self.dt",
+        "yaw_acc[ok] = (self._prev_yaw[turning[ok]] - yaw[ok]) / self.dt",
+        "tests/test_collision_rules.py -k turn_rate_change",
+    ),
+    (
+        "Y7",
+        "mabench/agents/mpc/plus.py",
+        "self._yaw_acc = np.clip(yaw_acc, -self.yaw_accel_max, self.yaw_accel_max)",
+        "self._yaw_acc = yaw_acc",
+        "tests/test_collision_rules.py -k turn_rate_change",
+    ),
+    (
+        "Y8",
+        "mabench/agents/mpc/plus.py",
+        'if self.yaw_accel_max > 0 and self.prediction == "ctrv":',
+        "if self.yaw_accel_max > 0:",
+        "tests/test_collision_rules.py -k turn_rate_change",
+    ),
+    (
+        "Y9",
+        "mabench/agents/mpc/plus.py",
+        "        yaw_accel_max: float = 0.0,",
+        "        yaw_accel_max: float = 5.0,",
+        "tests/test_collision_rules.py -k turn_rate_change",
+    ),
+    (
+        "Y10",
+        "mabench/agents/mpc/plus.py",
+        '"yaw_accel_max": (0.0, 50.0),',
+        '"yaw_accel_max": (-50.0, 50.0),',
+        "tests/test_collision_rules.py -k turn_rate_change",
+    ),
+    (
+        "Y11",
+        "mabench/agents/mpc/plus.py",
+        "            self._prev_yaw = yaw.copy()\n",
+        "",
+        "tests/test_collision_rules.py -k turn_rate_change",
+    ),
+    (
+        "K1",
+        "mabench/agents/checkpoint.py",
+        'options = {**ADDED_AVOIDANCE_OPTIONS.get(rule, {}), **(meta["avoidance_options"] or {})}',
+        'options = {**(meta["avoidance_options"] or {}), **ADDED_AVOIDANCE_OPTIONS.get(rule, {})}',
+        "tests/test_checkpoint.py -k added_after",
+    ),
+    (
+        "K2",
+        "mabench/agents/checkpoint.py",
+        "options = {**ADDED_AVOIDANCE_OPTIONS.get(rule, {}), **LEGACY_AVOIDANCE_OPTIONS.get(rule, {})}",
+        "options = dict(LEGACY_AVOIDANCE_OPTIONS.get(rule, {}))",
+        "tests/test_checkpoint.py -k added_after",
+    ),
+    (
+        "K3",
+        "mabench/agents/checkpoint.py",
+        'options = {**ADDED_AVOIDANCE_OPTIONS.get(rule, {}), **(meta["avoidance_options"] or {})}',
+        'options = dict(meta["avoidance_options"] or {})',
+        "tests/test_checkpoint.py -k added_after",
+    ),
+    (
+        "K4",
+        "mabench/agents/checkpoint.py",
+        "    if k > 1 or options:  # its training",
+        "    if k > 1:  # its training",
+        "tests/test_checkpoint.py -k describe_names",
+    ),
+    (
+        "K5",
+        "mabench/agents/checkpoint.py",
+        '    if k > 1:\n        out["controlled_vehicles"] = k',
+        '    if k >= 1:\n        out["controlled_vehicles"] = k',
+        "tests/test_checkpoint.py -k describe_names",
+    ),
+    (
+        "K6",
+        "mabench/options.py",
+        '    cell = scenario if controlled_vehicles == 1 else f"{scenario}@{controlled_vehicles}"',
+        '    cell = f"{scenario}@{controlled_vehicles}"',
+        "tests/test_checkpoint.py -k describe_names",
+    ),
+    (
+        "K7",
+        "mabench/options.py",
+        '",".join(f"{k}={v}" for k, v in options.items())',
+        '",".join(f"{k}={v!r}" for k, v in options.items())',
+        "tests/test_checkpoint.py -k describe_names",
+    ),
+    (
+        "T1",
+        "mabench/cli/train.py",
+        '    if "controlled_vehicles" in scenario_options:\n        raise MabenchError("--scenario-option controlled_vehicles: give --controlled-vehicles instead")\n',
+        "",
+        "tests/test_training.py -k checked_and_kept_on_resume",
+    ),
+    (
+        "T2",
+        "mabench/cli/train.py",
+        '"scenario_options": scenario_options or None,',
+        '"scenario_options": scenario_options,',
+        "tests/test_training.py -k checked_and_kept_on_resume",
+    ),
+    (
+        "T3",
+        "mabench/cli/train.py",
+        "controlled_vehicles=cfg.controlled_vehicles, **cfg.scenario_options)",
+        "controlled_vehicles=cfg.controlled_vehicles)",
+        "tests/test_training.py -k checked_and_kept_on_resume",
+    ),
+    (
+        "E1",
+        "mabench/cli/main.py",
+        "        _silence_stdout()\n        return 141",
+        "        return 141",
+        "tests/test_runner.py -k devnull",
+    ),
+    (
+        "E2",
+        "mabench/cli/main.py",
+        "    os.dup2(devnull, fd)",
+        "    os.dup2(fd, devnull)",
+        "tests/test_runner.py -k devnull",
     ),
 )
 

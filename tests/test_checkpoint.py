@@ -321,3 +321,48 @@ def test_a_checkpoint_trained_on_other_bounds_is_refused(tmp_path, bound):
     open(meta_path, "w").write(json.dumps(meta))
     with pytest.raises(CheckpointError, match="bounds"):
         load_actor(path, _obs_space()["features"], PPO_ACTION_SPACE)
+
+
+def test_rule_options_added_after_a_checkpoint_recorded_its_rule_stay_off_and_recorded_ones_are_kept():
+    from mabench.agents.checkpoint import ADDED_AVOIDANCE_OPTIONS, LEGACY_AVOIDANCE_OPTIONS, avoidance_options
+
+    off = ADDED_AVOIDANCE_OPTIONS["plus"]
+    assert off == {"patience": 0.0, "defer_decel": 0.0, "yaw_accel_max": 0.0}
+    recorded = {"time_gap": 0.45, "patience": 1.5, "levels": [1.0, 0.5]}
+    assert avoidance_options({"avoidance": "plus", "avoidance_options": recorded}) == {
+        **off,
+        "time_gap": 0.45,
+        "patience": 1.5,  # recorded: kept, not turned off
+        "levels": (1.0, 0.5),
+    }
+    assert avoidance_options({"avoidance": "plus", "avoidance_options": {"time_gap": 0.45}}) == {
+        **off,
+        "time_gap": 0.45,
+    }
+    assert avoidance_options({"avoidance": "plus"}) == {**off, **LEGACY_AVOIDANCE_OPTIONS["plus"]}  # none recorded
+    assert avoidance_options({"avoidance": "published", "avoidance_options": {"x": [1, 2]}}) == {"x": (1, 2)}
+
+
+def test_describe_names_the_training_cell_of_a_checkpoint_with_k_cars_or_scenario_options(tmp_path):
+    from mabench.agents.checkpoint import describe
+
+    path, _ = _export(tmp_path)
+    meta_path = path if path.endswith(".json") else path + ".json"
+    meta = json.loads(open(meta_path).read())
+    meta["scenario"] = "intersection-easy"
+
+    def described(**extra):
+        open(meta_path, "w").write(json.dumps({**meta, **extra}))
+        return describe("ppo", {"checkpoint": path})
+
+    plain = described()
+    assert plain["scenario"] == "intersection-easy"
+    assert not {"trained_on", "controlled_vehicles", "scenario_options"} & set(plain)  # the plain scenario
+    assert not {"trained_on", "controlled_vehicles"} & set(described(controlled_vehicles=1, scenario_options={}))
+    options = {"spawn_probability": 0.2, "traffic": "published"}
+    one = described(scenario_options=options)
+    assert one["trained_on"] == "intersection-easy[spawn_probability=0.2,traffic=published]"
+    assert one["scenario_options"] == options and "controlled_vehicles" not in one
+    four = described(controlled_vehicles=4, scenario_options=options)
+    assert four["trained_on"] == "intersection-easy@4[spawn_probability=0.2,traffic=published]"
+    assert four["controlled_vehicles"] == 4

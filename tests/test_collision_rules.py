@@ -246,6 +246,73 @@ def test_plus_turn_rate_change_tightens_a_turn_up_to_the_lateral_bound_and_strai
     assert rate[1, 0] == pytest.approx(0.4) and np.allclose(rate[1, 1:], 0.0)
 
 
+def test_plus_matches_a_neighbour_only_within_1_m_of_its_predicted_position():
+    prev = np.zeros((1, 6))
+    prev[0] = [1.0, 0.0, 0.0, 10.0, 0.0, 0.0]  # predicted at x = 1 m after 0.1 s
+    now = np.zeros((2, 6))
+    now[0] = [1.0, 1.5, 0.0, 11.0, 0.0, 0.0]  # 0.5 m from it: the same car, 1 m/s faster
+    now[1] = [1.0, 2.5, 0.0, 11.0, 0.0, 0.0]  # 1.5 m: another car
+    assert _match_motion(now[:1], prev, 0.1)[1] == pytest.approx([10.0])
+    assert _match_motion(now[1:], prev, 0.1)[1] == pytest.approx([0.0])
+
+
+def test_plus_turn_rate_change_keeps_a_sharper_turn_grows_from_straight_and_turns_either_way():
+    nb = np.zeros((3, 6))
+    for i in range(3):
+        nb[i] = [1.0, 0.0, 20.0 * i, 10.0, 0.0, 0.0]
+    dt = 0.1
+    traj = _predict_yaw_accel(nb, np.array([0.8, 0.0, -0.1]), np.array([5.0, 2.0, -5.0]), 31, dt, 10.0, 5.0)
+    rate = np.diff(traj[:, :, 2], axis=1) / dt
+    assert np.allclose(rate[0], 0.8)  # above the lateral bound (0.5 rad/s at 10 m/s) already: kept, not cut
+    assert rate[1, :4] == pytest.approx([0.0, 0.2, 0.4, 0.5]) and np.allclose(rate[1, 3:], 0.5)  # from 0
+    assert rate[2, :2] == pytest.approx([-0.1, -0.5]) and np.allclose(rate[2, 2:], -0.5)  # a right turn tightens
+
+
+def test_plus_turn_rate_change_is_the_clipped_difference_of_each_matched_cars_turn_rate():
+    """``yaw_accel_max``: a car's turn rate is differenced against its own (matched) row of the last
+    step, whatever the rows' order, and clipped to +-``yaw_accel_max``."""
+
+    def car(x, y, heading, speed=10.0):
+        return [1.0, x, y, speed * np.cos(heading), speed * np.sin(heading), heading]
+
+    standing = [1.0, 50.0, 50.0, 0.0, 0.0, 0.0]
+    p1 = np.array([1.0, 0.0])  # where the constant-velocity prediction of the first step puts it
+    p2 = p1 + 0.1 * 10.0 * np.array([np.cos(0.05), np.sin(0.05)])
+    steps = (
+        np.array([car(0.0, 0.0, 0.0), standing]),
+        np.array([standing, car(*p1, 0.05)]),  # 0.5 rad/s, in the other row
+        np.array([car(*p2, 0.17), standing]),  # 1.2 rad/s: 7 rad/s^2
+    )
+    for limit, expected in ((10.0, 7.0), (3.0, 3.0)):
+        rule = PlusAvoidance(**{**BASIC, "yaw_accel_max": limit})
+        for nb in steps:
+            yaw, _ = rule._motion(nb)
+        assert yaw == pytest.approx([1.2, 0.0])
+        assert rule._yaw_acc == pytest.approx([expected, 0.0]), limit
+
+
+def test_plus_turn_rate_change_is_off_by_default_bounded_and_for_ctrv_only(monkeypatch):
+    from mabench.agents.mpc import plus
+
+    assert PlusAvoidance().yaw_accel_max == 0.0
+    for bad in (-1.0, 51.0, "abc"):
+        with pytest.raises(ValueError, match="yaw_accel_max"):
+            PlusAvoidance(yaw_accel_max=bad)
+    calls = []
+
+    def spy(*args):
+        calls.append(args)
+        return predict(*args)
+
+    predict = plus._predict_yaw_accel
+    monkeypatch.setattr(plus, "_predict_yaw_accel", spy)
+    for prediction, used in (("ctrv", True), ("ctra", False), ("cv", False)):
+        calls.clear()
+        rule = PlusAvoidance(**{**BASIC, "yaw_accel_max": 5.0}, prediction=prediction)
+        rule.update(np.array([0.0, 0.0, 0.0, 10.0]), straight_route(), crossing_car(20.0, 2.0), v_cruise=10.0)
+        assert bool(calls) == used, prediction
+
+
 def test_plus_stops_for_a_car_standing_on_the_route():
     rule = PlusAvoidance()
     nb = np.zeros((9, 6))
@@ -473,3 +540,19 @@ def test_plus_profile_times_are_the_closed_form_accelerate_or_brake_then_hold():
     down = profile_times(s, 10.0, np.array([4.0]), 5.0, 3.0)[0]  # 10 -> 4 m/s at 3 m/s^2 over 14 m
     expected = np.where(s <= 14.0, (10.0 - np.sqrt(np.maximum(100.0 - 6.0 * s, 0.0))) / 3.0, 2.0 + (s - 14.0) / 4.0)
     assert np.allclose(down, expected)
+
+
+def test_plus_turn_rate_change_of_a_car_in_a_steady_turn_is_zero_from_its_first_measured_rate():
+    """A car first seen in a steady 1 rad/s turn: its first measured rate is not a change from 0
+    (no rate was measured the step before), so it is not predicted to tighten the turn."""
+    rule = PlusAvoidance(yaw_accel_max=5.0)
+    state, route = np.array([0.0, 0.0, 0.0, 10.0]), straight_route()
+    heading, position, changes = 0.0, np.array([30.0, 20.0]), []
+    for _ in range(4):
+        nb = np.zeros((9, 6))
+        nb[0] = [1.0, *position, 6.0 * np.cos(heading), 6.0 * np.sin(heading), heading]
+        rule.update(state, route, nb, v_cruise=10.0)
+        changes.append(float(rule._yaw_acc[0]))
+        position = position + 0.6 * np.array([np.cos(heading + 0.05), np.sin(heading + 0.05)])
+        heading += 0.1
+    assert changes == pytest.approx([0.0, 0.0, 0.0, 0.0], abs=1e-6)

@@ -701,3 +701,20 @@ def test_a_reader_that_goes_away_stops_the_command_quietly():
     err = proc.stderr.read()
     proc.wait(timeout=120)
     assert proc.returncode == 141 and "Traceback" not in err and "Exception ignored" not in err, err
+
+
+def test_after_a_broken_pipe_stdout_goes_to_devnull_so_the_last_flush_cannot_fail():
+    """What the command had still buffered is not written (the reader is gone): stdout is pointed
+    at /dev/null before the interpreter's last flush."""
+    script = (
+        "import importlib, sys\n"
+        "m = importlib.import_module('mabench.cli.main')\n"
+        "def broken(argv):\n"
+        "    print('still buffered')\n"
+        "    raise BrokenPipeError\n"
+        "m._main = broken\n"
+        "sys.exit(m.main([]))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # stdout buffered, as by default
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 141 and proc.stdout == "" and "Traceback" not in proc.stderr, proc.stderr

@@ -545,3 +545,38 @@ def test_a_policy_trained_with_scenario_options_is_trained_on_that_cell(tmp_path
     with pytest.raises(Stop) as stopped:
         main(["train", "--agent", "ppo", "--out", str(tmp_path / "new"), "--scenario-option", "spawn_probability=0.2"])
     assert stopped.value.args[0].scenario_options == {"spawn_probability": 0.2}
+
+
+def test_train_scenario_options_from_the_command_line_are_checked_and_kept_on_resume(tmp_path, monkeypatch, capsys):
+    """Without training: a bad option or controlled_vehicles among them is refused before the run
+    starts; a resumed run keeps its options when none are given again."""
+    import dataclasses
+
+    from mabench import training
+    from mabench.cli import main
+
+    class Stop(Exception):
+        pass
+
+    def record(c, resume=False):
+        raise Stop(c)
+
+    monkeypatch.setattr(training, "train", record)
+    base = ["train", "--agent", "ppo", "--scenario", "merge-easy", "--out", str(tmp_path / "new"), "--scenario-option"]
+    assert main([*base, "controlled_vehicles=2"]) == 2
+    assert "give --controlled-vehicles instead" in capsys.readouterr().err
+    assert main([*base, "episode_step=5"]) == 2  # a misspelt option: refused by the scenario, before training
+    assert "episode_step" in capsys.readouterr().err and not (tmp_path / "new").exists()
+    saved = TrainConfig(
+        agent="ppo", scenario="merge-easy", out=str(tmp_path / "run"), scenario_options={"episode_steps": 5}
+    )
+
+    def state(run_dir, **changes):
+        return dataclasses.replace(saved, **{k: v for k, v in changes.items() if v is not None})
+
+    monkeypatch.setattr(training, "config_from_state", state)
+    with pytest.raises(Stop) as stopped:
+        main(["train", "--resume", str(tmp_path / "run"), "--steps", "128"])
+    assert stopped.value.args[0].scenario_options == {"episode_steps": 5} and stopped.value.args[0].steps == 128
+    with pytest.raises(Stop):
+        main(["train", "--resume", str(tmp_path / "run"), "--scenario-option", "episode_steps=5"])  # the same: fine

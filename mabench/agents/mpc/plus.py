@@ -547,8 +547,9 @@ class PlusAvoidance:
             yaw_acc = np.zeros(nb.shape[0])
             if len(self._prev_yaw) == len(prev):
                 ok = turning >= 0
+                ok[ok] = np.isfinite(self._prev_yaw[turning[ok]])  # the car had a turn rate at the last step too
                 yaw_acc[ok] = (yaw[ok] - self._prev_yaw[turning[ok]]) / self.dt
-            self._prev_yaw = yaw.copy()
+            self._prev_yaw = np.where(turning >= 0, yaw, np.nan)  # nan: no turn rate measured (unmatched or slow)
             self._yaw_acc = np.clip(yaw_acc, -self.yaw_accel_max, self.yaw_accel_max)
         self._prev_nb = nb.copy()
         return yaw, np.clip(acc, -6.0, 6.0)
