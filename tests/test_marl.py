@@ -10,7 +10,7 @@ from mabench.errors import MabenchError
 from mabench.evaluation.leaderboard import build, run_suite
 from mabench.evaluation.marl import joint_stats
 from mabench.evaluation.runner import RESULT_OUTCOMES
-from mabench.evaluation.suites import SUITES, Suite, SuiteAgent, parse_cell
+from mabench.evaluation.suites import SUITES, Suite, SuiteAgent, parse_cell, same_cell
 
 
 def teleport(env, agent, position, heading=0.0, speed=5.0):
@@ -160,6 +160,14 @@ def test_parse_cell():
         parse_cell("merge-hard[oops]")
     with pytest.raises(MabenchError, match="positive integer"):
         parse_cell("merge-hard@x")
+
+
+def test_a_training_cell_is_the_same_cell_with_its_options_in_any_order():
+    """The board's in-distribution test: a checkpoint's ``trained_on`` against a suite's cell id."""
+    assert same_cell("x@2[a=1,b=0.5]", "x@2[b=0.5,a=1.0]")
+    assert not same_cell("x@2[a=1,b=0.5]", "x[a=1,b=0.5]")
+    assert not same_cell("x[a=1]", "x[a=2]") and not same_cell("x[a=1]", "x") and not same_cell("x", "y")
+    assert same_cell("x[oops]", "x[oops]") and not same_cell("x[oops]", "x")  # ids that do not parse: as text
 
 
 def test_marl_suite_and_its_ci_cells():

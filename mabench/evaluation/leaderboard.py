@@ -48,7 +48,15 @@ from mabench.evaluation import stats
 from mabench.evaluation.episode import EpisodeRunner, RunSpec
 from mabench.evaluation.marl import EPISODE_METRICS, joint_stats
 from mabench.evaluation.runner import RESULT_OUTCOMES, is_episode_record, process_context
-from mabench.evaluation.suites import PUBLISHED_MERGE_MPC, REPRODUCTION_CELLS, Suite, SuiteAgent, is_plain, parse_cell
+from mabench.evaluation.suites import (
+    PUBLISHED_MERGE_MPC,
+    REPRODUCTION_CELLS,
+    Suite,
+    SuiteAgent,
+    is_plain,
+    parse_cell,
+    same_cell,
+)
 from mabench.provenance import git_commit, platform_info, short_commit, versions
 
 SCHEMA_VERSION = "2.4"
@@ -779,7 +787,9 @@ def build(
             s = _cell_stats(recs, control_period(cell))
             by_cell[(agent.label, cell)] = s
             transfer = (
-                None if agent.trained_on is None else ("in-distribution" if cell == agent.trained_on else "zero-shot")
+                None
+                if agent.trained_on is None
+                else ("in-distribution" if same_cell(cell, agent.trained_on) else "zero-shot")
             )
             cells.append(
                 {

@@ -90,6 +90,16 @@ def parse_cell(cell: str) -> tuple[str, int, dict[str, Any]]:
     return scenario, int(k), options
 
 
+def same_cell(a: str, b: str) -> bool:
+    """Whether two cell ids name the same cell: the same scenario and controlled vehicles, and
+    the same options in any order (``x[a=1,b=2]`` is ``x[b=2,a=1.0]``); ids that do not parse
+    are compared as text."""
+    try:
+        return parse_cell(a) == parse_cell(b)
+    except MabenchError:
+        return a == b
+
+
 def is_plain(cell: str) -> bool:
     """A cell that is a scenario id as it is (one agent, no options): these pool by family."""
     return parse_cell(cell)[1:] == (1, {})
