@@ -375,7 +375,7 @@ def describe(agent: str, options: dict[str, Any] | None = None) -> dict[str, Any
     from mabench.options import cell_id
 
     k = meta.get("controlled_vehicles")
-    options = meta.get("scenario_options")
+    scenario_options = meta.get("scenario_options")
     out = {
         "file": os.path.basename(base + ".json"),
         "sha256": meta.get("sha256"),
@@ -383,11 +383,11 @@ def describe(agent: str, options: dict[str, Any] | None = None) -> dict[str, Any
         "scenario": meta.get("scenario"),
     }
     k = k if isinstance(k, int) and k > 1 else 1
-    options = options if isinstance(options, dict) and options else {}
+    scenario_options = scenario_options if isinstance(scenario_options, dict) and scenario_options else {}
     if k > 1:
         out["controlled_vehicles"] = k
-    if options:
-        out["scenario_options"] = options
-    if k > 1 or options:  # its training cell is not the plain scenario: <scenario>@k[key=value,...]
-        out["trained_on"] = cell_id(str(meta.get("scenario")), k, options)
+    if scenario_options:
+        out["scenario_options"] = scenario_options
+    if k > 1 or scenario_options:  # its training cell is not the plain scenario: <scenario>@k[key=value,...]
+        out["trained_on"] = cell_id(str(meta.get("scenario")), k, scenario_options)
     return out
