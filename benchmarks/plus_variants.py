@@ -15,6 +15,7 @@ summary prints success / collision / timeout (and off-road where any).
     python benchmarks/plus_variants.py --table profiles --workers 2
     python benchmarks/plus_variants.py --table release --workers 2
     python benchmarks/plus_variants.py --table yaw --workers 2 --out benchmarks/results/plus_yaw_accel_v2.jsonl
+    python benchmarks/plus_variants.py --table growth --workers 2
     python benchmarks/plus_variants.py --table all --out benchmarks/results/plus_variants.jsonl
 """
 
@@ -33,6 +34,8 @@ from mabench.provenance import git_commit, short_commit
 #: the rule of 2026-12-17 (today's ``avoidance=plus`` with the defaults of that day)
 RULE_1217 = {"prediction": "cv", "accel": 4.0, "horizon": 3.5, "time_gap": 0.15}
 HARD = ("intersection-hard", 5000, 300)
+#: the dev-seed candidate of 2026-12-22 (checked on the board's seeds: docs/mpc_plus.md)
+CANDIDATE = {"defer_decel": 5.0, "patience": 2.0, "yaw_accel_max": 5.0}
 NOISE = {"observation_noise": 0.05}
 #: the other traffic the defaults and impatience were checked on (scenario, first seed, episodes)
 OTHERS = (
@@ -142,6 +145,17 @@ TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
             {"defer_decel": 4.0, "patience": 2.0, "yaw_accel_max": 5.0},
             ("intersection-moderate", 5000, 200),
         ),
+    ],
+    "growth": [  # docs/mpc_plus.md, 2026-12-22 (fifteenth session): margins that grow with prediction time
+        *[
+            (name, {**base, **o}, HARD)
+            for base, prefix in (({}, ""), (CANDIDATE, "candidate, "))
+            for name, o in (
+                (prefix + "growth 0.1", {"margin_growth": 0.1}),
+                (prefix + "margins 0.2, growth 0.15", {"d_along": 2.7, "d_across": 1.2, "margin_growth": 0.15}),
+                (prefix + "margins 0, growth 0.25", {"d_along": 2.5, "d_across": 1.0, "margin_growth": 0.25}),
+            )
+        ],
     ],
     "release": [  # docs/mpc_plus.md, ninth session: a faster profile only after n clear steps
         *[(f"release_steps {n}", {"release_steps": n}, HARD) for n in (2, 3)],

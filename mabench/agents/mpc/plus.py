@@ -238,7 +238,9 @@ def _predict_core(nb, yaw_rate, accel, yaw_acc, m, dt, max_turn, lat_max):
 
 
 @njit
-def _plan_kernel(path, headings, nb, traj, dt, time_gap, radius, d_along, d_across, t_in, t_out, ignore_followers):
+def _plan_kernel(
+    path, headings, nb, traj, dt, time_gap, radius, d_along, d_across, t_in, t_out, ignore_followers, growth=0.0
+):
     """Per profile p and neighbour i: conflict[p, i] and the time of its first conflicting
     close pair t_first[p, i] (inf if none); per neighbour the zone entry arc length, and
     whether it is close to the path now (on_path). Profile p has the ego at waypoint k
@@ -250,6 +252,7 @@ def _plan_kernel(path, headings, nb, traj, dt, time_gap, radius, d_along, d_acro
     within ``d_across`` (ego half width + margin) plus its half extent across (half length x
     |sin| + half width x |cos| of the relative heading). A car standing across the path is
     seen from its nose, not its centre; a car in the adjacent parallel lane (4 m) is not close.
+    Both margins grow by ``growth`` [m/s] times the prediction time (0: constant margins).
     """
     n, k_len, n_prof = nb.shape[0], path.shape[0], t_in.shape[0]
     m = traj.shape[1]
@@ -269,7 +272,7 @@ def _plan_kernel(path, headings, nb, traj, dt, time_gap, radius, d_along, d_acro
     s_path = _arc_length(path)
     xmin, xmax = path[:, 0].min(), path[:, 0].max()
     ymin, ymax = path[:, 1].min(), path[:, 1].max()
-    reach = max(d_along, d_across) + HALF_LENGTH
+    reach = max(d_along, d_across) + HALF_LENGTH + growth * (m - 1) * dt
     cosk, sink = np.cos(headings), np.sin(headings)
     for i in range(n):
         x, y = nb[i, 1], nb[i, 2]
@@ -294,6 +297,7 @@ def _plan_kernel(path, headings, nb, traj, dt, time_gap, radius, d_along, d_acro
         k_first = k_len
         for j in range(m):
             t = j * dt
+            grow = growth * t
             px, py, ph = traj[i, j, 0], traj[i, j, 1], traj[i, j, 2]
             for k in range(k_len):
                 dx, dy = px - path[k, 0], py - path[k, 1]
@@ -304,8 +308,8 @@ def _plan_kernel(path, headings, nb, traj, dt, time_gap, radius, d_along, d_acro
                 rel = ph - headings[k]
                 sr, cr = abs(np.sin(rel)), abs(np.cos(rel))
                 if (
-                    abs(along) < d_along + HALF_LENGTH * cr + HALF_WIDTH * sr
-                    and abs(across) < d_across + HALF_LENGTH * sr + HALF_WIDTH * cr
+                    abs(along) < d_along + grow + HALF_LENGTH * cr + HALF_WIDTH * sr
+                    and abs(across) < d_across + grow + HALF_LENGTH * sr + HALF_WIDTH * cr
                 ):
                     if k < k_first:
                         k_first = k
@@ -364,6 +368,7 @@ OPTION_BOUNDS: dict[str, tuple[float, float]] = {
     "impatient_across": (0.0, 20.0),
     "defer_decel": (0.0, A_MAX),
     "yaw_accel_max": (0.0, 50.0),
+    "margin_growth": (0.0, 10.0),
 }
 POSITIVE = ("accel", "decel", "horizon", "radius", "d_along", "d_across", "turn_accel", "w_v_active",
             "impatient_along", "impatient_across")  # fmt: skip
@@ -411,6 +416,9 @@ class PlusAvoidance:
             keep changing at that rate [rad/s^2], clipped to +-``yaw_accel_max``: a car entering a
             turn is predicted to tighten it (up to ``YAW_LAT_MAX`` lateral acceleration, or its
             current rate if higher), one leaving a turn to straighten (not to turn back).
+        margin_growth: both footprint margins grow by this [m/s] times the prediction time (0, the
+            default: constant margins), for a prediction that is surer of the next second than of
+            the third.
 
     Attributes:
         active: the tracked profile is below the nominal one (or the ego stops).
@@ -445,6 +453,7 @@ class PlusAvoidance:
     wait_speed: float
     defer_decel: float
     yaw_accel_max: float
+    margin_growth: float
 
     def __init__(
         self,
@@ -471,6 +480,7 @@ class PlusAvoidance:
         wait_speed: float | None = None,
         defer_decel: float = 0.0,
         yaw_accel_max: float = 0.0,
+        margin_growth: float = 0.0,
     ) -> None:
         try:
             self.levels = np.atleast_1d(np.asarray(levels, dtype=float))  # levels=0.5: one profile
@@ -520,6 +530,7 @@ class PlusAvoidance:
         self.wait_speed = np.inf if wait_speed is None else float(wait_speed)
         self.defer_decel = c["defer_decel"]
         self.yaw_accel_max = c["yaw_accel_max"]
+        self.margin_growth = c["margin_growth"]
         self.reset()
 
     def reset(self) -> None:
@@ -622,7 +633,8 @@ class PlusAvoidance:
         if self.impatient_now:
             time_gap, d_along, d_across = self.impatient
         args = (path, headings, nb, traj, self.dt, time_gap, self.radius, d_along, d_across)
-        conflict, s_entry, on_path, t_first = _plan_kernel(*args, t_ego, t_ego, True)
+        g = self.margin_growth
+        conflict, s_entry, on_path, t_first = _plan_kernel(*args, t_ego, t_ego, True, g)
         if len(nb) > n_real:  # a hypothesis counts for the neighbour it was made for
             conflict_real = conflict[:, :n_real].copy()
             t_real = t_first[:, :n_real].copy()
@@ -653,7 +665,7 @@ class PlusAvoidance:
                 s_path, v, targets[0], s_zone - self.stop_margin, self.accel, self.decel, self.defer_decel
             )
             if times is not None:
-                d_conflict, _, _, _ = _plan_kernel(*args, times[0][None], times[1][None], True)
+                d_conflict, _, _, _ = _plan_kernel(*args, times[0][None], times[1][None], True, g)
                 if not d_conflict.any():
                     level = 0
                     self.deferred = True
@@ -665,7 +677,7 @@ class PlusAvoidance:
             i = int(np.argmin(np.where(hit, s_entry, np.inf)))
             s_zone = float(s_entry[i])
             t_in, t_out = stop_times(s_path, v, s_zone - self.stop_margin, A_MAX)
-            stop_conflict, _, _, stop_first = _plan_kernel(*args, t_in[None], t_out[None], True)
+            stop_conflict, _, _, stop_first = _plan_kernel(*args, t_in[None], t_out[None], True, g)
             stop_clear = not stop_conflict.any()
             # (stop_times stops at the braking distance when the margin cannot be kept, so a
             # zone too close to stop before shows as a stop that is not clear)
