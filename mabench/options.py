@@ -154,5 +154,30 @@ def cell_id(scenario: str, controlled_vehicles: int = 1, options: dict[str, Any]
     ``("intersection-hard", 4, {"spawn_probability": 0.45})`` -> ``"intersection-hard@4[spawn_probability=0.45]"``."""
     cell = scenario if controlled_vehicles == 1 else f"{scenario}@{controlled_vehicles}"
     if options:
-        cell += "[" + ",".join(f"{k}={v}" for k, v in options.items()) + "]"
+        cell += "[" + ",".join(f"{k}={_cell_value(v)}" for k, v in options.items()) + "]"
     return cell
+
+
+def _cell_value(value: Any) -> str:
+    """A value as a cell id writes it: a tuple or list in parentheses, without spaces
+    (``(0.2,0.4)``; one value ``(0.2,)``), so that its commas do not split the options."""
+    if isinstance(value, (tuple, list)):
+        inner = ",".join(str(v) for v in value)
+        return f"({inner},)" if len(value) == 1 else f"({inner})"
+    return str(value)
+
+
+def split_top_level(text: str, sep: str = ",") -> list[str]:
+    """``text`` split at each ``sep`` outside parentheses and brackets:
+    ``"a=(1,2),b=3"`` -> ``["a=(1,2)", "b=3"]``."""
+    parts, depth, start = [], 0, 0
+    for i, ch in enumerate(text):
+        if ch in "([":
+            depth += 1
+        elif ch in ")]":
+            depth = max(depth - 1, 0)
+        elif ch == sep and depth == 0:
+            parts.append(text[start:i])
+            start = i + 1
+    parts.append(text[start:])
+    return parts

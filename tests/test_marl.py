@@ -162,6 +162,18 @@ def test_parse_cell():
         parse_cell("merge-hard@x")
 
 
+def test_a_cell_id_with_a_tuple_option_parses_back():
+    """A value with commas (a tuple) is written in parentheses and does not split the options."""
+    from mabench.options import cell_id
+
+    for options in ({"a": (1.0, 0.5), "b": 2}, {"a": (0.3,)}, {"spawn_probability": 0.45, "b": "x"}):
+        cell = cell_id("intersection-hard", 2, options)
+        assert parse_cell(cell) == ("intersection-hard", 2, options), cell
+    assert cell_id("x", 1, {"levels": (1.0, 0.7)}) == "x[levels=(1.0,0.7)]"
+    assert same_cell("x[levels=(1,0.5),b=2]", "x[b=2,levels=(1.0,0.5)]")
+    assert not same_cell("x[levels=(1,0.5)]", "x[levels=(1,0.4)]")
+
+
 def test_a_training_cell_is_the_same_cell_with_its_options_in_any_order():
     """The board's in-distribution test: a checkpoint's ``trained_on`` against a suite's cell id."""
     assert same_cell("x@2[a=1,b=0.5]", "x@2[b=0.5,a=1.0]")

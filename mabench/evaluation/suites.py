@@ -67,15 +67,15 @@ def parse_cell(cell: str) -> tuple[str, int, dict[str, Any]]:
     """A cell id -> (scenario id, controlled vehicles, scenario options):
     ``"intersection-hard@4"`` -> ``("intersection-hard", 4, {})``,
     ``"intersection-hard[observation_noise=0.05]"`` -> ``("intersection-hard", 1, {"observation_noise": 0.05})``,
-    a plain scenario id -> (id, 1, {})."""
-    from mabench.options import parse_literal
+    a plain scenario id -> (id, 1, {}); a value in parentheses is a tuple (``x[levels=(1.0,0.5)]``)."""
+    from mabench.options import parse_literal, split_top_level
 
     base, options = cell, {}
     if cell.endswith("]") and "[" in cell:
         if "controlled_vehicles=" in cell:
             raise MabenchError(f"cell {cell!r}: give controlled vehicles as '<scenario>@<k>', not as an option")
         base, _, inner = cell[:-1].partition("[")
-        for pair in inner.split(","):
+        for pair in split_top_level(inner):
             key, sep, value = pair.partition("=")
             if not sep or not key.strip():
                 raise MabenchError(f"cell {cell!r}: expected '<scenario>[key=value,...]', got {pair!r}")
