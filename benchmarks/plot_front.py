@@ -22,7 +22,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-MARKERS = {"revisited": "o", "impatience": "s", "defer": "^", "starts": "v", "release": "P", "profiles": "D", "growth": "X"}
+MARKERS = {
+    "revisited": "o",
+    "impatience": "s",
+    "defer": "^",
+    "starts": "v",
+    "release": "P",
+    "profiles": "D",
+    "growth": "X",
+}
 
 
 def load(path: Path, scenario: str, seeds: list[int]) -> list[dict]:

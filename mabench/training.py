@@ -831,13 +831,22 @@ def _progress_parts(run_dir: str) -> list[str]:
     return parts + ([path] if os.path.exists(path) else [])
 
 
+def _part_steps(part: str) -> float:
+    """The steps a resumed segment started from, for its earlier part ``progress.<steps>.csv``
+    (inf for ``progress.csv``): rows past it were done again by that segment."""
+    stem = os.path.basename(part)[len("progress.") : -len(".csv")]
+    return float(stem) if stem.isdigit() else np.inf
+
+
 def _number(value) -> float:
     return float(value) if value not in (None, "") else np.nan
 
 
 def _progress_rows(run_dir: str) -> list[dict[str, float]]:
     """Every row of a run's progress files, as numbers (NaN for a missing value). A row that is
-    not numbers (the last line of a file that a kill cut short) is skipped with a warning."""
+    not numbers (the last line of a file that a kill cut short) is skipped with a warning, and so
+    is a row of an earlier part past the steps the next segment resumed from (parts written before
+    ``keep_progress_until`` cut them there)."""
     rows, bad = [], []
     for part in _progress_parts(run_dir):
         try:
@@ -850,11 +859,16 @@ def _progress_rows(run_dir: str) -> list[dict[str, float]]:
             raw = list(csv.DictReader(lines))
         except (OSError, UnicodeDecodeError, csv.Error) as exc:
             raise MabenchError(f"cannot read {part!r}: {exc}") from None
+        upto = _part_steps(part)
         for number, r in enumerate(raw, 2):
             try:
-                rows.append({k: _number(v) for k, v in r.items() if k is not None})
+                row = {k: _number(v) for k, v in r.items() if k is not None}
             except (TypeError, ValueError):
                 bad.append(f"{os.path.basename(part)}:{number}")
+                continue
+            if row.get(STEPS_COLUMN, -np.inf) > upto:
+                continue  # an update after the save the next segment resumed from: done again there
+            rows.append(row)
     if bad:
         print(f"warning: {run_dir}: progress rows that are not numbers skipped ({', '.join(bad[:5])})", file=sys.stderr)
     return rows

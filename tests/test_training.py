@@ -296,6 +296,19 @@ def test_a_resume_keeps_the_curve_up_to_the_saved_state_once(tmp_path):
     assert got["rollout/mean_return"].tolist() == [1, 2, 5, 6]
 
 
+def test_an_older_part_past_its_resume_point_keeps_each_update_once(tmp_path):
+    """A part written before resumes cut their parts (``progress.<steps>.csv`` running past
+    ``<steps>``): its rows past the resume point were done again by the next segment."""
+    from mabench.training import read_progress
+
+    header = "time/total_timesteps,rollout/mean_return\n"
+    (tmp_path / "progress.0000008192.csv").write_text(header + "4096,1\n8192,2\n12288,3\n16384,4\n")
+    (tmp_path / "progress.csv").write_text(header + "12288,5\n16384,6\n")
+    got = read_progress(str(tmp_path))
+    assert got["time/total_timesteps"].tolist() == [4096, 8192, 12288, 16384]
+    assert got["rollout/mean_return"].tolist() == [1, 2, 5, 6]
+
+
 def test_cli_mpc_options_are_checked_before_training(tmp_path, capsys):
     from mabench.cli import main
     from mabench.cli.train import _mpc_options
