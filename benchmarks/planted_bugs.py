@@ -2,7 +2,7 @@
 and the script reports whether they did (three hand-made mutation audits; the list is the bugs that
 once got past the suite, each now with a test of its own).
 
-    python benchmarks/planted_bugs.py           # all 71, about 35 minutes on 2 cores
+    python benchmarks/planted_bugs.py           # all 75, about 35 minutes on 2 cores
     python benchmarks/planted_bugs.py P5 W1     # some, by name
     python benchmarks/planted_bugs.py --control # first check each test selection passes unchanged
 
@@ -501,6 +501,34 @@ BUGS = (
         "    os.dup2(devnull, fd)",
         "    os.dup2(fd, devnull)",
         "tests/test_runner.py -k devnull",
+    ),
+    (
+        "G1",
+        "mabench/agents/mpc/plus.py",
+        "            grow = growth * t\n",
+        "            grow = 0.0 * t\n",
+        "tests/test_collision_rules.py -k margin_growth",
+    ),
+    (
+        "G2",
+        "mabench/agents/mpc/plus.py",
+        "            grow = growth * t\n",
+        "            grow = growth * (m - 1) * dt\n",
+        "tests/test_collision_rules.py -k margin_growth",
+    ),
+    (
+        "G3",
+        "mabench/options.py",
+        '        if ch in "([":\n            depth += 1',
+        '        if ch in "([":\n            depth += 0',
+        "tests/test_marl.py -k tuple_option",
+    ),
+    (
+        "G4",
+        "mabench/training.py",
+        "            if row.get(STEPS_COLUMN, -np.inf) > upto:",
+        "            if row.get(STEPS_COLUMN, -np.inf) > np.inf:",
+        "tests/test_training.py -k past_its_resume_point",
     ),
 )
 

@@ -348,6 +348,24 @@ def test_plus_impatience_accepts_a_closer_pass_after_waiting_patience_seconds():
         PlusAvoidance(wait_speed="abc")
 
 
+def test_plus_margin_growth_widens_the_margins_with_the_prediction_time_only():
+    """A car standing 2.6 m beside the route (0.1 m outside the default across margin): clear with
+    constant margins; with ``margin_growth=0.1`` a conflict 20 m ahead (the ego there after ~1.5 s)
+    but not 3 m ahead (there within ~0.5 s, the margin grown by 0.05 m at most)."""
+    state = np.array([0.0, 0.0, 0.0, 10.0])
+
+    def conflicts(x: float, growth: float) -> bool:
+        nb = np.zeros((9, 6))
+        nb[0] = [1.0, x, 2.6, 0.0, 0.0, 0.0]
+        rule = PlusAvoidance(**{**BASIC, "margin_growth": growth})
+        rule.update(state, straight_route(), nb, v_cruise=10.0)
+        return bool(rule.last_conflicts[0][0, 0])
+
+    assert PlusAvoidance().margin_growth == 0.0
+    assert not conflicts(20.0, 0.0) and conflicts(20.0, 0.1)
+    assert not conflicts(3.0, 0.1)
+
+
 def test_plus_defers_a_far_conflict_while_a_stop_before_it_stays_possible():
     """Off with ``defer_decel=0``; with ``defer_decel`` the fastest profile is kept while stopping 5 m short
     of the conflict needs no more than that rate, and not when the conflict is too near."""
@@ -429,6 +447,7 @@ def test_plus_rule_caps_the_reference_at_the_speed_it_can_stop_from_within_the_r
         ({"release_steps": 1.7}, "'release_steps'"),
         ({"w_v_active": -100}, "'w_v_active'"),
         ({"patience": -1}, "'patience'"),
+        ({"margin_growth": -0.1}, "'margin_growth'"),
         ({"levels": (1.0, 2.0)}, "fastest first"),
         ({"levels": (1.0, 1.0)}, "fastest first"),
         ({"levels": (1.0, float("inf"))}, "fastest first"),
