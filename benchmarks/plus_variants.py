@@ -128,14 +128,12 @@ TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
         ("defer 4, patience 2, yaw_accel_max 5", {"defer_decel": 4.0, "patience": 2.0, "yaw_accel_max": 5.0}, HARD),
         ("defer 4, patience 1.5, yaw_accel_max 5", {"defer_decel": 4.0, "patience": 1.5, "yaw_accel_max": 5.0}, HARD),
         *[
-            ("defer 5, patience 2, yaw_accel_max 5", {"defer_decel": 5.0, "patience": 2.0, "yaw_accel_max": 5.0}, cell)
+            ("defer 5, patience 2, yaw_accel_max 5", CANDIDATE, cell)
             for cell in (
                 HARD,
                 ("intersection-moderate", 5000, 200),
                 ("intersection-easy", 5000, 200),
-                ("merge-easy", 5000, 60),
-                ("merge-moderate", 5000, 60),
-                ("merge-hard", 5000, 60),
+                *OTHERS[3:6],  # the three merges
                 ("intersection-hard", 5300, 300),
                 ("intersection-hard", 5600, 1000),
             )
