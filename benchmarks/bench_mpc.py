@@ -326,6 +326,7 @@ def main(argv=None) -> int:
     print(f"ratio anchor median / our median (ipopt, warm, live + replay): {ratio:.1f}x")
     if not args.no_variants:
         plus, _ = replay(episodes, avoidance="plus")
+        print(fmt("replay [plus rule], again after the anchor", plus))
         print(f"ratio anchor median / mpc_plus median (plus rule, replay): {np.median(anchor) / np.median(plus):.1f}x")
     alt_ours, alt_anchor = time_alternating(load_anchor(args.anchor), episodes)
     print("alternating (an anchor solve after every second act of ours, same observations):")

@@ -14,9 +14,9 @@ summary prints success / collision / timeout (and off-road where any).
     python benchmarks/plus_variants.py --table starts --workers 2
     python benchmarks/plus_variants.py --table profiles --workers 2
     python benchmarks/plus_variants.py --table release --workers 2
-    python benchmarks/plus_variants.py --table yaw --workers 2 --out benchmarks/results/plus_yaw_accel_v2.jsonl
+    python benchmarks/plus_variants.py --table yaw --workers 2     # into plus_yaw_accel_v2.jsonl
     python benchmarks/plus_variants.py --table growth --workers 2
-    python benchmarks/plus_variants.py --table all --out benchmarks/results/plus_variants.jsonl
+    python benchmarks/plus_variants.py --table all                 # every table, each into its own file
 """
 
 from __future__ import annotations
@@ -165,6 +165,11 @@ TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
 }
 
 
+#: where each table's rows are kept (the yaw table's were re-run after two fixes of its option)
+DEFAULT_OUT = Path("benchmarks/results/plus_variants.jsonl")
+OUTS = {"yaw": Path("benchmarks/results/plus_yaw_accel_v2.jsonl")}
+
+
 def key(name: str, options: dict, cell: tuple) -> str:
     return json.dumps([name, options, list(cell)], sort_keys=True)
 
@@ -173,19 +178,22 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--table", choices=[*TABLES, "all"], default="all")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/plus_variants.jsonl"))
+    parser.add_argument(
+        "--out", type=Path, default=None, help=f"results file (default: each table's own, {DEFAULT_OUT} or {OUTS})"
+    )
     args = parser.parse_args(argv)
     tables = list(TABLES) if args.table == "all" else [args.table]
-    done = {}
-    if args.out.is_file():
-        for line in args.out.read_text().splitlines():
-            try:
-                row = json.loads(line)
-            except ValueError:
-                continue  # a line a kill cut short
-            done[row["key"]] = row
+    done: dict[str, dict] = {}
     commit = short_commit(git_commit()) or ""
     for table in tables:
+        out = args.out or OUTS.get(table, DEFAULT_OUT)
+        if out.is_file():
+            for line in out.read_text().splitlines():
+                try:
+                    row = json.loads(line)
+                except ValueError:
+                    continue  # a line a kill cut short
+                done.setdefault(row["key"], row)
         for name, options, cell in TABLES[table]:
             scenario, seed, episodes = cell[:3]
             scenario_options = cell[3] if len(cell) > 3 else {}
@@ -219,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
                     "commit": commit,
                     "wall_s": round(time.perf_counter() - t0, 1),
                 }
-                with args.out.open("a") as fh:
+                with out.open("a") as fh:
                     fh.write(json.dumps(row) + "\n")
                 done[k] = row
             row = done[k]
