@@ -12,6 +12,9 @@ ego stood (``stood_s``, slower than 0.5 m/s) and for how much of that a traffic 
 to the ego (``stood_yielded_s``: by highway-env's own test, ``RegulatedRoad.is_conflict_possible``
 and ``respect_priorities``, on an intersection); the summary bins the timeouts that were not
 blocked by that distance (under 10 m is under a second at the intersection's 10 m/s).
+``leader_gap_m`` and ``leader_speed`` describe the nearest car ahead on the ego's route at the
+end (within 15 m along it, heading its way), the car it was following; the summary counts the
+timeouts not blocked that end behind one slower than 0.9 x the ego's speed limit (``limit``).
 An episode counts as *blocked* when, at its end, a wreck stands within
 ``--near`` metres (centre to the nearest remaining route point) of the route the ego still had
 to drive.
@@ -36,6 +39,8 @@ from mabench.options import parse_key_values
 
 DT = 0.1  #: [s] control step
 STANDING = 0.5  #: [m/s] slower counts as standing (``stood_s``)
+LEADER_REACH = 15.0  #: [m] along the route: a car this close ahead sets the ego's pace
+LEADER_SLOW = 0.9  #: a leader slower than this share of the ego's speed limit held the ego back
 
 
 def episode(env, agent, seed: int, near: float) -> dict:
@@ -46,7 +51,8 @@ def episode(env, agent, seed: int, near: float) -> dict:
     crashed_at: dict[int, tuple[float, object]] = {}
     t = stood = yielded = 0
     while True:
-        route = np.asarray(obs["ego"]["route"], dtype=float)[:, :2]
+        full_route = np.asarray(obs["ego"]["route"], dtype=float)
+        route = full_route[:, :2]
         standing = float(obs["ego"]["state"][3]) < STANDING
         stood += standing
         if standing and isinstance(env.world.road, RegulatedRoad):
@@ -63,16 +69,41 @@ def episode(env, agent, seed: int, near: float) -> dict:
         tc for tc, v in crashed_at.values() if float(np.min(np.hypot(*(route - v.position[None, :2]).T))) < near
     ]
     goal = env.routes["ego"].goal_s
+    leader = leader_ahead(env, full_route)
     return {
         "seed": seed,
         "outcome": info["ego"]["outcome"],
         "t": round(t * DT, 1),
+        "limit": float(full_route[0, 3]),
         "short_m": round(goal * (1.0 - info["ego"]["progress"]), 1),
         "stood_s": round(stood * DT, 1),
         "stood_yielded_s": round(yielded * DT, 1),
         "traffic_wrecks": len(crashed_at),
         "blocked_since": round(min(blocking), 1) if blocking else None,
+        "leader_gap_m": None if leader is None else round(leader[0], 1),
+        "leader_speed": None if leader is None else round(leader[1], 1),
     }
+
+
+def leader_ahead(env, route: np.ndarray, reach: float = LEADER_REACH) -> tuple[float, float] | None:
+    """(centre distance [m], speed [m/s]) of the nearest traffic car ahead on the ego's route at the
+    episode's end: within ``reach`` metres along it, 2 m of a route point and 30 degrees of the
+    route's heading there (a car the ego follows), or None."""
+    ego = env.vehicles["ego"]
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(route[:, :2], axis=0).T))])
+    ahead = s <= reach
+    best = None
+    for v in env.world.road.vehicles:
+        if v is ego:
+            continue
+        d = np.hypot(*(route[ahead, :2] - v.position[None, :2]).T)
+        i = int(np.argmin(d))
+        turn = abs((v.heading - route[ahead][i, 2] + np.pi) % (2 * np.pi) - np.pi)
+        if d[i] < 2.0 and turn < np.radians(30):
+            gap = float(np.hypot(*(v.position - ego.position)))
+            if best is None or gap < best[0]:
+                best = (gap, float(v.speed))
+    return best
 
 
 def yields_to(road, ego) -> bool:
@@ -110,6 +141,8 @@ def main(argv=None) -> None:
         stood[row["outcome"] + " yielded"] += row["stood_yielded_s"]
         if row["outcome"] == "timeout" and row["blocked_since"] is None:
             short[SHORT_BINS[np.searchsorted(SHORT_EDGES, row["short_m"])]] += 1
+            slow = row["leader_speed"] is not None and row["leader_speed"] < LEADER_SLOW * row["limit"]
+            short["behind a slow leader"] += slow
         print(json.dumps(row), flush=True)
     print(
         f"# {args.agent}{' ' + str(options) if options else ''} on {args.scenario}, seeds {args.seed}-{args.seed + args.episodes - 1}"
@@ -125,6 +158,10 @@ def main(argv=None) -> None:
         print(
             "#   timeouts not blocked, by distance short of the goal: "
             + ", ".join(f"{b}: {short[b]}" for b in SHORT_BINS)
+        )
+        print(
+            f"#   timeouts not blocked that end behind a car ahead on the route (within {LEADER_REACH:g} m) slower "
+            f"than {LEADER_SLOW:g} x the speed limit: {short['behind a slow leader']}"
         )
 
 
