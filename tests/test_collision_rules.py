@@ -129,6 +129,13 @@ def test_avoidance_option_selects_the_rule_and_refuses_bad_names():
         make_mpc(time_gap=0.5)
     with pytest.raises(TypeError, match="mpc_plus is the MPC with avoidance='plus'"):
         make_mpc_plus(avoidance="published")
+    # an unknown name: which options the MPC takes, and which each rule adds
+    with pytest.raises(
+        TypeError, match=r"'patiense'\. For 'patiense', did you mean 'patience'\? The MPC takes v_ref, "
+    ):
+        make_mpc(patiense=1)
+    with pytest.raises(TypeError, match=r"with avoidance='plus' \(the agent mpc_plus\) also levels, .*defer_decel"):
+        make_mpc(foo=1)
 
 
 def test_bad_avoidance_from_the_cli_is_a_clear_error(capsys):

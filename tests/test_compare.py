@@ -103,3 +103,44 @@ def test_a_board_given_to_compare_is_named_as_one():
     board = Path(__file__).parent.parent / "leaderboards" / "ci.json"
     with pytest.raises(MabenchError, match="got a leaderboard of suite 'ci'"):
         read_run(str(board))
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        (lambda r: r["records"][1].pop("seed"), r"record 1 has seed None; expected an integer >= 0"),
+        (lambda r: r["records"][1].update(seed=[1]), r"record 1 has seed \[1\]"),
+        (lambda r: r["records"][1].update(seed="1"), r"record 1 has seed '1'"),
+        (lambda r: r["records"][2].pop("outcome"), r"record 2 \(seed 2\) has outcome None; expected one of"),
+        (lambda r: r["records"][2].update(outcome="colision"), r"did you mean 'collision'\?"),
+        (lambda r: r["records"].__setitem__(0, 7), r"record 0 is int 7; expected an object"),
+        (lambda r: r["records"][2].update(seed=0), r"records 0 and 2 are both of seed 0"),
+        (lambda r: r.pop("agent"), r"'agent' must be the agent's name, got None"),
+        (lambda r: r.update(agent_options=["x"]), r"'agent_options' must be an object \(or null\), got list"),
+        (lambda r: r.update(checkpoint="policy.json"), r"'checkpoint' must be an object"),
+        (lambda r: r.update(schema="mabench.run/99"), r"schema 'mabench.run/99' is not one this mabench reads"),
+    ],
+)
+def test_a_damaged_run_result_is_refused_with_what_is_wrong(tmp_path, damage, message):
+    """A hand-edited run file is refused naming the record or field (not a traceback, nor rates
+    silently computed without it)."""
+    run = _run(["success", "collision", "timeout"])
+    damage(run)
+    path = tmp_path / "run.json"
+    path.write_text(json.dumps(run))
+    with pytest.raises(MabenchError, match=message):
+        read_run(str(path))
+    read_run_ok = tmp_path / "ok.json"
+    read_run_ok.write_text(json.dumps(_run(["success", "collision", "timeout"])))
+    assert len(read_run(str(read_run_ok))["records"]) == 3
+
+
+def test_compare_does_not_write_over_a_run_it_compares(tmp_path, capsys):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps(_run(["success"])))
+    b.write_text(json.dumps(_run(["collision"], agent="b", interrupted=True)))
+    before = a.read_text()
+    assert main(["compare", str(a), str(b), "--out", str(a)]) == 2
+    assert "is one of the two runs compared" in capsys.readouterr().err and a.read_text() == before
+    assert main(["compare", str(a), str(b)]) == 0
+    assert "B is an interrupted run" in capsys.readouterr().out

@@ -792,7 +792,8 @@ def test_resume_needs_the_episodes_file_a_readable_board_and_address_needs_ray(t
     (tmp_path / "typo" / "ci.episodes.jsonl").write_text("")
     (tmp_path / "typo" / "ci.json").write_text('{"schema_version": "2.4", "cel')  # cut short
     assert main(["leaderboard", "--suite", "ci", "--out", out, "--resume"]) == 2
-    assert "cannot be read as a board" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "cannot be read as a board (it is not JSON: " in err and "for any rows that earlier --add-agent" in err
 
 
 def test_an_added_checkpoint_trained_with_k_cars_is_in_distribution_on_its_k_cell(tmp_path):
@@ -818,3 +819,21 @@ def test_a_reproduction_row_without_episodes_keeps_every_column():
         row["ours"][metric]["rate"] = None
     table = [line for line in lb.reproduction_markdown(board).splitlines() if line.startswith("| intersection-easy")]
     assert {line.count("|") for line in table} == {10}
+
+
+def test_an_interrupted_run_counts_only_the_suites_own_episodes(tmp_path, monkeypatch):
+    suite = Suite("cut", (SuiteAgent("idle", "Idle"),), ("merge-easy",), 3, base_seed=0)
+    lb.run_suite(suite, str(tmp_path), workers=1, progress=False)
+    path = tmp_path / "cut.episodes.jsonl"
+    lines = path.read_text().splitlines()
+    foreign = [json.dumps({**json.loads(lines[0]), "seed": 50 + i}) for i in range(5)]  # not episodes of the suite
+    path.write_text("\n".join([lines[0], *foreign]) + "\n")  # seeds 1 and 2 still to run
+
+    def stop(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(lb, "execute", stop)
+    with pytest.raises(
+        KeyboardInterrupt, match=r"0 of the 2 episodes this run had to run finished; 1 of the suite's 3"
+    ):
+        lb.run_suite(suite, str(tmp_path), workers=1, progress=False, resume=True)

@@ -273,12 +273,12 @@ def test_an_interrupted_run_never_replaces_an_earlier_result(finished, monkeypat
     from mabench.evaluation import runner
 
     out = tmp_path / "r.json"
-    out.write_text('{"earlier": true}')
+    out.write_text('{"schema": "mabench.run/4", "earlier": true}')
     records = [{"seed": s, "outcome": "timeout", "steps": 5, "return": 0.0} for s in range(finished)]
     monkeypatch.setattr(runner, "run_episodes", lambda spec, workers, progress, **kw: (records, True))
     argv = ["run", "--agent", "idle", "--scenario", "merge-easy", "--episodes", "5", "--out", str(out), "--no-progress"]
     assert main(argv) == 130
-    assert json.loads(out.read_text()) == {"earlier": True}
+    assert json.loads(out.read_text()) == {"schema": "mabench.run/4", "earlier": True}
     partial = tmp_path / "r.interrupted.json"
     assert partial.exists() == bool(finished)
     if finished:
@@ -718,3 +718,22 @@ def test_after_a_broken_pipe_stdout_goes_to_devnull_so_the_last_flush_cannot_fai
     env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # stdout buffered, as by default
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, env=env)
     assert proc.returncode == 141 and proc.stdout == "" and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_run_does_not_replace_a_file_that_is_not_a_run_result(tmp_path, capsys):
+    """--out naming a checkpoint (or any other file) is refused and the file kept; a run result
+    there is replaced as before."""
+    policy = tmp_path / "policy.json"
+    policy.write_text('{"schema": "mabench.policy/2", "weights": []}')
+    argv = ["run", "--agent", "idle", "--scenario", "merge-easy", "--episodes", "1", "--no-progress"]
+    assert main([*argv, "--out", str(policy)]) == 2
+    err = capsys.readouterr().err
+    assert "exists and is not a result of `mabench run` (a file of schema 'mabench.policy/2')" in err
+    assert json.loads(policy.read_text())["schema"] == "mabench.policy/2"
+    data = tmp_path / "data.json"
+    data.write_text("x,y\n1,2\n")
+    assert main([*argv, "--out", str(data)]) == 2 and data.read_text() == "x,y\n1,2\n"
+    run = tmp_path / "run.json"
+    assert main([*argv, "--out", str(run)]) == 0
+    assert main([*argv, "--out", str(run), "--seed", "3"]) == 0
+    assert json.loads(run.read_text())["seed"] == 3

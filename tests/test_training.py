@@ -407,6 +407,8 @@ def test_train_and_plot_refuse_mistakes_before_any_process_starts(tmp_path, caps
     for flags in (["--envs", "0", "--steps", "10"], ["--steps", "0"]):
         assert main([*base, *flags]) == 2
         assert f"{flags[0]} must be positive, got 0" in capsys.readouterr().err and not (tmp_path / "r4").exists()
+    assert main([*base, "--envs", "1000", "--steps", "10"]) == 2  # a process each: refused before any starts
+    assert "--envs must be at most" in capsys.readouterr().err and not (tmp_path / "r4").exists()
     for out in ("curves", str(tmp_path / "nodir" / "c.png")):
         assert main(["plot", "training", str(run), "--out", out]) == 2
         assert "--out" in capsys.readouterr().err
@@ -593,3 +595,30 @@ def test_train_scenario_options_from_the_command_line_are_checked_and_kept_on_re
     assert stopped.value.args[0].scenario_options == {"episode_steps": 5} and stopped.value.args[0].steps == 128
     with pytest.raises(Stop):
         main(["train", "--resume", str(tmp_path / "run"), "--scenario-option", "episode_steps=5"])  # the same: fine
+
+
+def test_an_interrupt_before_the_first_update_says_nothing_was_trained(tmp_path, monkeypatch, capsys):
+    """The rate of a rollout that Ctrl-C threw away is not reported as the run's."""
+    import mabench.training
+    from mabench.cli import main
+
+    def interrupted(cfg, resume=False):
+        return {"steps": 0, "steps_trained": 0, "policy": str(tmp_path / "r" / "policy.json"), "steps_per_s": 275.0,
+                "wall_time_s": 16.0, "interrupted": True}  # fmt: skip
+
+    monkeypatch.setattr(mabench.training, "train", interrupted)
+    argv = ["train", "--agent", "ppo", "--scenario", "merge-easy", "--steps", "10", "--out", str(tmp_path / "r")]
+    assert main(argv) == 130
+    out = capsys.readouterr().out
+    assert "no steps trained (the rollout under way is discarded)" in out and "steps/s" not in out
+
+
+def test_plot_training_with_nothing_to_plot_is_refused(tmp_path, capsys):
+    from mabench.cli import main
+
+    run = tmp_path / "empty_run"
+    run.mkdir()
+    (run / "progress.csv").write_text("")
+    out = tmp_path / "c.png"
+    assert main(["plot", "training", str(run), "--out", str(out)]) == 2
+    assert "no run given has training progress to plot" in capsys.readouterr().err and not out.exists()

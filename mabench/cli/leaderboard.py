@@ -165,10 +165,16 @@ def cmd_leaderboard(args) -> int:
         )
     board_path = os.path.join(args.out, f"{suite.name}.json")
     if args.resume and os.path.exists(board_path) and not lb._previous_board(args.out, suite):
+        try:
+            with open(board_path, encoding="utf-8") as fh:
+                json.load(fh)
+            why = f"it is not a board of suite {suite.name!r}"
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            why = f"it is not JSON: {exc}"
         raise MabenchError(
-            f"--resume: {board_path!r} cannot be read as a board, and it names the rows that earlier --add-agent "
-            "runs put on it (their episodes are in the episodes file): restore it, or delete it to rebuild the "
-            "board without those rows"
+            f"--resume: {board_path!r} cannot be read as a board ({why}). --resume reads it for any rows that "
+            "earlier --add-agent runs put on the board (their episodes are in the episodes file): restore it, or "
+            "delete it to rebuild the board from the episodes file (without such rows)"
         )
     if args.address is not None and args.backend != "ray":
         raise MabenchError(f"--address is for --backend ray (an existing Ray cluster); got --backend {args.backend}")

@@ -211,6 +211,27 @@ def _refuse_other_options(out: str, spec) -> None:
         )
 
 
+def _refuse_other_files(out: str) -> None:
+    """``--out`` names a file that is not a run result (a checkpoint, a board, data): refuse to
+    replace it. A run result, or an empty file, is replaced as before."""
+    import json
+
+    if not os.path.isfile(out) or os.path.getsize(out) == 0:
+        return
+    try:
+        with open(out, encoding="utf-8") as fh:
+            old = json.load(fh)
+    except (OSError, ValueError):
+        old = None
+    if isinstance(old, dict) and str(old.get("schema", "")).startswith("mabench.run/"):
+        return
+    what = f" (a file of schema {old['schema']!r})" if isinstance(old, dict) and "schema" in old else ""
+    raise MabenchError(
+        f"--out {out!r} exists and is not a result of `mabench run`{what}: give another --out, "
+        "or delete that file to replace it"
+    )
+
+
 def cmd_run(args) -> int:
     from mabench._io import check_writable, exclusive, make_out_dir
     from mabench.evaluation import runner
@@ -222,6 +243,7 @@ def cmd_run(args) -> int:
         make_out_dir("runs", "--out (default runs/)")
         _refuse_other_options(out, spec)
     check_writable(out)
+    _refuse_other_files(out)
     stream = runner.stream_path(out)
     busy = f"another mabench run is writing {out!r}: wait for it to end, or give another --out"
     with exclusive(out + ".lock", busy, remove=True):
@@ -297,6 +319,11 @@ def cmd_compare(args) -> int:
     from mabench.evaluation.compare import compare_runs, format_comparison, read_run
 
     if args.out is not None:
+        inputs = {os.path.realpath(args.a), os.path.realpath(args.b)}
+        if os.path.realpath(args.out) in inputs:
+            raise MabenchError(
+                f"--out {args.out!r} is one of the two runs compared: give another path, so that the run is kept"
+            )
         check_writable(args.out)
     if os.path.realpath(args.a) == os.path.realpath(args.b):
         print(f"warning: {args.a} is compared with itself: every outcome is the same", file=sys.stderr)

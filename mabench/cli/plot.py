@@ -68,8 +68,13 @@ def plot_training(runs: list[str], out: str) -> str:
         if not ax.get_lines():  # e.g. a run of one update has no rolling episode statistics yet
             ax.text(0.5, 0.5, "no data yet", ha="center", va="center", transform=ax.transAxes, color="grey")
     with_lines = [ax for ax in axes.ravel() if ax.get_lines()]
-    if with_lines:
-        with_lines[0].legend()
+    if not with_lines:
+        plt.close(fig)
+        raise MabenchError(
+            f"plot training: no run given has training progress to plot ({', '.join(runs)}): expected directories "
+            f"written by `mabench train`, with a progress.csv of at least one update; {out!r} was not written"
+        )
+    with_lines[0].legend()
     save_figure_atomic(fig, out, dpi=110)
     return out
 

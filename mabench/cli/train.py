@@ -149,6 +149,12 @@ def cmd_train(args) -> int:
         value = getattr(args, name)
         if value is not None and value < 1:
             raise MabenchError(f"--{name.replace('_', '-')} must be positive, got {value}")
+    most = max(8, 4 * (os.cpu_count() or 1))  # each env is a process; more only queue for the cores
+    if args.envs is not None and args.envs > most:
+        raise MabenchError(
+            f"--envs must be at most {most} (4 processes per CPU of this machine's {os.cpu_count()}, at least 8), "
+            f"got {args.envs}"
+        )
     scenario_options = parse_key_values(args.scenario_option, "--scenario-option")
     if "controlled_vehicles" in scenario_options:
         raise MabenchError("--scenario-option controlled_vehicles: give --controlled-vehicles instead")
@@ -226,6 +232,12 @@ def cmd_train(args) -> int:
             f"again: {summary['policy']}; train on with: mabench train --resume {cfg.out} --steps N (N > {summary['steps']})"
         )
         return 0
+    if summary.get("interrupted") and summary.get("steps_trained") == 0:
+        print(
+            f"interrupted before an update finished: no steps trained (the rollout under way is discarded); the run is at "
+            f"{summary['steps']} steps; policy: {summary['policy']}; resume with: mabench train --resume {cfg.out} --steps N"
+        )
+        return 130
     total = f" (the run is at {summary['steps']})" if summary["steps_trained"] != summary["steps"] else ""
     print(
         ("interrupted: " if summary.get("interrupted") else "")

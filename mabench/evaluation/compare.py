@@ -40,7 +40,45 @@ def read_run(path: str) -> dict[str, Any]:
         raise MabenchError(f"{path!r} is not a run result of `mabench run` (expected schema mabench.run/N, got {got})")
     if not isinstance(run.get("records"), list):
         raise MabenchError(f"run result {path!r} has no episode records")
+    _check_run(path, run)
     return run
+
+
+def _check_run(path: str, run: dict[str, Any]) -> None:
+    """Refuse a run result whose fields the comparison reads are damaged, naming the field or
+    the record and what was expected (a hand-edited or truncated-and-repaired file)."""
+    from mabench.evaluation.runner import RESULT_OUTCOMES, RUN_SCHEMA
+
+    def refuse(what: str) -> None:
+        raise MabenchError(f"run result {path!r}: {what}")
+
+    newest = int(RUN_SCHEMA.rsplit("/", 1)[1])
+    version = str(run["schema"]).rsplit("/", 1)[1]
+    if not version.isdigit() or not 1 <= int(version) <= newest:
+        refuse(f"schema {run['schema']!r} is not one this mabench reads (mabench.run/1 .. {RUN_SCHEMA})")
+    if not isinstance(run.get("agent"), str) or not run["agent"]:
+        refuse(f"'agent' must be the agent's name, got {run.get('agent')!r}")
+    for key in ("agent_options", "traffic_options", "checkpoint", "traffic_checkpoint"):
+        if run.get(key) is not None and not isinstance(run[key], dict):
+            refuse(f"{key!r} must be an object (or null), got {type(run[key]).__name__} {run[key]!r}")
+    first: dict[int, int] = {}
+    for i, record in enumerate(run["records"]):
+        if not isinstance(record, dict):
+            refuse(f"record {i} is {type(record).__name__} {record!r}; expected an object with 'seed' and 'outcome'")
+        seed, outcome = record.get("seed"), record.get("outcome")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            refuse(f"record {i} has seed {seed!r}; expected an integer >= 0")
+        if outcome not in RESULT_OUTCOMES:
+            import difflib
+
+            close = difflib.get_close_matches(str(outcome), RESULT_OUTCOMES, n=1)
+            refuse(
+                f"record {i} (seed {seed}) has outcome {outcome!r}; expected one of {list(RESULT_OUTCOMES)}"
+                + (f" (did you mean {close[0]!r}?)" if close else "")
+            )
+        if seed in first:
+            refuse(f"records {first[seed]} and {i} are both of seed {seed}; a run has one episode per seed")
+        first[seed] = i
 
 
 def _label(run: dict[str, Any]) -> str:
@@ -151,6 +189,8 @@ def format_comparison(c: dict[str, Any]) -> str:
     ]
     lines += [f"  note: {note}" for note in c.get("notes", [])]
     for side in ("a", "b"):
+        if c[side].get("interrupted"):
+            lines.append(f"  ({side.upper()} is an interrupted run: its result holds only the episodes that finished)")
         if c[side]["episodes"] > c["paired_seeds"]:
             lines.append(f"  ({side.upper()} ran {c[side]['episodes']} episodes; only the seeds both ran are compared)")
     lines.append(

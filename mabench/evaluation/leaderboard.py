@@ -572,8 +572,10 @@ def _run_suite(suite, out_dir, path, rows, workers, backend, address, resume, pr
     write_board(board, out_dir)  # an interrupted run writes its partial board too ("complete": false)
     if interrupted:
         ran = len(done) - kept
+        suite_keys = {(a.label, c, s) for a, c, s in suite.tasks()}  # others (other suites, stale) are off the board
+        of_suite = sum(episode_key(r) in suite_keys and not is_stale(r) for r in done)
         raise KeyboardInterrupt(
-            f"{ran} of the {len(tasks)} episodes this run had to run finished; {len(done)} of the suite's "
+            f"{ran} of the {len(tasks)} episodes this run had to run finished; {of_suite} of the suite's "
             f"{len(suite.tasks())} are in {path}; rerun with --resume"
         )
     return board

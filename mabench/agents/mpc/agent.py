@@ -258,9 +258,17 @@ def make_mpc(observation_space: Any = None, action_space: Any = None, **options:
 
         hints = {u: difflib.get_close_matches(u, valid, n=1) for u in unknown}
         hint = " ".join(f"For {u!r}, did you mean {h[0]!r}?" for u, h in hints.items() if h)
-        raise TypeError(
-            f"Unknown MPC option(s) {unknown}." + (f" {hint}" if hint else "") + f" Valid options: {valid}."
+        own = [p for p in inspect.signature(MPCAgent.__init__).parameters if p not in ("self", "rule_options")]
+        rules = "; ".join(
+            f"with avoidance={rule!r}{' (the agent mpc_plus)' if rule == 'plus' else ''} also "
+            + ", ".join(rule_option_names(rule))
+            for rule in _RULE_CLASSES
+            if rule_option_names(rule)
         )
+        raise TypeError(
+            f"Unknown MPC option(s) {', '.join(map(repr, unknown))}." + (f" {hint}" if hint else "")
+            + f" The MPC takes {', '.join(own)}; {rules} (the published rule has none)."
+        )  # fmt: skip
     return MPCAgent(**_check_numbers(options))
 
 
