@@ -2,7 +2,7 @@
 and the script reports whether they did (three hand-made mutation audits; the list is the bugs that
 once got past the suite, each now with a test of its own).
 
-    python benchmarks/planted_bugs.py           # all 75, about 35 minutes on 2 cores
+    python benchmarks/planted_bugs.py           # all 79, about 35 minutes on 2 cores
     python benchmarks/planted_bugs.py P5 W1     # some, by name
     python benchmarks/planted_bugs.py --control # first check each test selection passes unchanged
 
@@ -529,6 +529,34 @@ BUGS = (
         "            if row.get(STEPS_COLUMN, -np.inf) > upto:",
         "            if row.get(STEPS_COLUMN, -np.inf) > np.inf:",
         "tests/test_training.py -k past_its_resume_point",
+    ),
+    (
+        "H1",
+        "mabench/evaluation/compare.py",
+        "        if seed in first:\n",
+        "        if seed in first and False:\n",
+        "tests/test_compare.py -k damaged",
+    ),
+    (
+        "H2",
+        "mabench/cli/main.py",
+        '    if isinstance(old, dict) and str(old.get("schema", "")).startswith("mabench.run/"):\n        return\n    what',
+        "    return\n    what",
+        "tests/test_runner.py -k not_a_run_result",
+    ),
+    (
+        "H3",
+        "mabench/evaluation/leaderboard.py",
+        "sum(episode_key(r) in suite_keys and not is_stale(r) for r in done)",
+        "sum(not is_stale(r) for r in done)",
+        "tests/test_leaderboard.py -k counts_only_the_suites",
+    ),
+    (
+        "H4",
+        "mabench/cli/main.py",
+        "        if os.path.realpath(args.out) in inputs:",
+        "        if os.path.realpath(args.out) in inputs and False:",
+        "tests/test_compare.py -k write_over",
     ),
 )
 
