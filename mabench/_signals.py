@@ -11,6 +11,7 @@ TERMINATIONS = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasatt
 
 
 _received = 0  #: interruptions received while :func:`interrupt_on_termination` is in force
+_termination: int | None = None  #: the last termination signal received (not Ctrl-C), for the exit status
 
 
 def received() -> int:
@@ -20,9 +21,17 @@ def received() -> int:
     return _received
 
 
+def termination() -> int | None:
+    """The number of the last termination signal (SIGTERM, SIGHUP) the command received, None if
+    none (Ctrl-C is not one): a command it stopped exits with 128 + that number, as a POSIX tool."""
+    return _termination
+
+
 def _interrupt(signum, frame):
-    global _received
+    global _received, _termination
     _received += 1
+    if signum != signal.SIGINT:
+        _termination = signum
     raise KeyboardInterrupt(f"stopped by {signal.Signals(signum).name}")
 
 

@@ -548,7 +548,7 @@ def test_a_real_ctrl_c_stops_the_run_and_keeps_what_finished(tmp_path, workers, 
     time.sleep(10)
     proc.send_signal(getattr(signal, stop))  # Ctrl-C, or a kill / a scheduler's stop
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert proc.returncode == 128 + getattr(signal, stop) and "Traceback" not in err, err  # 130 or 143
     result = json.loads(out.read_text())
     seeds = [r["seed"] for r in result["records"]]
     assert result["interrupted"] and len(seeds) < 100000 and len(set(seeds)) == len(seeds)

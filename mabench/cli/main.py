@@ -349,11 +349,14 @@ def cmd_render(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mabench._signals import interrupt_on_termination
+    from mabench._signals import interrupt_on_termination, termination
 
     try:
         with interrupt_on_termination():  # kill / a closed terminal stop a command as Ctrl-C does
-            return _main(argv)
+            code = _main(argv)
+        # stopped: 130 after Ctrl-C (128 + SIGINT), 128 + the signal after a kill or a closed terminal
+        stop = termination()
+        return 128 + stop if code == 130 and stop is not None else code
     except BrokenPipeError:  # the reader of our output went away (`mabench list | head`): stop quietly
         _silence_stdout()
         return 141  # as a POSIX tool killed by SIGPIPE (128 + 13)
