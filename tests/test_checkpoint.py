@@ -327,7 +327,7 @@ def test_rule_options_added_after_a_checkpoint_recorded_its_rule_stay_off_and_re
     from mabench.agents.checkpoint import ADDED_AVOIDANCE_OPTIONS, LEGACY_AVOIDANCE_OPTIONS, avoidance_options
 
     off = ADDED_AVOIDANCE_OPTIONS["plus"]
-    assert off == {"patience": 0.0, "defer_decel": 0.0, "yaw_accel_max": 0.0, "margin_growth": 0.0}
+    assert off == {"patience": 0.0, "defer_decel": 0.0, "yaw_accel_max": 0.0, "margin_growth": 0.0, "defer_turns": 0.0}
     recorded = {"time_gap": 0.45, "patience": 1.5, "levels": [1.0, 0.5]}
     assert avoidance_options({"avoidance": "plus", "avoidance_options": recorded}) == {
         **off,

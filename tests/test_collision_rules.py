@@ -391,6 +391,24 @@ def test_plus_defers_a_far_conflict_while_a_stop_before_it_stays_possible():
             PlusAvoidance(defer_decel=bad)
 
 
+def test_plus_defer_turns_refuses_a_reserve_stop_that_a_turning_car_would_sweep():
+    """With ``defer_turns`` the deferred plan's stop must also be clear of each mover's left and right
+    turn at that lateral acceleration, from when the ego would stand there: here a car driving west
+    on a parallel road 12 m away, clear as it drives, would cross the stop point (x = 8 m, reached
+    after 2.4 s) 2-2.8 s from now if it turned left at 6 m/s^2; a wider turn (3 m/s^2) misses it."""
+    state = np.array([0.0, 0.0, 0.0, 6.0])
+    nb = crossing_car(16.0, 1.6)
+    nb[1] = [1.0, 18.7, 12.0, -8.0, 0.0, np.pi]
+    outcomes = {}
+    for turns in (0.0, 6.0, 3.0):
+        rule = PlusAvoidance(**{**BASIC, "defer_decel": 4.0, "defer_turns": turns})
+        rule.update(state, straight_route(), nb, v_cruise=10.0)
+        assert rule.last_conflicts[0][0, 0] and not rule.last_conflicts[0][:, 1].any()  # only the crossing car
+        outcomes[turns] = (rule.level, rule.deferred)
+    assert outcomes == {0.0: (0, True), 6.0: (2, False), 3.0: (0, True)}
+    assert PlusAvoidance().defer_turns == 0.0
+
+
 def test_deferred_stop_times_drive_one_step_then_brake_uniformly():
     s = np.arange(30.0)
     t_in, t_out = deferred_stop_times(s, 10.0, 10.0, 21.0, 5.0, 3.0, 4.0)
@@ -455,6 +473,7 @@ def test_plus_rule_caps_the_reference_at_the_speed_it_can_stop_from_within_the_r
         ({"w_v_active": -100}, "'w_v_active'"),
         ({"patience": -1}, "'patience'"),
         ({"margin_growth": -0.1}, "'margin_growth'"),
+        ({"defer_turns": -1.0}, "'defer_turns'"),
         ({"levels": (1.0, 2.0)}, "fastest first"),
         ({"levels": (1.0, 1.0)}, "fastest first"),
         ({"levels": (1.0, float("inf"))}, "fastest first"),

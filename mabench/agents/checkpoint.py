@@ -71,7 +71,7 @@ LEGACY_AVOIDANCE_OPTIONS: dict[str, dict[str, Any]] = {"plus": {"time_gap": 0.3}
 #: rule parameters added after a checkpoint recorded its ``avoidance_options``, with the value that
 #: reproduces the rule it was trained with (off): a recorded rule never takes up a later default
 ADDED_AVOIDANCE_OPTIONS: dict[str, dict[str, Any]] = {
-    "plus": {"patience": 0.0, "defer_decel": 0.0, "yaw_accel_max": 0.0, "margin_growth": 0.0}
+    "plus": {"patience": 0.0, "defer_decel": 0.0, "yaw_accel_max": 0.0, "margin_growth": 0.0, "defer_turns": 0.0}
 }
 #: fields whose layout grew by appending values, and their older shapes: a policy trained on an
 #: older shape reads that many leading values (``navigation``: v2 had 9, v3 appended ``speed``)

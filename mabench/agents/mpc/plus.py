@@ -369,6 +369,7 @@ OPTION_BOUNDS: dict[str, tuple[float, float]] = {
     "defer_decel": (0.0, A_MAX),
     "yaw_accel_max": (0.0, 50.0),
     "margin_growth": (0.0, 10.0),
+    "defer_turns": (0.0, 20.0),
 }
 POSITIVE = ("accel", "decel", "horizon", "radius", "d_along", "d_across", "turn_accel", "w_v_active",
             "impatient_along", "impatient_across")  # fmt: skip
@@ -419,6 +420,11 @@ class PlusAvoidance:
         margin_growth: both footprint margins grow by this [m/s] times the prediction time (0, the
             default: constant margins), for a prediction that is surer of the next second than of
             the third.
+        defer_turns: a robust reserve for deferring (off at 0, the default; with ``defer_decel``):
+            the deferred plan's stop must also stay clear, from when the ego would stand there, of
+            every car faster than 2 m/s predicted turning left and right at this lateral
+            acceleration [m/s^2] (with the rule's time gap and margins): a stop kept in reserve
+            inside a junction is where a turn that begins later sweeps (``docs/mpc_plus.md``).
 
     Attributes:
         active: the tracked profile is below the nominal one (or the ego stops).
@@ -454,6 +460,7 @@ class PlusAvoidance:
     defer_decel: float
     yaw_accel_max: float
     margin_growth: float
+    defer_turns: float
 
     def __init__(
         self,
@@ -481,6 +488,7 @@ class PlusAvoidance:
         defer_decel: float = 0.0,
         yaw_accel_max: float = 0.0,
         margin_growth: float = 0.0,
+        defer_turns: float = 0.0,
     ) -> None:
         try:
             self.levels = np.atleast_1d(np.asarray(levels, dtype=float))  # levels=0.5: one profile
@@ -531,6 +539,7 @@ class PlusAvoidance:
         self.defer_decel = c["defer_decel"]
         self.yaw_accel_max = c["yaw_accel_max"]
         self.margin_growth = c["margin_growth"]
+        self.defer_turns = c["defer_turns"]
         self.reset()
 
     def reset(self) -> None:
@@ -666,6 +675,25 @@ class PlusAvoidance:
             )
             if times is not None:
                 d_conflict, _, _, _ = _plan_kernel(*args, times[0][None], times[1][None], True, g)
+                if not d_conflict.any() and self.defer_turns > 0:
+                    # the reserve stop must also be clear of every mover that turns left or right
+                    # (at defer_turns m/s^2 lateral): a stop kept inside a junction is where a turn
+                    # that begins later sweeps
+                    stand_in = np.where(np.isinf(times[1]), times[0], np.inf)[None]
+                    stand_out = times[1][None]
+                    nb_r = nb[:n_real]
+                    speed = np.hypot(nb_r[:, 3], nb_r[:, 4])
+                    movers = np.nonzero((nb_r[:, 0] > 0.5) & (speed > 2.0))[0]
+                    for sign in (1.0, -1.0):
+                        if not len(movers):
+                            break
+                        yaw_h = sign * self.defer_turns / speed[movers]
+                        t_h = _predict(nb_r[movers], yaw_h, np.zeros(len(movers)), m, self.dt, self.max_turn)
+                        h_args = (path, headings, nb_r[movers], t_h, self.dt, time_gap, self.radius, d_along, d_across)
+                        h_conflict, _, _, _ = _plan_kernel(*h_args, stand_in, stand_out, True, g)
+                        if h_conflict.any():
+                            d_conflict = h_conflict
+                            break
                 if not d_conflict.any():
                     level = 0
                     self.deferred = True
