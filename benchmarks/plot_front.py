@@ -30,6 +30,7 @@ MARKERS = {
     "release": "P",
     "profiles": "D",
     "growth": "X",
+    "deferturns": "*",
 }
 
 

@@ -16,6 +16,7 @@ summary prints success / collision / timeout (and off-road where any).
     python benchmarks/plus_variants.py --table release --workers 2
     python benchmarks/plus_variants.py --table yaw --workers 2     # into plus_yaw_accel_v2.jsonl
     python benchmarks/plus_variants.py --table growth --workers 2
+    python benchmarks/plus_variants.py --table deferturns --workers 2
     python benchmarks/plus_variants.py --table all                 # every table, each into its own file
 """
 
@@ -154,6 +155,17 @@ TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
                 (prefix + "margins 0, growth 0.25", {"d_along": 2.5, "d_across": 1.0, "margin_growth": 0.25}),
             )
         ],
+    ],
+    "deferturns": [  # docs/mpc_plus.md, 2026-12-22 (sixteenth session): a reserve stop clear of turns
+        *[
+            (f"candidate, defer_turns {a:g}", {**CANDIDATE, "defer_turns": a}, HARD)
+            for a in (3.0, 4.5, 6.0, 7.5, 10.0, 14.0)
+        ],
+        ("candidate, patience 1.5, defer_turns 6", {**CANDIDATE, "patience": 1.5, "defer_turns": 6.0}, HARD),
+        ("candidate, patience 1, defer_turns 6", {**CANDIDATE, "patience": 1.0, "defer_turns": 6.0}, HARD),
+        ("candidate, defer_turns 6", {**CANDIDATE, "defer_turns": 6.0}, ("intersection-hard", 5600, 1000)),
+        ("candidate, defer_turns 6", {**CANDIDATE, "defer_turns": 6.0}, ("intersection-moderate", 5000, 200)),
+        ("candidate, defer_turns 6", {**CANDIDATE, "defer_turns": 6.0}, ("intersection-easy", 5000, 200)),
     ],
     "release": [  # docs/mpc_plus.md, ninth session: a faster profile only after n clear steps
         *[(f"release_steps {n}", {"release_steps": n}, HARD) for n in (2, 3)],
