@@ -164,6 +164,12 @@ TABLES: dict[str, list[tuple[str, dict, tuple]]] = {
         ("candidate, patience 1.5, defer_turns 6", {**CANDIDATE, "patience": 1.5, "defer_turns": 6.0}, HARD),
         ("candidate, patience 1, defer_turns 6", {**CANDIDATE, "patience": 1.0, "defer_turns": 6.0}, HARD),
         ("candidate, defer_turns 6", {**CANDIDATE, "defer_turns": 6.0}, ("intersection-hard", 5600, 1000)),
+        ("candidate, defer_turns 6, gap 0.05", {**CANDIDATE, "defer_turns": 6.0, "time_gap": 0.05}, HARD),
+        (
+            "candidate, defer_turns 6, gap 0.05",
+            {**CANDIDATE, "defer_turns": 6.0, "time_gap": 0.05},
+            ("intersection-hard", 5600, 1000),
+        ),
         ("candidate, defer_turns 6", {**CANDIDATE, "defer_turns": 6.0}, ("intersection-moderate", 5000, 200)),
         ("candidate, defer_turns 6", {**CANDIDATE, "defer_turns": 6.0}, ("intersection-easy", 5000, 200)),
     ],
