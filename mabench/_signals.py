@@ -41,6 +41,8 @@ def interrupt_on_termination():
     so the command stops as on Ctrl-C (finished episodes written, training state saved), and
     Ctrl-C raises it as Python's own handler does; both are counted (:func:`received`). The
     previous handlers are restored on the way out."""
+    global _termination
+    _termination = None  # this command's own (a process can run several: the tests, the Python API)
     # a signal the process was started to ignore (nohup's SIGHUP, a background job's SIGINT) stays ignored
     previous = {
         sig: signal.signal(sig, _interrupt)

@@ -737,3 +737,18 @@ def test_run_does_not_replace_a_file_that_is_not_a_run_result(tmp_path, capsys):
     assert main([*argv, "--out", str(run)]) == 0
     assert main([*argv, "--out", str(run), "--seed", "3"]) == 0
     assert json.loads(run.read_text())["seed"] == 3
+
+
+def test_a_termination_sets_the_exit_status_of_its_own_command_only():
+    """128 + the signal for the command a kill stopped; the next command in the same process (tests,
+    the Python API) starts without it."""
+    import signal
+
+    from mabench import _signals
+
+    with _signals.interrupt_on_termination():
+        with pytest.raises(KeyboardInterrupt, match="stopped by SIGTERM"):
+            _signals._interrupt(signal.SIGTERM, None)
+        assert _signals.termination() == signal.SIGTERM
+    with _signals.interrupt_on_termination():
+        assert _signals.termination() is None
