@@ -574,6 +574,16 @@ class PlusAvoidance:
         self._prev_nb = nb.copy()
         return yaw, np.clip(acc, -6.0, 6.0)
 
+    def _turns(self, nb: np.ndarray, lateral: float, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every car faster than 2 m/s predicted turning left, then every one turning right, at the
+        lateral acceleration ``lateral`` [m/s^2]: (owners (2h,) indices into ``nb``, their rows, (2h, m, 3))."""
+        speed = np.hypot(nb[:, 3], nb[:, 4])
+        movers = np.nonzero((nb[:, 0] > 0.5) & (speed > 2.0))[0]
+        owners = np.concatenate([movers, movers])
+        yaw = np.concatenate([lateral / speed[movers], -lateral / speed[movers]])
+        traj = _predict(nb[owners], yaw, np.zeros(len(owners)), m, self.dt, self.max_turn)
+        return owners, nb[owners], traj
+
     def sight_speed(self, route: np.ndarray) -> float:
         """Highest reference speed [m/s] from which the car stops (at ``A_MAX``, ``stop_margin``
         short) within the route it checks, ``sqrt(2 A_MAX (L - stop_margin))`` with ``L`` the
@@ -620,14 +630,11 @@ class PlusAvoidance:
                 extra_nb.append(extra)
                 extra_traj.append(_cap_speed(t, START_CRUISE, self.dt))
         if self.prediction == "turns":
-            speed = np.hypot(nb[:, 3], nb[:, 4])
-            movers = np.nonzero((nb[:, 0] > 0.5) & (speed > 2.0))[0]
+            movers, turn_nb, turn_traj = self._turns(nb, self.turn_accel, m)
             if len(movers):
-                for sign in (1.0, -1.0):
-                    yaw_h = sign * self.turn_accel / speed[movers]
-                    owners.append(movers)
-                    extra_nb.append(nb[movers])
-                    extra_traj.append(_predict(nb[movers], yaw_h, np.zeros(len(movers)), m, self.dt, self.max_turn))
+                owners.append(movers)
+                extra_nb.append(turn_nb)
+                extra_traj.append(turn_traj)
         n_real = len(nb)
         if owners:
             starters = np.concatenate(owners)
@@ -679,21 +686,11 @@ class PlusAvoidance:
                     # the reserve stop must also be clear of every mover that turns left or right
                     # (at defer_turns m/s^2 lateral): a stop kept inside a junction is where a turn
                     # that begins later sweeps
-                    stand_in = np.where(np.isinf(times[1]), times[0], np.inf)[None]
-                    stand_out = times[1][None]
-                    nb_r = nb[:n_real]
-                    speed = np.hypot(nb_r[:, 3], nb_r[:, 4])
-                    movers = np.nonzero((nb_r[:, 0] > 0.5) & (speed > 2.0))[0]
-                    for sign in (1.0, -1.0):
-                        if not len(movers):
-                            break
-                        yaw_h = sign * self.defer_turns / speed[movers]
-                        t_h = _predict(nb_r[movers], yaw_h, np.zeros(len(movers)), m, self.dt, self.max_turn)
-                        h_args = (path, headings, nb_r[movers], t_h, self.dt, time_gap, self.radius, d_along, d_across)
-                        h_conflict, _, _, _ = _plan_kernel(*h_args, stand_in, stand_out, True, g)
-                        if h_conflict.any():
-                            d_conflict = h_conflict
-                            break
+                    movers, turn_nb, turn_traj = self._turns(nb[:n_real], self.defer_turns, m)
+                    if len(movers):
+                        stand_in = np.where(np.isinf(times[1]), times[0], np.inf)[None]
+                        h_args = (path, headings, turn_nb, turn_traj, self.dt, time_gap, self.radius, d_along, d_across)
+                        d_conflict, _, _, _ = _plan_kernel(*h_args, stand_in, times[1][None], True, g)
                 if not d_conflict.any():
                     level = 0
                     self.deferred = True
