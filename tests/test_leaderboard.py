@@ -837,3 +837,51 @@ def test_an_interrupted_run_counts_only_the_suites_own_episodes(tmp_path, monkey
         KeyboardInterrupt, match=r"0 of the 2 episodes this run had to run finished; 1 of the suite's 3"
     ):
         lb.run_suite(suite, str(tmp_path), workers=1, progress=False, resume=True)
+
+
+def _records(agent, cell, outcomes, **extra):
+    return [
+        {"agent": agent, "scenario": cell, "seed": s, "outcome": o, "steps": 50, "return": 1.0, **extra}
+        for s, o in enumerate(outcomes)
+    ]
+
+
+def test_error_episodes_are_left_out_of_the_tests_and_the_reproduction_table():
+    """An episode whose agent failed has no outcome: a row that could not be built gets no verdicts
+    (it read as 0 % success and 0 % collision, significantly different from every other row)."""
+    rows = (SuiteAgent("mpc", "Pure MPC"), SuiteAgent("ppo", "Pure PPO", trained_on="intersection-hard"))
+    cells = ("intersection-easy", "intersection-hard")
+    suite = Suite("syn", rows, cells, 30, base_seed=0)
+    played = ["success" if s % 4 else "collision" for s in range(30)]
+    records = [r for c in cells for r in _records("Pure MPC", c, played)]
+    records += [r for c in cells for r in _records("Pure PPO", c, ["error"] * 30, error="no checkpoint")]
+    board = lb.build(suite, records)
+    assert board["comparisons"] == [] and all(c["verdict"] != "supported" for c in board["claims"])
+    ppo = [r for r in board["reproduction"]["rows"] if r["agent"] == "Pure PPO"]
+    assert ppo and all(r["episodes"] == 0 and not any(r["outside"].values()) for r in ppo)
+    assert {c["counts"]["error"] for c in board["cells"] if c["agent"] == "Pure PPO"} == {30}  # still counted
+    # one failed episode among played ones: the test counts the 29 that were played
+    records[-30:] = _records("Pure PPO", "intersection-hard", ["error"] + played[1:])
+    records[-30]["error"] = "solver crashed"
+    records[-60:-30] = _records("Pure PPO", "intersection-easy", played)
+    hard = [
+        r
+        for r in lb.build(suite, records)["comparisons"]
+        if r["scope"] == "intersection-hard" and r["metric"] == "success"
+    ]
+    assert hard[0]["a_rate"] == sum(o == "success" for o in played[1:]) / 29
+
+
+def test_a_pooled_comparison_waits_until_both_rows_have_every_cell():
+    """On an incomplete board the pooled scope would add up other cells for each row: two rows
+    identical on every shared episode came out significantly different."""
+    rows = (SuiteAgent("mpc", "Pure MPC"), SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard"))
+    suite = Suite("syn", rows, ("intersection-easy", "intersection-hard"), 20, base_seed=0)
+    records = _records("Pure MPC", "intersection-easy", ["success"] * 20)
+    records += _records("Pure MPC", "intersection-hard", ["collision"] * 20)
+    records += _records("MPC-RL", "intersection-easy", ["success"] * 20)  # not yet run on -hard
+    scopes = {r["scope"] for r in lb.build(suite, records)["comparisons"]}
+    assert scopes == {"intersection-easy"}
+    records += _records("MPC-RL", "intersection-hard", ["collision"] * 20)
+    pooled = [r for r in lb.build(suite, records)["comparisons"] if r["scope"] == "intersection (pooled)"]
+    assert pooled and all(r["a_rate"] == r["b_rate"] for r in pooled)

@@ -182,6 +182,24 @@ def test_a_training_cell_is_the_same_cell_with_its_options_in_any_order():
     assert same_cell("x[oops]", "x[oops]") and not same_cell("x[oops]", "x")  # ids that do not parse: as text
 
 
+def test_a_cell_that_spells_out_the_defaults_is_its_training_cell():
+    """A cell whose options only repeat the scenario's defaults (the robustness suite's noise 0, the
+    sweep's p = 0.6 preset) is in-distribution for a row trained on the plain scenario."""
+    from mabench.evaluation import leaderboard as lb
+    from mabench.evaluation.suites import same_setting
+
+    assert same_setting("intersection-hard[observation_noise=0.0]", "intersection-hard")
+    assert same_setting("intersection-hard[spawn_probability=0.6,initial_vehicle_count=10]", "intersection-hard")
+    assert not same_setting("intersection-hard[observation_noise=0.05]", "intersection-hard")
+    assert not same_setting("intersection-hard@2", "intersection-hard")
+    assert not same_setting("merge-hard", "intersection-hard")
+    assert not same_setting("intersection-hard[bogus=1]", "intersection-hard") and not same_setting("x[a=1]", "x")
+    row = SuiteAgent("mpc_rl", "MPC-RL", trained_on="intersection-hard")
+    cells = ("intersection-hard[observation_noise=0.0]", "intersection-hard[observation_noise=0.05]")
+    board = lb.build(Suite("t", (row,), cells, episodes=1), [])
+    assert [c["transfer"] for c in board["cells"]] == ["in-distribution", "zero-shot"]
+
+
 def test_marl_suite_and_its_ci_cells():
     marl = SUITES["marl"]
     assert marl.cells == ("intersection-easy@4", "intersection-moderate@4", "intersection-hard@4", "merge-hard@3")

@@ -55,7 +55,7 @@ from mabench.evaluation.suites import (
     SuiteAgent,
     is_plain,
     parse_cell,
-    same_cell,
+    same_setting,
 )
 from mabench.provenance import git_commit, platform_info, short_commit, versions
 
@@ -695,10 +695,18 @@ def comparison_scopes(cells) -> list[tuple[str, list[str]]]:
     return scopes
 
 
+def _tested(cell: dict[str, Any] | None, metric: str = "success") -> tuple[int, int]:
+    """(count of ``metric``, episodes) of a cell for the tests: its ``error`` episodes (the agent or
+    the simulator failed, so no outcome was observed) are left out; (0, 0) for no cell."""
+    if not cell:
+        return 0, 0
+    return cell["counts"][metric], cell["episodes"] - cell["counts"].get("error", 0)
+
+
 def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
     labels = [a.label for a in suite.agents]
     scopes = comparison_scopes(suite.cells)
-    rows = []
+    rows: list[dict[str, Any]] = []
     # A later agent of the suite against an earlier one ("MPC-RL vs Pure MPC"): the paper's
     # framing, the new method against the baseline, so a relative change is A's gain over B.
     # A suite with reference rows (an ablation) tests every other row against its agent's reference only.
@@ -708,11 +716,15 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
         pairs = list(combinations(labels, 2))
     for b, a in pairs:
         for scope, members in scopes:
+            # a pooled scope is compared only once both rows have every one of its cells (an
+            # incomplete board would otherwise pool different cells for the two rows)
+            if len(members) > 1 and not all(_tested(by_cell.get((x, c)))[1] for x in (a, b) for c in members):
+                continue
             for metric in ("success", "collision"):
-                ka = sum(by_cell[(a, c)]["counts"][metric] for c in members if (a, c) in by_cell)
-                na = sum(by_cell[(a, c)]["episodes"] for c in members if (a, c) in by_cell)
-                kb = sum(by_cell[(b, c)]["counts"][metric] for c in members if (b, c) in by_cell)
-                nb = sum(by_cell[(b, c)]["episodes"] for c in members if (b, c) in by_cell)
+                ka = sum(_tested(by_cell.get((a, c)), metric)[0] for c in members)
+                na = sum(_tested(by_cell.get((a, c)))[1] for c in members)
+                kb = sum(_tested(by_cell.get((b, c)), metric)[0] for c in members)
+                nb = sum(_tested(by_cell.get((b, c)))[1] for c in members)
                 if not na or not nb:
                     continue
                 rel = stats.relative_change(ka / na, kb / nb)
@@ -743,8 +755,7 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
                     ka, kb = sa["joint"][metric]["count"], sb["joint"][metric]["count"]
                     na, nb = sa["joint"]["episodes"], sb["joint"]["episodes"]
                 else:
-                    ka, kb = sa["counts"][metric], sb["counts"][metric]
-                    na, nb = sa["episodes"], sb["episodes"]
+                    (ka, na), (kb, nb) = _tested(sa, metric), _tested(sb, metric)
                 if not na or not nb:
                     continue
                 rows.append(
@@ -791,7 +802,7 @@ def build(
             transfer = (
                 None
                 if agent.trained_on is None
-                else ("in-distribution" if same_cell(cell, agent.trained_on) else "zero-shot")
+                else ("in-distribution" if same_setting(cell, agent.trained_on) else "zero-shot")
             )
             cells.append(
                 {
@@ -1013,7 +1024,7 @@ def reproduction(
         for method in methods:
             row_label = stand_in.get((method, ours), method)
             cell = by_cell.get((row_label, ours)) if ours in suite.cells else None
-            n = cell["episodes"] if cell else 0
+            n = _tested(cell)[1]  # error episodes are left out, as in the tests
             measured = paper_scored(cell["counts"] if cell else {}, n)
             paper = dict(
                 zip(("success", "collision"), (round(v / 100.0, 6) for v in PAPER_RESULTS[paper_cell][method]))

@@ -100,6 +100,24 @@ def same_cell(a: str, b: str) -> bool:
         return a == b
 
 
+def same_setting(a: str, b: str) -> bool:
+    """Whether two cells run the same scenario setting: :func:`same_cell`, or the same registered
+    scenario and controlled vehicles whose options give the same config (``x[noise=0.0]`` is ``x``
+    when 0.0 is the scenario's default). Used to tell a learned row's training cell from a transfer."""
+    if same_cell(a, b):
+        return True
+    try:
+        (sa, ka, oa), (sb, kb, ob) = parse_cell(a), parse_cell(b)
+        if (sa, ka) != (sb, kb):
+            return False
+        from mabench import registry
+
+        spec = registry.scenario_spec(sa)
+        return bool(spec.config(**oa) == spec.config(**ob))
+    except MabenchError:  # an id that does not parse, an unknown scenario or a bad option: not the same
+        return False
+
+
 def is_plain(cell: str) -> bool:
     """A cell that is a scenario id as it is (one agent, no options): these pool by family."""
     return parse_cell(cell)[1:] == (1, {})
