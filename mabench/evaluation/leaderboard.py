@@ -1300,7 +1300,7 @@ def markdown(board: dict[str, Any]) -> str:
         "",
     ]
     out.append(
-        "| cell | agent | trained on | success | collision | wrong exit | off-road | timeout | error | act [ms]: mean / median episode p95 |"
+        "| cell | agent | trained on | success | collision | wrong exit | off-road | timeout | error episodes | act [ms]: mean / median episode p95 |"
     )
     out.append("|---|---|---|---|---|---|---|---|---|---|")
     for c in board["cells"]:
