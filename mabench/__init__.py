@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 __version__ = "0.1.0"
@@ -46,7 +47,16 @@ def list_agents() -> dict[str, str]:
     """``{agent_name: one-line description}`` of every registered agent."""
     from mabench import registry
 
-    return {name: spec.description for name, spec in registry.agent_specs().items()}
+    out = {}
+    for name, spec in registry.agent_specs().items():
+        try:
+            out[name] = spec.description
+        except MabenchError as exc:  # one broken plugin does not hide the others
+            out[name] = f"(cannot load: {exc})"
+    return out
+
+
+_WARNED_CLASHES: set[str] = set()  #: agent names whose clash was already reported in this process
 
 
 def make_agent(name: str, observation_space, action_space, **options: Any):
@@ -55,7 +65,16 @@ def make_agent(name: str, observation_space, action_space, **options: Any):
 
     from mabench import registry
 
-    factory = registry.agent_spec(name).load()
+    spec = registry.agent_spec(name)
+    clash = registry.agent_name_clashes().get(name)
+    if clash and name not in _WARNED_CLASHES:
+        _WARNED_CLASHES.add(name)
+        warnings.warn(
+            f"agent {name!r} is registered by {spec.distribution} and by {', '.join(clash)}: "
+            f"{spec.distribution}'s is used (give the other entry point another name)",
+            stacklevel=2,
+        )
+    factory = spec.load()
     try:
         inspect.signature(factory).bind_partial(observation_space, action_space)
     except TypeError:
@@ -71,9 +90,29 @@ def make_agent(name: str, observation_space, action_space, **options: Any):
         raise
     except (TypeError, ValueError) as exc:
         # A factory rejects bad options with TypeError/ValueError (its message names them).
-        raise MabenchError(f"agent {name!r}: {exc}") from exc
+        raise MabenchError(f"agent {name!r}: {exc}{_raised_outside_mabench(exc)}") from exc
+    except Exception as exc:  # e.g. a plugin's missing weights file: one clear error, not a traceback
+        raise MabenchError(
+            f"agent {name!r} could not be built: {type(exc).__name__}: {exc}{_raised_outside_mabench(exc)}"
+        ) from exc
     _check_protocol(name, agent)
     return agent
+
+
+def _raised_outside_mabench(exc: BaseException) -> str:
+    """`` (raised at file:line)`` when the exception's innermost frame is not mabench's own code (a
+    plugin's bug), else ''."""
+    import os
+    import traceback
+
+    frames = traceback.extract_tb(exc.__traceback__)
+    if not frames:
+        return ""
+    last = frames[-1]
+    here = os.path.dirname(os.path.abspath(__file__))
+    if os.path.abspath(last.filename).startswith(here + os.sep):
+        return ""
+    return f" (raised at {last.filename}:{last.lineno})"
 
 
 #: the agent protocol (``mabench.agents.base``): each method and an example of the call the runner makes

@@ -180,10 +180,25 @@ def _check_scenario_class(cls: Any, name: str, target: str, dist: str) -> None:
 def agent_specs() -> dict[str, AgentSpec]:
     """All agent names found (built-ins first)."""
     specs: dict[str, AgentSpec] = {}
-    eps = sorted(_entry_points(AGENT_GROUP), key=lambda e: (e[1] != "mabench", e[1], e[0].name))
-    for ep, dist in eps:
+    for ep, dist in _agent_entry_points():
         specs.setdefault(ep.name, AgentSpec(ep.name, ep.value, dist))
     return specs
+
+
+def _agent_entry_points():
+    return sorted(_entry_points(AGENT_GROUP), key=lambda e: (e[1] != "mabench", e[1], e[0].name))
+
+
+def agent_name_clashes() -> dict[str, list[str]]:
+    """``{name: [distributions whose entry point of that name is ignored]}``: a name registered
+    twice is the built-in's (or the alphabetically first distribution's), and the others are
+    shadowed; ``mabench list`` and ``mabench run`` say so."""
+    specs = agent_specs()
+    out: dict[str, list[str]] = {}
+    for ep, dist in _agent_entry_points():
+        if ep.name in specs and specs[ep.name].distribution != dist:
+            out.setdefault(ep.name, []).append(dist)
+    return out
 
 
 def refresh() -> None:

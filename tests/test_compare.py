@@ -7,7 +7,7 @@ from scipy import stats as sps
 
 from mabench.cli import main
 from mabench.errors import MabenchError
-from mabench.evaluation.compare import compare_runs, read_run
+from mabench.evaluation.compare import compare_runs, format_comparison, read_run
 from mabench.evaluation.stats import mcnemar
 
 
@@ -67,7 +67,7 @@ def test_compare_from_the_command_line(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "A = idle, B = lane_follow; 3 paired seeds (0..2)" in printed and "McNemar" in printed
     result = json.loads(out.read_text())
-    assert result["schema"] == "mabench.compare/1" and sum(r["a"]["count"] for r in result["outcomes"]) == 3
+    assert result["schema"] == "mabench.compare/2" and sum(r["a"]["count"] for r in result["outcomes"]) == 3
     assert main(["compare", str(tmp_path / "idle.json"), str(tmp_path / "nothing.json")]) == 2
     assert "does not exist" in capsys.readouterr().err
 
@@ -144,3 +144,15 @@ def test_compare_does_not_write_over_a_run_it_compares(tmp_path, capsys):
     assert "is one of the two runs compared" in capsys.readouterr().err and a.read_text() == before
     assert main(["compare", str(a), str(b)]) == 0
     assert "B is an interrupted run" in capsys.readouterr().out
+
+
+def test_seeds_with_an_error_are_left_out_and_said_so():
+    """A crashed agent has no outcome: its seeds must not read as 'no success, no collision'."""
+    a = _run(["success"] * 6)
+    b = _run(["error"] * 4 + ["success"] * 2, agent="b")
+    c = compare_runs(a, b)
+    assert c["paired_seeds"] == 2 and c["error_seeds"] == 4 and _row(c, "success")["mcnemar_p"] == 1.0
+    assert "4 of the 6 seeds both ran ended with an error (A 0, B 4)" in format_comparison(c)
+    assert all(r["outcome"] != "error" for r in c["outcomes"])
+    with pytest.raises(MabenchError, match=r"every seed both runs have ended with an error in A \(0\) or B \(6\)"):
+        compare_runs(a, _run(["error"] * 6, agent="b"))

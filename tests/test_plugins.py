@@ -79,6 +79,24 @@ def words(obs_space, act_space, **options):
     return Words()
 
 
+class Exits(Good):
+    def act(self, observation):
+        raise SystemExit(3)
+
+
+def exits(obs_space, act_space, **options):
+    return Exits()
+
+
+def missing_weights(obs_space, act_space, **options):
+    with open("weights/no-such-policy.pt", "rb"):
+        pass
+
+
+def buggy(obs_space, act_space, **options):
+    return len(options.get("layers"))
+
+
 not_callable = 42
 
 
@@ -101,6 +119,9 @@ NAMES = (
     "not_callable",
     "no_args",
     "needs_checkpoint",
+    "exits",
+    "missing_weights",
+    "buggy",
 )
 
 
@@ -210,3 +231,59 @@ def test_a_factory_with_a_required_option_is_made_when_the_option_is_given(plugi
     assert mabench.make_agent("walk_needs_checkpoint", *spaces, checkpoint="mine.json").act({}) is not None
     with pytest.raises(MabenchError, match="checkpoint"):  # not given: the factory's own TypeError, named
         mabench.make_agent("walk_needs_checkpoint", *spaces)
+
+
+def test_a_factory_that_fails_is_one_clear_error_that_says_where(plugins, capsys):
+    """Any exception of a plugin's factory (a missing weights file, its own bug) is a one-line error
+    naming the exception and the plugin's line, not a traceback."""
+    with pytest.raises(MabenchError, match=r"could not be built: FileNotFoundError: .*raised at .*walk_agents.py:\d+"):
+        make("walk_missing_weights")
+    with pytest.raises(
+        MabenchError, match=r"'walk_buggy': object of type 'NoneType' has no len\(\) \(raised at .*walk_agents"
+    ):
+        make("walk_buggy")
+    argv = ["run", "--agent", "walk_missing_weights", "--scenario", "merge-easy", "--episodes", "1", "--no-progress"]
+    assert main([*argv, "--out", str(plugins / "r.json")]) == 2
+    err = capsys.readouterr().err
+    assert "FileNotFoundError" in err and "Traceback" not in err
+
+
+def test_sys_exit_in_act_is_an_error_episode_not_a_silent_end(plugins, capsys):
+    out = plugins / "r.json"
+    argv = ["run", "--agent", "walk_exits", "--scenario", "merge-easy", "--episodes", "2", "--no-progress"]
+    assert main([*argv, "--out", str(out)]) == 1
+    result = json.loads(out.read_text())
+    assert result["counts"]["error"] == 2 and "SystemExit(3)" in capsys.readouterr().err
+
+
+def test_error_episodes_stay_out_of_the_mean_return(plugins):
+    from mabench.evaluation.runner import summarise
+
+    spec = RunSpec(
+        agent="walk_fails_after_seed0", scenario="merge-easy", episodes=3, scenario_options={"episode_steps": 5}
+    )
+    records, _ = run_episodes(spec, workers=1, progress=False)
+    assert [r["outcome"] for r in records] == ["timeout", "error", "error"]
+    assert summarise(spec, records)["mean_return"] == records[0]["return"]
+
+
+def test_a_broken_plugin_does_not_break_list_agents(plugins, monkeypatch):
+    extra = {**registry.agent_specs(), "walk_gone": registry.AgentSpec("walk_gone", "walk_no_module:x", "walk-gone")}
+    monkeypatch.setattr(registry, "agent_specs", lambda: extra)
+    listed = mabench.list_agents()
+    assert listed["walk_gone"].startswith("(cannot load:") and listed["walk_good"] == "Does nothing."
+
+
+def test_a_plugin_named_like_a_builtin_is_reported(monkeypatch, capsys):
+    """The built-in wins a name clash; the shadowed plugin is named by `mabench list` and when run."""
+    from importlib.metadata import EntryPoint
+
+    real = registry._agent_entry_points()
+    shadow = (EntryPoint(name="idle", value="walk_agents:good", group=registry.AGENT_GROUP), "shadow-agents")
+    monkeypatch.setattr(registry, "_agent_entry_points", lambda: [*real, shadow])
+    assert registry.agent_name_clashes() == {"idle": ["shadow-agents"]}
+    assert main(["list"]) == 0
+    assert "agent 'idle' is also registered by shadow-agents, which is ignored" in capsys.readouterr().out
+    monkeypatch.setattr(mabench, "_WARNED_CLASHES", set())
+    with pytest.warns(UserWarning, match="registered by mabench and by shadow-agents: mabench's is used"):
+        make("idle")

@@ -161,6 +161,11 @@ def cmd_list(args) -> int:
         except MabenchError as exc:
             description = f"(cannot load: {exc})"
         print(f"  {name:<24} {description}  [{agent_spec.distribution}]")
+    for name, ignored in registry.agent_name_clashes().items():
+        print(
+            f"  note: agent {name!r} is also registered by {', '.join(ignored)}, which is ignored "
+            f"(give that entry point another name)"
+        )
     return 0
 
 

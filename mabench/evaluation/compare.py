@@ -17,7 +17,7 @@ from mabench.errors import MabenchError
 from mabench.evaluation import stats
 from mabench.scenarios.base import OUTCOMES
 
-COMPARE_SCHEMA = "mabench.compare/1"
+COMPARE_SCHEMA = "mabench.compare/2"
 #: what must match for two runs' episodes to be paired by seed
 PAIRING = ("scenario", "scenario_options", "controlled_vehicles")
 
@@ -122,8 +122,21 @@ def compare_runs(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
             f"the two runs have no seed in common ({_seed_span(ra)} against {_seed_span(rb)}): "
             "run them with the same --seed and --episodes"
         )
+    errors = {side: sum(r[s]["outcome"] == "error" for s in seeds) for side, r in (("A", ra), ("B", rb))}
+    errored = {s for s in seeds if "error" in (ra[s]["outcome"], rb[s]["outcome"])}
+    if errored:  # no outcome was observed there: a crashed agent must not read as "no success, no collision"
+        notes.append(
+            f"{len(errored)} of the {len(seeds)} seeds both ran ended with an error (A {errors['A']}, B "
+            f"{errors['B']}): no outcome was observed there, so they are left out of the comparison"
+        )
+        seeds = [s for s in seeds if s not in errored]
+        if not seeds:
+            raise MabenchError(
+                f"every seed both runs have ended with an error in A ({errors['A']}) or B ({errors['B']}): "
+                "there is no outcome to compare (`mabench run` printed the errors)"
+            )
     rows = []
-    for outcome in (*OUTCOMES, "error"):
+    for outcome in OUTCOMES:
         xa = [ra[s]["outcome"] == outcome for s in seeds]
         xb = [rb[s]["outcome"] == outcome for s in seeds]
         ka, kb, n = sum(xa), sum(xb), len(seeds)
@@ -164,6 +177,7 @@ def compare_runs(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
         },
         "notes": notes,
         "paired_seeds": len(seeds),
+        "error_seeds": len(errored),
         "seed_range": [seeds[0], seeds[-1]],
         "outcomes": rows,
     }

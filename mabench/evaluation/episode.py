@@ -275,6 +275,13 @@ class EpisodeRunner:
                 raise KeyboardInterrupt(str(exc)) from exc
             record.update(outcome="error", error=str(exc), steps=env.t)
             record["traceback"] = "".join(traceback.format_exception(exc.__cause__, limit=4))
+        except SystemExit as exc:  # sys.exit() in an agent's code ended the whole run silently
+            record.update(
+                outcome="error",
+                error=f"SystemExit({exc.code!r}) during the episode: an agent (or the scenario) called sys.exit()",
+                steps=env.t,
+            )
+            record["traceback"] = traceback.format_exc(limit=4)
         except Exception as exc:  # noqa: BLE001 -- an agent's bug must not stop the run
             if _interruption_in(exc):  # Ctrl-C / a kill inside compiled code comes back wrapped
                 raise KeyboardInterrupt(str(exc)) from exc

@@ -12,7 +12,7 @@ Fields (SI units, global frame unless normalised):
 ============== ============ ==========================================================
 
 ``navigation`` layout (``NAVIGATION_NAMES``), each clipped to [-1, 1]: lateral offset from
-the route / 4 m (left > 0), heading error (own heading - route heading) / pi, then the route
+the route / 4 m (> 0 on the +y side: the right as highway-env draws it), heading error (own heading - route heading) / pi, then the route
 points 5, 10 and 20 m ahead (arc length) in the agent's own frame (x forward, y left), each
 divided by its look-ahead distance (so a straight route dead ahead reads (1, 0)), then the
 speed limit 20 m ahead / 30 m/s, then the agent's own speed / 40 m/s (highway-env's top vehicle
@@ -142,7 +142,7 @@ def navigation(
     """The (10,) ``navigation`` vector (layout in the module doc).
 
     :param position: own (2,) [m]; :param heading: own heading [rad]
-    :param lateral: signed offset from the route [m], left > 0
+    :param lateral: signed offset from the route [m], > 0 on its +y side (the right as drawn, y down)
     :param route_heading: route heading at the own projection [rad]
     :param ahead: (3, 2) route points ``LOOKAHEAD`` metres ahead, global frame [m]
     :param limit_ahead: speed limit at the last look-ahead point [m/s]

@@ -77,7 +77,8 @@ class Route:
         self._last = None
 
     def project(self, position: np.ndarray) -> tuple[float, float]:
-        """Arc length [m] of the closest route point, and signed lateral offset [m] (left > 0).
+        """Arc length [m] of the closest route point, and signed lateral offset [m] (> 0 on the +y side
+        of the route: its right as highway-env draws it, y down).
 
         Searches a window around the previous projection, so a route that passes near itself
         (or another lane) does not make the projection jump.
