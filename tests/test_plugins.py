@@ -88,6 +88,19 @@ def exits(obs_space, act_space, **options):
     return Exits()
 
 
+class NanLater(Good):
+    def reset(self, agent_id, seed=None):
+        self.steps = 0
+
+    def act(self, observation):
+        self.steps += 1
+        return np.array([0.0, np.nan if self.steps > 3 else 0.0])
+
+
+def nan_later(obs_space, act_space, **options):
+    return NanLater()
+
+
 def missing_weights(obs_space, act_space, **options):
     with open("weights/no-such-policy.pt", "rb"):
         pass
@@ -120,6 +133,7 @@ NAMES = (
     "no_args",
     "needs_checkpoint",
     "exits",
+    "nan_later",
     "missing_weights",
     "buggy",
 )
@@ -287,3 +301,11 @@ def test_a_plugin_named_like_a_builtin_is_reported(monkeypatch, capsys):
     monkeypatch.setattr(mabench, "_WARNED_CLASHES", set())
     with pytest.warns(UserWarning, match="registered by mabench and by shadow-agents: mabench's is used"):
         make("idle")
+
+
+def test_render_keeps_the_frames_of_an_episode_that_ends_with_an_error(plugins, capsys):
+    out = plugins / "e.gif"
+    argv = ["render", "--agent", "walk_nan_later", "--scenario", "merge-easy", "--seed", "1", "--out", str(out)]
+    assert main(argv) == 1 and out.stat().st_size > 0  # drawn up to the failing step, and an agent's error: 1
+    err = capsys.readouterr().err
+    assert "up to step 3" in err and "expected finite values" in err and "Traceback" not in err

@@ -347,6 +347,10 @@ def cmd_render(args) -> int:
     spec.validate()
     record: dict = {}
     render_episode(spec, args.out, fps=args.fps, record=record)
+    if record["outcome"] == "error":  # drawn up to the failing step; an agent's failure, as in `mabench run`
+        print(f"wrote {args.out} up to step {record['steps']}: seed {spec.seed}", file=sys.stderr)
+        print(f"error: the episode ended with an error: {record.get('error')}", file=sys.stderr)
+        return 1
     cars = record.get("agents") or {}
     others = "".join(f", {a} {c['outcome']}" for a, c in cars.items() if a != "ego")
     print(f"wrote {args.out}: seed {spec.seed}, ego {record['outcome']} after {record['steps']} steps{others}")

@@ -9,7 +9,8 @@ from mabench.errors import MabenchError
 
 def render_episode(spec, out: str, fps: int = 10, record: dict | None = None) -> list[np.ndarray]:
     """Run episode ``spec.seed`` of ``spec`` and write a GIF to ``out``; returns the frames
-    (``record``, if given, is updated with the episode's record: outcome, steps, return...).
+    (``record``, if given, is updated with the episode's record: outcome, steps, return...). An
+    episode that ends with an error is drawn up to the failing step (its record says so).
 
     The planned trajectory is drawn for every agent that exposes ``last_plan``
     ((n, >=2) positions [m], e.g. the MPC's predicted states, as in the paper's Fig. 4).
@@ -32,8 +33,9 @@ def render_episode(spec, out: str, fps: int = 10, record: dict | None = None) ->
     result = EpisodeRunner(spec).episode(spec.seed, on_step=draw)
     if record is not None:
         record.update(result)
-    if result["outcome"] == "error":
-        raise MabenchError(f"episode {spec.seed} ended with an error: {result.get('error')}")
+    if result["outcome"] == "error" and not frames:
+        raise MabenchError(f"episode {spec.seed} ended with an error before its first frame: {result.get('error')}")
+    # an episode that ended with an error is still drawn up to the failing step (the caller says so)
     write_atomic(
         out,
         lambda tmp: imageio.mimsave(tmp, frames, duration=1000 / fps, loop=0, format="GIF"),  # type: ignore[arg-type]  # imageio's stub: an invariant List[ArrayLike]
