@@ -33,7 +33,22 @@ def check_observation(env, agent: str, observation: dict[str, np.ndarray]) -> No
     present = observation["neighbours"][:, 0].tolist()
     _expect(present == sorted(present, reverse=True), "present neighbours come first")
     spacing = np.linalg.norm(np.diff(observation["route"][:, :2], axis=0), axis=1)
-    _expect(np.all(spacing <= 1.0 + 1e-6), "route waypoints are at most 1 m apart")
+    _expect(
+        np.all(spacing <= 1.0 + 1e-6),
+        f"route waypoints are at most 1 m apart, got {float(spacing.max()):.3f} m (after waypoint {int(spacing.argmax())})",
+    )
+
+
+def _first_difference(runs: list[np.ndarray], seed: int, episodes: int) -> str:
+    """Where two runs of the same seeds first gave different actions (``check_agent``)."""
+    n = min(len(runs[0]), len(runs[1]))
+    differ = np.nonzero(~np.all(np.isclose(runs[0][:n], runs[1][:n]), axis=1))[0]
+    where = (
+        f"action {int(differ[0])} of the run: {runs[0][differ[0]].tolist()} against {runs[1][differ[0]].tolist()}"
+        if len(differ)
+        else f"the runs took {len(runs[0])} and {len(runs[1])} actions"
+    )
+    return f"same seeds must give the same actions (seeds {seed}..{seed + episodes - 1}, reset with each seed): {where}"
 
 
 def supported_agent_counts(scenario_id, wanted: tuple[int, ...] = (1, 3)) -> list[int]:
@@ -116,4 +131,4 @@ def check_agent(
                 actions.append(action)
                 obs, *_ = env.step({"ego": action})
         runs.append(np.array(actions))
-    _expect(runs[0].shape == runs[1].shape and np.allclose(runs[0], runs[1]), "same seeds must give the same actions")
+    _expect(runs[0].shape == runs[1].shape and np.allclose(runs[0], runs[1]), _first_difference(runs, seed, episodes))

@@ -101,6 +101,15 @@ def nan_later(obs_space, act_space, **options):
     return NanLater()
 
 
+class Unseeded(Good):
+    def act(self, observation):
+        return np.array([np.random.default_rng().uniform(-1, 1), 0.0])
+
+
+def unseeded(obs_space, act_space, **options):
+    return Unseeded()
+
+
 def missing_weights(obs_space, act_space, **options):
     with open("weights/no-such-policy.pt", "rb"):
         pass
@@ -134,6 +143,7 @@ NAMES = (
     "needs_checkpoint",
     "exits",
     "nan_later",
+    "unseeded",
     "missing_weights",
     "buggy",
 )
@@ -309,3 +319,21 @@ def test_render_keeps_the_frames_of_an_episode_that_ends_with_an_error(plugins, 
     assert main(argv) == 1 and out.stat().st_size > 0  # drawn up to the failing step, and an agent's error: 1
     err = capsys.readouterr().err
     assert "up to step 3" in err and "expected finite values" in err and "Traceback" not in err
+
+
+def test_check_agent_says_where_two_runs_of_the_same_seeds_differ(plugins):
+    from mabench.testing import check_agent
+
+    with pytest.raises(AssertionError, match=r"same seeds must give the same actions \(seeds 0\.\.0.*\): action 0 of"):
+        check_agent("walk_unseeded", "merge-easy", episodes=1)
+
+
+def test_check_observation_says_how_far_apart_the_route_points_are():
+    from mabench.testing import check_observation
+
+    env = mabench.make("merge-easy")
+    obs, _ = env.reset(seed=0)
+    bad = {k: v.copy() for k, v in obs["ego"].items()}
+    bad["route"][:, :2] *= 2.0  # 2 m apart
+    with pytest.raises(AssertionError, match=r"at most 1 m apart, got 2\.000 m"):
+        check_observation(env, "ego", bad)
