@@ -885,3 +885,30 @@ def test_a_pooled_comparison_waits_until_both_rows_have_every_cell():
     records += _records("MPC-RL", "intersection-hard", ["collision"] * 20)
     pooled = [r for r in lb.build(suite, records)["comparisons"] if r["scope"] == "intersection (pooled)"]
     assert pooled and all(r["a_rate"] == r["b_rate"] for r in pooled)
+
+
+def test_the_episode_level_tests_leave_error_episodes_out_too():
+    """A multi-agent cell's every-car / any-collision / deadlock tests count only the episodes played."""
+    rows = (SuiteAgent("lane_follow", "LF"), SuiteAgent("idle", "Idle"))
+    suite = Suite("syn", rows, ("merge-easy@2",), 4, base_seed=0)
+    standing = {"ego": {"outcome": "timeout", "speed": 0.0}, "agent_1": {"outcome": "timeout", "speed": 0.0}}
+    records = []
+    for label in ("LF", "Idle"):
+        for seed in range(4):
+            failed = label == "Idle" and seed < 2
+            cars = {a: {"outcome": "error" if failed else c["outcome"], "steps": 5, "return": 0.0,
+                        "speed": None if failed else c["speed"]} for a, c in standing.items()}  # fmt: skip
+            records.append(
+                {
+                    "agent": label,
+                    "scenario": "merge-easy@2",
+                    "seed": seed,
+                    "steps": 5,
+                    "return": 0.0,
+                    "agents": cars,
+                    "outcome": "error" if failed else "timeout",
+                    **({"error": "synthetic"} if failed else {}),
+                }  # fmt: skip
+            )
+    deadlock = [r for r in lb.build(suite, records)["comparisons"] if r["metric"] == "deadlock"]
+    assert [(r["a"], r["a_rate"], r["b_rate"]) for r in deadlock] == [("Idle", 1.0, 1.0)]

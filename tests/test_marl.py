@@ -271,3 +271,31 @@ def test_a_crash_by_impact_into_the_ramp_obstacle_names_the_obstacle():
     record = EpisodeRunner(RunSpec("ppo", "merge-hard", controlled_vehicles=3)).episode(20027)
     assert record["agents"]["agent_1"]["outcome"] == "collision"
     assert record["agents"]["agent_1"]["collided_with"] == "obstacle"
+
+
+def test_the_collision_partner_is_the_party_touched_not_an_older_wreck_nearby():
+    """highway-env's crash marks stay set, so the nearest marked party can be an older wreck: seed 1
+    blamed agent_1's wreck 3.9 m away for agent_3's crash with the ego, seed 48 a crashed traffic car
+    for agent_3's crash into agent_1's wreck."""
+    expected = {1: {"ego": "agent_3", "agent_3": "ego"}, 48: {"agent_3": "agent_1"}}
+    for seed, pairs in expected.items():
+        env = mabench.make("intersection-hard", controlled_vehicles=4)
+        obs, _ = env.reset(seed=seed)
+        agents = {
+            a: mabench.make_agent("lane_follow", env.observation_space(a), env.action_space(a))
+            for a in env.possible_agents
+        }
+        while env.agents:
+            obs, *_ = env.step({a: agents[a].act(obs[a]) for a in env.agents})
+        assert {a: env.collided_with.get(a) for a in pairs} == pairs, seed
+
+
+def test_a_reversing_car_that_times_out_is_not_standing():
+    """A deadlock counts cars that time out standing (|speed| < 1 m/s): a PPO car backing up at
+    3 m/s is not one (``speed < 1`` counted it)."""
+    from mabench.evaluation.marl import episode_flags
+
+    cars = {"ego": {"outcome": "timeout", "speed": -3.26}, "agent_1": {"outcome": "timeout", "speed": 0.2}}
+    assert not episode_flags({"agents": cars})["deadlock"]
+    cars["ego"]["speed"] = -0.4
+    assert episode_flags({"agents": cars})["deadlock"]

@@ -703,7 +703,10 @@ def _tested(cell: dict[str, Any] | None, metric: str = "success") -> tuple[int, 
     return cell["counts"][metric], cell["episodes"] - cell["counts"].get("error", 0)
 
 
-def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
+def _comparisons(suite: Suite, by_cell: dict, played_joint: dict | None = None) -> list[dict[str, Any]]:
+    """The pairwise tests; ``played_joint[(label, cell)]``: the joint metrics of a multi-agent cell
+    without its ``error`` episodes (the episode-level tests leave them out, as the ego's do)."""
+    played_joint = played_joint or {}
     labels = [a.label for a in suite.agents]
     scopes = comparison_scopes(suite.cells)
     rows: list[dict[str, Any]] = []
@@ -750,10 +753,11 @@ def _comparisons(suite: Suite, by_cell: dict) -> list[dict[str, Any]]:
                 continue
             for metric in ("success", "collision", *EPISODE_METRICS):
                 if metric in EPISODE_METRICS:
-                    if not sa.get("joint") or not sb.get("joint"):
+                    ja, jb = played_joint.get((a, cell), sa.get("joint")), played_joint.get((b, cell), sb.get("joint"))
+                    if not ja or not jb:
                         continue
-                    ka, kb = sa["joint"][metric]["count"], sb["joint"][metric]["count"]
-                    na, nb = sa["joint"]["episodes"], sb["joint"]["episodes"]
+                    ka, kb = ja[metric]["count"], jb[metric]["count"]
+                    na, nb = ja["episodes"], jb["episodes"]
                 else:
                     (ka, na), (kb, nb) = _tested(sa, metric), _tested(sb, metric)
                 if not na or not nb:
@@ -824,7 +828,12 @@ def build(
     }
     n_done = len(counted)
     checkpoints = {a.label: checkpoint_info(a) for a in suite.agents}
-    comparisons = _comparisons(suite, by_cell)
+    played_joint = {
+        key: joint_stats([r for r in grouped.get(key, []) if r["outcome"] != "error"], RESULT_OUTCOMES)
+        for key in by_cell
+        if by_cell[key]["counts"].get("error") and by_cell[key].get("joint")
+    }
+    comparisons = _comparisons(suite, by_cell, played_joint)
     return {
         "schema_version": SCHEMA_VERSION,
         "suite": suite.to_json(),

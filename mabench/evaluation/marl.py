@@ -48,7 +48,7 @@ def episode_flags(record: dict[str, Any]) -> dict[str, bool]:
     """The per-episode binary metrics of one multi-agent record."""
     cars = record["agents"]
     outcomes = [c["outcome"] for c in cars.values()]
-    stopped = sum(c["outcome"] == "timeout" and (c.get("speed") or 0.0) < STOPPED_SPEED for c in cars.values())
+    stopped = sum(c["outcome"] == "timeout" and abs(c.get("speed") or 0.0) < STOPPED_SPEED for c in cars.values())
     return {
         "all_success": all(o == "success" for o in outcomes),
         "any_collision": any(o == "collision" for o in outcomes),

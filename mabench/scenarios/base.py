@@ -51,6 +51,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 from highway_env.envs.common.abstract import AbstractEnv
+from highway_env.utils import are_polygons_intersecting
 from highway_env.vehicle.kinematics import Vehicle
 from pettingzoo import ParallelEnv
 
@@ -454,16 +455,37 @@ class Scenario(ParallelEnv):
         the merge's end-of-ramp obstacle).
 
         highway-env marks both parties of a collision (``crashed`` on vehicles, ``crashed`` or
-        ``hit`` on objects) and records no partner, so the partner is the nearest marked party,
-        centre to centre, at the end of the physics frame in which the crash happened; a crash
-        takes overlapping footprints, so the nearest marked party is the one hit unless two
-        crashes happen within a few metres in the same frame. A car fast enough to reach an
+        ``hit`` on objects) and records no partner, so the partner is decided at the end of the
+        physics frame in which the crash happened: the party whose footprint the car's overlaps
+        (highway-env's crash test; the nearest, centre to centre, if several do), else the
+        nearest marked party (marks stay for the rest of the episode, so an older wreck nearby
+        is marked too: it is not blamed while another party touches the car). A car fast enough to reach an
         obstacle within one frame crashes by highway-env's *impact* instead: it is marked and moved
         against the obstacle, which is not marked; then the partner is the nearest road object or
         car within ``IMPACT_REACH`` m. ``"unknown"`` if there is none either.
         """
         vehicle, road = self.vehicles[agent], self.world.road
         owner = {id(v): a for a, v in self.vehicles.items()}
+
+        def name(obj) -> str:
+            return owner.get(id(obj)) or ("traffic" if isinstance(obj, Vehicle) else "obstacle")
+
+        def distance(obj) -> float:
+            return float(np.hypot(*(np.asarray(obj.position) - vehicle.position)))
+
+        # first the parties whose footprint the car's touches now (highway-env's own crash test),
+        # so that an older wreck or crashed car nearby is not blamed for a new crash
+        polygon, still = vehicle.polygon(), np.zeros(2)
+        touching = [
+            obj
+            for obj in (*road.vehicles, *road.objects)
+            if obj is not vehicle
+            and getattr(obj, "collidable", True)
+            and distance(obj) <= (vehicle.diagonal + obj.diagonal) / 2
+            and are_polygons_intersecting(polygon, obj.polygon(), still, still)[0]
+        ]
+        if touching:
+            return name(min(touching, key=distance))
 
         def nearest(marked_only: bool, reach: float) -> str:
             best, best_d = "unknown", reach
@@ -472,9 +494,9 @@ class Scenario(ParallelEnv):
                     marked_only and not (getattr(obj, "crashed", False) or getattr(obj, "hit", False))
                 ):
                     continue
-                d = float(np.hypot(*(np.asarray(obj.position) - vehicle.position)))
+                d = distance(obj)
                 if d < best_d:
-                    best, best_d = owner.get(id(obj)) or ("traffic" if isinstance(obj, Vehicle) else "obstacle"), d
+                    best, best_d = name(obj), d
             return best
 
         best = nearest(True, np.inf)
