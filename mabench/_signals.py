@@ -56,6 +56,23 @@ def interrupt_on_termination():
             signal.signal(sig, handler)
 
 
+@contextlib.contextmanager
+def deferred():
+    """While inside: Ctrl-C and the terminations are held (blocked in this thread) and delivered on
+    the way out, so that a second Ctrl-C cannot cut a save that keeps what the first one stopped.
+    Where signals cannot be blocked (not the main thread, no ``pthread_sigmask``) it does nothing."""
+    signals = {signal.SIGINT, *TERMINATIONS}
+    try:
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, signals)
+    except (AttributeError, ValueError, OSError):
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def worker_signals() -> None:
     """In a worker process: Ctrl-C is the main process's (a terminal sends it to the whole process
     group; the main process keeps what finished and stops the workers), and a termination ends

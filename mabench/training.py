@@ -73,7 +73,7 @@ from typing import Any, cast
 import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from mabench import provenance
+from mabench import _signals, provenance
 from mabench._io import make_out_dir
 from mabench.agents.checkpoint import concat_space, input_prefix, policy_input, sha256
 from mabench.agents.learned import MPC_RL_ACTION_SPACE, PPO_ACTION_SPACE, route_speed_limit, v_ref_from_alpha
@@ -640,6 +640,12 @@ def config_from_state(run_dir: str, **changes: Any) -> TrainConfig:
     """The configuration a run was started with (from its resumable state), with ``changes``
     (e.g. ``steps``, ``envs``, ``checkpoint_every``) applied and ``out = run_dir``."""
     saved = dict(read_state(run_dir)["config"])
+    missing = [k for k in ("agent", "scenario", "seed") if k not in saved]
+    if missing:
+        raise MabenchError(
+            f"--resume {run_dir!r}: its resumable state is damaged (its config has no {', '.join(missing)}): "
+            "--overwrite starts the run again"
+        )
     if "observation_shapes" not in saved:  # saved before contract v3: navigation had 9 values
         fields = saved.get("observation_fields") or _check_agent(saved["agent"])["observation_fields"]
         saved["observation_shapes"] = {"navigation": [NAVIGATION_V2_DIM]} if "navigation" in fields else None
@@ -737,6 +743,9 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
             file=sys.stderr,
         )
     progress = os.path.join(cfg.out, "progress.csv")
+    if not resume:  # a new run (e.g. --overwrite): an earlier run's curve parts must not join its own
+        for old in (*_progress_parts(cfg.out), *glob.glob(os.path.join(cfg.out, "events.out.tfevents.*"))):
+            os.remove(old)
     if learning and resume:
         # SB3's CSV logger truncates its file: keep the curve so far (read_progress joins the parts)
         keep_progress_until(cfg.out, start)
@@ -792,12 +801,15 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict[str, Any]:
     if learning:
         segments = with_segment(done)
         _write_run_json(cfg, segments)
-    save_state(model, cfg, num_timesteps=done, segments=segments)
+    if learning:  # (nothing to train: the saved state stays as it is, the policy is exported again)
+        with _signals.deferred():  # a second Ctrl-C must not cut the save that keeps the steps trained
+            save_state(model, cfg, num_timesteps=done, segments=segments)
     throughput = segments[-1]["steps_per_s"] if learning and done > start else None
     if throughput is None:  # export only: report the run's own measured throughput
         rates = read_progress(cfg.out).get("time/steps_per_s") if os.path.exists(progress) else None
         throughput = float(np.nanmean(rates)) if rates is not None and np.isfinite(rates).any() else None
-    policy = export(model, cfg, cfg.out, done, throughput, segments)
+    with _signals.deferred():
+        policy = export(model, cfg, cfg.out, done, throughput, segments)
     return {
         "run_dir": cfg.out,
         "steps": done,

@@ -1,6 +1,7 @@
 """Training: episode ends reach SB3 correctly, tiny runs of each learned agent export a checkpoint
 that loads and acts, and a run resumes from its non-pickle state."""
 
+import dataclasses
 import glob
 import json
 import os
@@ -258,7 +259,7 @@ def test_cli_resume_uses_the_runs_configuration(tmp_path, capsys):
     # the run's own fields, written out, are not a change; MPC options cannot change on a resume
     assert main(["train", "--resume", str(out), "--steps", "128", "--observation-fields", "features,navigation"]) == 0
     assert main(["train", "--resume", str(out), "--mpc-option", "max_iter=5"]) == 2
-    assert "a resumed run keeps them" in capsys.readouterr().err
+    assert "agent 'ppo' drives end to end, without an MPC" in capsys.readouterr().err  # a PPO run has no MPC
     state = out / "resume" / "state.json"
     text = state.read_text()
     for damaged, message in (
@@ -622,3 +623,90 @@ def test_plot_training_with_nothing_to_plot_is_refused(tmp_path, capsys):
     out = tmp_path / "c.png"
     assert main(["plot", "training", str(run), "--out", str(out)]) == 2
     assert "no run given has training progress to plot" in capsys.readouterr().err and not out.exists()
+
+
+def test_overwrite_starts_a_clean_curve_and_nothing_to_train_leaves_the_state(tmp_path, capsys):
+    """--overwrite: an earlier run's curve parts went on being joined to the new run's; a resume with
+    nothing left to train rewrote the saved state (with the smaller --steps)."""
+    from mabench.cli import main
+    from mabench.training import read_progress
+
+    out = tmp_path / "ppo"
+    cfg = TrainConfig(
+        agent="ppo", scenario="intersection-easy", steps=64, seed=0, envs=1, out=str(out), hyperparameters=TINY
+    )
+    train(cfg)
+    (out / "progress.0000000064.csv").write_text("time/total_timesteps,rollout/mean_return\n64,999\n")  # old part
+    train(dataclasses.replace(cfg, seed=5))  # as --overwrite does, after its checks
+    assert read_progress(str(out))["time/total_timesteps"].tolist() == [64]
+    assert not list(out.glob("progress.*.csv"))
+    state = (out / "resume" / "state.json").read_text()
+    assert main(["train", "--resume", str(out), "--steps", "32"]) == 0
+    assert "nothing to train" in capsys.readouterr().out and (out / "resume" / "state.json").read_text() == state
+
+
+def test_train_refuses_empty_paths_a_file_to_resume_and_mpc_options_for_ppo(tmp_path, capsys):
+    from mabench.cli import main
+
+    assert main(["train", "--agent", "ppo", "--steps", "10", "--out", ""]) == 2
+    assert "--out: expected a run directory, got an empty path" in capsys.readouterr().err
+    result = tmp_path / "r.json"
+    result.write_text("{}")
+    assert main(["train", "--resume", str(result)]) == 2
+    assert "is a file; expected a run directory" in capsys.readouterr().err
+    out = tmp_path / "ppo"
+    train(
+        TrainConfig(
+            agent="ppo", scenario="intersection-easy", steps=64, seed=0, envs=1, out=str(out), hyperparameters=TINY
+        )
+    )
+    assert main(["train", "--resume", str(out), "--mpc-option", "max_iter=5"]) == 2
+    assert "agent 'ppo' drives end to end, without an MPC" in capsys.readouterr().err
+    state = out / "resume" / "state.json"
+    damaged = json.loads(state.read_text())
+    damaged["config"] = {}
+    state.write_text(json.dumps(damaged))
+    assert main(["train", "--resume", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "resumable state is damaged (its config has no agent, scenario, seed)" in err and "Traceback" not in err
+
+
+def test_a_second_interrupt_waits_for_the_save():
+    """Ctrl-C and the terminations are held inside ``deferred`` and delivered after it."""
+    import signal
+
+    from mabench import _signals
+
+    with _signals.interrupt_on_termination(), pytest.raises(KeyboardInterrupt):
+        with _signals.deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            saved = True  # reached: the signal waits for the block's end
+    assert saved
+
+
+def test_the_training_figure_names_every_run(tmp_path, monkeypatch):
+    """A run with no loss rows (resumed, or of one update) was drawn unnamed: the legend sat on the
+    loss panel only."""
+    import mabench._io
+
+    header = "time/total_timesteps,rollout/mean_return,rollout/success_rate"
+    for name, rows in (("a", header + ",train/loss\n64,1,0,5\n128,2,0.1,4\n"), ("b", header + "\n64,3,0.2\n")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "progress.csv").write_text(rows)
+    figures = []
+    monkeypatch.setattr(mabench._io, "save_figure_atomic", lambda fig, out, **kw: figures.append(fig))
+    plot_training([str(tmp_path / "a"), str(tmp_path / "b")], str(tmp_path / "c.png"))
+    assert [t.get_text() for t in figures[0].legends[0].get_texts()] == ["a", "b"]
+
+
+def test_a_resumed_mpc_rl_run_keeps_its_mpc_options(tmp_path, capsys):
+    from mabench.cli import main
+
+    out = tmp_path / "mpc_rl"
+    train(
+        TrainConfig(
+            agent="mpc_rl", scenario="intersection-easy", steps=64, seed=0, envs=1, out=str(out), hyperparameters=TINY
+        )
+    )
+    assert main(["train", "--resume", str(out), "--mpc-option", "max_iter=5"]) == 2
+    assert "a resumed run keeps them" in capsys.readouterr().err

@@ -39,7 +39,9 @@ def plot_training(runs: list[str], out: str) -> str:
     names = [os.path.basename(os.path.normpath(run)) for run in runs]
     if len(set(map(os.path.realpath, runs))) < len(runs):
         raise MabenchError(f"plot training: a run directory is given twice ({', '.join(runs)})")
-    for run, name in zip(runs, names, strict=True):
+    legend: dict[str, str] = {}  # label -> colour of every run with a line in some panel
+    for i, (run, name) in enumerate(zip(runs, names, strict=True)):
+        colour = f"C{i % 10}"
         data = read_progress(run)
         label = name
         try:
@@ -60,7 +62,8 @@ def plot_training(runs: list[str], out: str) -> str:
             )
         for ax, (key, title) in zip(axes.ravel(), PANELS):
             if key in data and x is not None:
-                ax.plot(x, data[key], label=label, lw=1.2, marker="o" if len(x) < 3 else None)
+                ax.plot(x, data[key], color=colour, lw=1.2, marker="o" if len(x) < 3 else None)
+                legend[label] = colour
             ax.set_title(title)
             ax.set_xlabel("environment steps")
             ax.grid(alpha=0.3)
@@ -74,7 +77,12 @@ def plot_training(runs: list[str], out: str) -> str:
             f"plot training: no run given has training progress to plot ({', '.join(runs)}): expected directories "
             f"written by `mabench train`, with a progress.csv of at least one update; {out!r} was not written"
         )
-    with_lines[0].legend()
+    # one legend for every run: a resumed run, or one of a single update, has no loss rows, so a
+    # panel's own legend would leave it unnamed
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=c, lw=1.2) for c in legend.values()]
+    fig.legend(handles, list(legend), loc="outside lower center", ncol=min(len(handles), 4))
     save_figure_atomic(fig, out, dpi=110)
     return out
 

@@ -171,6 +171,13 @@ def cmd_train(args) -> int:
         raise MabenchError(f"--seed must be an integer in [0, 2**32), got {args.seed}")
     if args.resume and args.overwrite:
         raise MabenchError("--resume continues a run and --overwrite starts it again: give one")
+    for flag, path in (("--out", args.out), ("--resume", args.resume)):
+        if path is not None and not path.strip():
+            raise MabenchError(f"{flag}: expected a run directory, got an empty path")
+    if args.resume and os.path.isfile(args.resume):
+        raise MabenchError(
+            f"--resume {args.resume!r} is a file; expected a run directory (the --out of `mabench train`)"
+        )
     if args.resume:
         if args.out and os.path.abspath(args.out) != os.path.abspath(args.resume):
             raise MabenchError("--resume DIR continues the run in DIR; --out cannot name another directory")
@@ -182,6 +189,10 @@ def cmd_train(args) -> int:
             tensorboard=args.tensorboard or None,
             rollout=args.rollout,
         )
+        if args.mpc_option and cfg.agent == "ppo":
+            raise MabenchError(
+                "--mpc-option: agent 'ppo' drives end to end, without an MPC (mpc_rl and mpc_rl_plus have one)"
+            )
         if args.mpc_option and _mpc_options(args.mpc_option, cfg.mpc_options) != cfg.mpc_options:
             raise MabenchError(
                 f"--resume {args.resume!r}: the run's MPC options are {cfg.mpc_options}; a resumed run keeps them "
