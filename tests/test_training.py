@@ -677,10 +677,14 @@ def test_a_second_interrupt_waits_for_the_save():
 
     from mabench import _signals
 
-    with _signals.interrupt_on_termination(), pytest.raises(KeyboardInterrupt):
-        with _signals.deferred():
-            os.kill(os.getpid(), signal.SIGINT)
-            saved = True  # reached: the signal waits for the block's end
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # (a background job ignores SIGINT)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _signals.deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                saved = True  # reached: the signal waits for the block's end
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert saved
 
 
