@@ -12,8 +12,10 @@ Fields (SI units, global frame unless normalised):
 ============== ============ ==========================================================
 
 ``navigation`` layout (``NAVIGATION_NAMES``), each clipped to [-1, 1]: lateral offset from
-the route / 4 m (> 0 on the +y side: the right as highway-env draws it), heading error (own heading - route heading) / pi, then the route
-points 5, 10 and 20 m ahead (arc length) in the agent's own frame (x forward, y left), each
+the route / 4 m (> 0 on the +y side), heading error (own heading - route heading) / pi, then the
+route points 5, 10 and 20 m ahead (arc length) in the agent's own frame (x forward, y = +90 degrees
+from the heading: left in highway-env's right-handed x-y coordinates, which it draws with y down,
+so the right as drawn; the ego's left turn at the intersection reads y < 0), each
 divided by its look-ahead distance (so a straight route dead ahead reads (1, 0)), then the
 speed limit 20 m ahead / 30 m/s, then the agent's own speed / 40 m/s (highway-env's top vehicle
 speed; in ``features`` the speed saturates at 22.5 m/s, v / v_max at 1.5, vx and vy at 20 m/s,
