@@ -645,6 +645,15 @@ def test_overwrite_starts_a_clean_curve_and_nothing_to_train_leaves_the_state(tm
     assert "nothing to train" in capsys.readouterr().out and (out / "resume" / "state.json").read_text() == state
 
 
+def _tiny_run(out, agent: str) -> None:
+    """A 64-step run of ``agent`` on intersection-easy into ``out``."""
+    train(
+        TrainConfig(
+            agent=agent, scenario="intersection-easy", steps=64, seed=0, envs=1, out=str(out), hyperparameters=TINY
+        )
+    )
+
+
 def test_train_refuses_empty_paths_a_file_to_resume_and_mpc_options_for_ppo(tmp_path, capsys):
     from mabench.cli import main
 
@@ -655,11 +664,7 @@ def test_train_refuses_empty_paths_a_file_to_resume_and_mpc_options_for_ppo(tmp_
     assert main(["train", "--resume", str(result)]) == 2
     assert "is a file; expected a run directory" in capsys.readouterr().err
     out = tmp_path / "ppo"
-    train(
-        TrainConfig(
-            agent="ppo", scenario="intersection-easy", steps=64, seed=0, envs=1, out=str(out), hyperparameters=TINY
-        )
-    )
+    _tiny_run(out, "ppo")
     assert main(["train", "--resume", str(out), "--mpc-option", "max_iter=5"]) == 2
     assert "agent 'ppo' drives end to end, without an MPC" in capsys.readouterr().err
     state = out / "resume" / "state.json"
@@ -707,10 +712,6 @@ def test_a_resumed_mpc_rl_run_keeps_its_mpc_options(tmp_path, capsys):
     from mabench.cli import main
 
     out = tmp_path / "mpc_rl"
-    train(
-        TrainConfig(
-            agent="mpc_rl", scenario="intersection-easy", steps=64, seed=0, envs=1, out=str(out), hyperparameters=TINY
-        )
-    )
+    _tiny_run(out, "mpc_rl")
     assert main(["train", "--resume", str(out), "--mpc-option", "max_iter=5"]) == 2
     assert "a resumed run keeps them" in capsys.readouterr().err
