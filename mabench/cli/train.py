@@ -112,6 +112,9 @@ def _mpc_options(pairs: list[str], base: dict) -> dict:
     return options
 
 
+PPO_HAS_NO_MPC = "--mpc-option: agent 'ppo' drives end to end, without an MPC (mpc_rl and mpc_rl_plus have one)"
+
+
 def _check_new_run(cfg, overwrite: bool) -> None:
     """Before any process starts: the run directory, the observation fields and the agents per
     environment (an error inside an environment worker would come with its traceback)."""
@@ -190,9 +193,7 @@ def cmd_train(args) -> int:
             rollout=args.rollout,
         )
         if args.mpc_option and cfg.agent == "ppo":
-            raise MabenchError(
-                "--mpc-option: agent 'ppo' drives end to end, without an MPC (mpc_rl and mpc_rl_plus have one)"
-            )
+            raise MabenchError(PPO_HAS_NO_MPC)
         if args.mpc_option and _mpc_options(args.mpc_option, cfg.mpc_options) != cfg.mpc_options:
             raise MabenchError(
                 f"--resume {args.resume!r}: the run's MPC options are {cfg.mpc_options}; a resumed run keeps them "
@@ -214,9 +215,7 @@ def cmd_train(args) -> int:
         d = TrainConfig()
         agent, scenario = args.agent or d.agent, args.scenario or d.scenario
         if args.mpc_option and agent == "ppo":
-            raise MabenchError(
-                "--mpc-option: agent 'ppo' drives end to end, without an MPC (mpc_rl and mpc_rl_plus have one)"
-            )
+            raise MabenchError(PPO_HAS_NO_MPC)
         cfg = TrainConfig(
             agent=agent,
             scenario=scenario,

@@ -47,7 +47,7 @@ from mabench.errors import MabenchError
 from mabench.evaluation import stats
 from mabench.evaluation.episode import EpisodeRunner, RunSpec
 from mabench.evaluation.marl import EPISODE_METRICS, joint_stats
-from mabench.evaluation.runner import RESULT_OUTCOMES, is_episode_record, process_context
+from mabench.evaluation.runner import RESULT_OUTCOMES, is_episode_record, played_mean_return, process_context
 from mabench.evaluation.suites import (
     PUBLISHED_MERGE_MPC,
     REPRODUCTION_CELLS,
@@ -640,7 +640,7 @@ def _cell_stats(records: list[dict], dt: float = 0.1) -> dict[str, Any]:
         "episodes": n,
         "counts": counts,
         "rates": rates,
-        "mean_return": _mean_return(records),
+        "mean_return": played_mean_return(records),
         "mean_time_to_success_s": float(np.mean(succ)) * dt if succ else None,
         "step_time_ms": step_time,
         "solver_failures": int(sum(r.get("solver_failures", 0) for r in records)),
@@ -1672,10 +1672,3 @@ def plots(board: dict[str, Any], out_dir: str) -> None:
     if axis:
         _sweep_plot(board, out_dir, *axis)
     plt.close("all")
-
-
-def _mean_return(records: list[dict]) -> float | None:
-    """The mean return of the episodes that were played out (an ``error`` episode's partial return
-    is left out); None if there are none."""
-    played = [r["return"] for r in records if r.get("outcome") != "error"]
-    return float(np.mean(played)) if played else None

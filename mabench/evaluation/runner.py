@@ -293,7 +293,7 @@ def summarise(
         "interrupted": interrupted,
         "counts": counts,
         "rates": rates,
-        "mean_return": _mean_return(records),
+        "mean_return": played_mean_return(records),
         "mean_steps_to_success": float(np.mean(successes)) if successes else None,
         "step_time_ms": timing_summary(times),
         "solver_failures": sum(r.get("solver_failures", 0) for r in records)
@@ -367,7 +367,7 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _mean_return(records: list[dict]) -> float | None:
+def played_mean_return(records: list[dict]) -> float | None:
     """The mean return of the episodes that were played out (an ``error`` episode's partial return
     is left out); None if there are none."""
     played = [r["return"] for r in records if r.get("outcome") != "error"]
